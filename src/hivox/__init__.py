@@ -1,0 +1,15 @@
+"""hivox: real-time hierarchical binary voxelization (after Forest, Barthe and
+Paulin, "Real-Time Hierarchical Binary-Scene Voxelization").
+
+The grid convention is documented once, in :mod:`hivox.grid`.
+"""
+
+from .grid import BitGrid
+from .hierarchy import Hierarchy
+from .voxelize import voxelize, voxelize_lines, voxelize_points, place
+from . import scenes
+
+__version__ = "0.1.0"
+
+__all__ = ["BitGrid", "Hierarchy", "voxelize", "voxelize_points", "voxelize_lines", "place",
+           "scenes", "__version__"]

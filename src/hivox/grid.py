@@ -1,0 +1,247 @@
+"""``BitGrid``: one bit per voxel, z packed into 32-bit words.
+
+The grid convention (the one place it is defined; everything else links here)
+-----------------------------------------------------------------------------
+- ``shape = (nx, ny, nz)``: any positive sizes.
+- ``origin``: world position of the MIN CORNER of voxel (0, 0, 0).
+- ``pitch``: voxel edge lengths per axis (anisotropic allowed).
+- Voxel ``(i, j, k)`` is the CLOSED box
+  ``origin + [i, i+1] x [j, j+1] x [k, k+1] * pitch``; its centre is
+  ``origin + (i + 0.5, j + 0.5, k + 0.5) * pitch``.
+- ``transform`` is the 4x4 matrix taking an index ``(i, j, k, 1)`` to that
+  CENTRE (the matrix ``trimesh.voxel.VoxelGrid`` expects).
+- ``words`` has shape ``(nx, ny, ceil(nz / 32))``, dtype ``uint32``, C order:
+  bit ``b`` of ``words[i, j, w]`` is voxel ``(i, j, 32*w + b)``, the paper's
+  column of voxels in the channels of one texel.  Bits past ``nz`` in the
+  last word are always 0.
+- Grid units: ``u = (world - origin) / pitch``; a point belongs to voxel
+  ``floor(u)``, except that a point exactly on the grid's max face belongs to
+  the last voxel (the grid is closed).
+"""
+
+import os
+
+import numpy as np
+
+from . import _devices
+
+WORD_BITS = 32
+
+
+def words_shape(shape):
+    nx, ny, nz = shape
+    return (nx, ny, -(-nz // WORD_BITS))
+
+
+def words_nbytes(shape):
+    s = words_shape(shape)
+    return 4 * s[0] * s[1] * s[2]
+
+
+def available_memory():
+    """Bytes of memory available to allocate, from /proc/meminfo where the OS
+    has it, else total physical memory (None when unknown)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_shape(shape, name="shape"):
+    """Validate a grid shape and that its words fit in memory."""
+    try:
+        shape = tuple(int(s) for s in shape)
+    except TypeError:
+        raise TypeError(f"`{name}` must be three positive integers, got {shape!r}") from None
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"`{name}` must be three positive integers, got {shape!r}")
+    need = words_nbytes(shape)
+    have = available_memory()
+    if have is not None and need > have:
+        raise MemoryError(
+            f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {_human(need)} of words, "
+            f"but only {_human(have)} of memory is available; lower the resolution or use "
+            f"hivox.voxelize_tiled")
+    return shape
+
+
+def _human(n):
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
+        n /= 1024.0
+
+
+def _vec3(value, name, positive=False):
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(3, float(a))
+    if a.shape != (3,):
+        raise ValueError(f"`{name}` must be a scalar or 3 numbers, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"`{name}` must be finite, got {a.tolist()}")
+    if positive and np.any(a <= 0):
+        raise ValueError(f"`{name}` must be positive, got {a.tolist()}")
+    return a
+
+
+class BitGrid:
+    """A binary voxel grid, one bit per voxel (see the module docstring for
+    the convention).
+
+    Parameters
+    ----------
+    words : (nx, ny, ceil(nz/32)) uint32 array
+        The packed columns; used as is (not copied).  A CUDA device array for
+        grids on the GPU.
+    shape : (3,) ints
+    origin : (3,) float, optional
+        World position of the min corner of voxel (0, 0, 0); default 0.
+    pitch : float or (3,) float, optional
+        Voxel edge lengths; default 1.
+    """
+
+    __slots__ = ("words", "shape", "origin", "pitch", "device", "_hierarchy")
+
+    def __init__(self, words, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
+        shape = tuple(int(s) for s in shape)
+        if len(shape) != 3 or min(shape) < 1:
+            raise ValueError(f"`shape` must be three positive integers, got {shape!r}")
+        if tuple(words.shape) != words_shape(shape):
+            raise ValueError(
+                f"`words` must have shape {words_shape(shape)} for a grid of shape {shape}, "
+                f"got {tuple(words.shape)}")
+        if np.dtype(words.dtype) != np.uint32:
+            raise ValueError(f"`words` must be uint32, got {words.dtype}")
+        self.words = words
+        self.shape = shape
+        self.origin = _vec3(origin, "origin")
+        self.pitch = _vec3(pitch, "pitch", positive=True)
+        self.device = device
+        self._hierarchy = None
+
+    # ------------------------------------------------------------ creation
+    @classmethod
+    def empty(cls, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
+        """An all-zero grid."""
+        shape = check_shape(shape)
+        words = _devices.get(device).zeros(words_shape(shape))
+        return cls(words, shape, origin, pitch, device=device)
+
+    @classmethod
+    def from_dense(cls, a, origin=(0.0, 0.0, 0.0), pitch=1.0):
+        """Pack a dense (nx, ny, nz) array (nonzero = set) into a grid."""
+        a = np.asarray(a)
+        if a.ndim != 3 or min(a.shape) < 1:
+            raise ValueError(f"`a` must be a non-empty 3D array, got shape {a.shape}")
+        nx, ny, nz = a.shape
+        nw = -(-nz // WORD_BITS)
+        padded = np.zeros((nx, ny, nw * WORD_BITS), np.bool_)
+        padded[:, :, :nz] = a != 0
+        packed = np.packbits(padded, axis=-1, bitorder="little")
+        words = np.ascontiguousarray(packed).view("<u4").astype(np.uint32, copy=False)
+        return cls(np.ascontiguousarray(words.reshape(nx, ny, nw)), (nx, ny, nz), origin, pitch)
+
+    # ------------------------------------------------------------ placement
+    @property
+    def transform(self):
+        """4x4 matrix taking index (i, j, k, 1) to the voxel CENTRE."""
+        m = np.eye(4)
+        m[:3, :3] = np.diag(self.pitch)
+        m[:3, 3] = self.origin + 0.5 * self.pitch
+        return m
+
+    @property
+    def bounds(self):
+        """(2, 3) world box covered by the grid: min corner, max corner."""
+        return np.stack([self.origin, self.origin + np.asarray(self.shape) * self.pitch])
+
+    @property
+    def nbytes(self):
+        return words_nbytes(self.shape)
+
+    def to_grid_units(self, points):
+        points = np.asarray(points, dtype=np.float64)
+        return (points - self.origin) / self.pitch
+
+    def same_placement(self, other):
+        return (self.shape == other.shape and np.array_equal(self.origin, other.origin)
+                and np.array_equal(self.pitch, other.pitch))
+
+    # ------------------------------------------------------------ contents
+    def _host(self):
+        return self if self.device == "cpu" else self.to("cpu")
+
+    def to_dense(self):
+        """Dense bool (nx, ny, nz) array (copies to the host)."""
+        words = np.ascontiguousarray(self._host().words)
+        bits = np.unpackbits(words.view(np.uint8), axis=-1, bitorder="little")
+        return bits[:, :, : self.shape[2]].astype(np.bool_)
+
+    def count(self):
+        """Number of set voxels."""
+        return _devices.get(self.device).count(self.words)
+
+    def indices(self):
+        """(K, 3) int64 indices of the set voxels, in C order."""
+        from .backends import cpu
+        return cpu.indices(self._host().words)
+
+    def points(self):
+        """(K, 3) float64 world centres of the set voxels."""
+        return self.origin + (self.indices() + 0.5) * self.pitch
+
+    def contains(self, points):
+        """Whether each world point (P, 3) lies in a set voxel (floor rule,
+        closed max face, see the convention); points outside give False."""
+        from .backends import cpu
+        from .voxelize import as_points
+        pts = as_points(points, "points")
+        return cpu.contains(self._host().words, self.to_grid_units(pts), self.shape)
+
+    def hierarchy(self):
+        """The OR pyramids over this grid (:class:`hivox.Hierarchy`), built on
+        first use and cached; rebuilt after ``voxelize(..., out=self)``."""
+        if self._hierarchy is None:
+            from .hierarchy import Hierarchy
+            self._hierarchy = Hierarchy.build(self)
+        return self._hierarchy
+
+    def invalidate(self):
+        """Forget cached derived data (call after writing ``words`` in place)."""
+        self._hierarchy = None
+
+    # ------------------------------------------------------------ copies
+    def copy(self):
+        return BitGrid(_devices.get(self.device).copy(self.words), self.shape, self.origin,
+                       self.pitch, device=self.device)
+
+    def to(self, device):
+        """This grid on another device ("cpu", "cuda", "cuda:N"); self when
+        already there."""
+        device = _devices.normalize(device)
+        if device == self.device:
+            return self
+        host = self.words if self.device == "cpu" else _devices.get(self.device).to_host(self.words)
+        words = host if device == "cpu" else _devices.get(device).from_host(host)
+        return BitGrid(words, self.shape, self.origin, self.pitch, device=device)
+
+    def __eq__(self, other):
+        if not isinstance(other, BitGrid):
+            return NotImplemented
+        return self.same_placement(other) and np.array_equal(
+            np.asarray(self._host().words), np.asarray(other._host().words))
+
+    __hash__ = None
+
+    def __repr__(self):
+        nx, ny, nz = self.shape
+        return (f"BitGrid(shape=({nx}, {ny}, {nz}), origin={self.origin.tolist()}, "
+                f"pitch={self.pitch.tolist()}, device={self.device!r})")

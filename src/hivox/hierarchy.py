@@ -1,0 +1,103 @@
+"""The two OR pyramids of paper section 2.3, built from the words with bitwise
+operations only (never through a dense array).
+
+``levels[k]`` (Figure 4a, the paper's "octree-like" mip pyramid)
+    shape ``(ceil(nx / 2^k), ceil(ny / 2^k), nz)``: each column is the OR of
+    its 2x2 child columns, the full z resolution kept, so one word fetch tells
+    which z cells of a whole column block are occupied (what the traversal's
+    adaptive column mask reads).  ``levels[0]`` is the grid itself; the last
+    level is 1 x 1 (``K = ceil(log2(max(nx, ny)))``).
+``octree[k]`` (Figure 4b, the standard octree)
+    shape ``(ceil(nx / 2^k), ceil(ny / 2^k), ceil(nz / 2^k))``: each voxel the
+    OR of its 2^k cube, made by OR-ing pairs of bits within the words.  Runs
+    until 1 x 1 x 1, so it has ``ceil(log2(max(nx, ny, nz))) + 1`` entries.
+
+Each level is itself a :class:`hivox.BitGrid` with the same origin and pitch
+scaled by 2^k on the reduced axes: voxel (I, J, K) of a level covers the world
+box of the children it ORs (clipped by nothing: the last cell of an odd axis
+extends past the grid, and holds only the children that exist).
+"""
+
+import numpy as np
+
+from . import _devices
+from .grid import BitGrid, words_shape
+
+
+def _levels_shapes(shape):
+    nx, ny, nz = shape
+    out = [(nx, ny, nz)]
+    while out[-1][0] > 1 or out[-1][1] > 1:
+        x, y, _ = out[-1]
+        out.append((-(-x // 2), -(-y // 2), nz))
+    return out
+
+
+def _octree_shapes(shape):
+    out = [tuple(shape)]
+    while max(out[-1]) > 1:
+        out.append(tuple(-(-s // 2) for s in out[-1]))
+    return out
+
+
+class Hierarchy:
+    """The xy-mip pyramid (``levels``) and the octree (``octree``) of a grid.
+
+    Build with ``grid.hierarchy()`` or ``Hierarchy.build(grid)``;
+    ``rebuild()`` refreshes every level in place after the grid's words
+    changed (no reallocation, for dynamic scenes).
+    """
+
+    def __init__(self, grid, levels, octree):
+        self.grid = grid
+        self.levels = levels
+        self.octree = octree
+
+    @property
+    def device(self):
+        return self.grid.device
+
+    @property
+    def shape(self):
+        return self.grid.shape
+
+    @classmethod
+    def build(cls, grid):
+        ops = _devices.get(grid.device)
+        levels = [grid]
+        for k, s in enumerate(_levels_shapes(grid.shape)[1:], start=1):
+            pitch = grid.pitch * np.array([2.0 ** k, 2.0 ** k, 1.0])
+            levels.append(BitGrid(ops.zeros(words_shape(s)), s, grid.origin, pitch,
+                                  device=grid.device))
+        octree = [grid]
+        for k, s in enumerate(_octree_shapes(grid.shape)[1:], start=1):
+            octree.append(BitGrid(ops.zeros(words_shape(s)), s, grid.origin,
+                                  grid.pitch * 2.0 ** k, device=grid.device))
+        h = cls(grid, levels, octree)
+        h.rebuild()
+        return h
+
+    def rebuild(self):
+        """Recompute every level from ``levels[0]`` (the grid's words)."""
+        mip_xy, mip_xyz = _reducers(self.grid.device)
+        for k in range(1, len(self.levels)):
+            mip_xy(self.levels[k - 1].words, self.levels[k].words)
+        for k in range(1, len(self.octree)):
+            mip_xyz(self.octree[k - 1].words, self.octree[k].words)
+        return self
+
+    def __len__(self):
+        return len(self.levels)
+
+    def __repr__(self):
+        return (f"Hierarchy(shape={self.grid.shape}, levels={len(self.levels)}, "
+                f"octree={len(self.octree)}, device={self.grid.device!r})")
+
+
+def _reducers(device):
+    d = _devices.normalize(device)
+    if d.startswith("cuda"):
+        from .backends import cuda
+        return cuda.mip_xy, cuda.mip_xyz
+    from .backends import cpu
+    return cpu.mip_xy, cpu.mip_xyz

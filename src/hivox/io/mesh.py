@@ -1,0 +1,43 @@
+"""Mesh loading through trimesh (an optional dependency)."""
+
+import os
+
+import numpy as np
+
+
+def require_trimesh(what="loading mesh files"):
+    try:
+        import trimesh
+    except ImportError:
+        raise ImportError(f"{what} needs trimesh: pip install 'hivox[mesh]' (or pip install trimesh)") from None
+    return trimesh
+
+
+def flatten_scene(scene):
+    """(vertices, faces) of every mesh of a trimesh.Scene in world placement."""
+    meshes = [g for g in scene.dump() if hasattr(g, "faces")] if hasattr(scene, "dump") else []
+    if not meshes:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    verts, faces, base = [], [], 0
+    for m in meshes:
+        verts.append(np.asarray(m.vertices, dtype=np.float64))
+        faces.append(np.asarray(m.faces, dtype=np.int64) + base)
+        base += len(m.vertices)
+    return np.concatenate(verts), np.concatenate(faces)
+
+
+def load_mesh_file(path):
+    """(vertices, faces) of a mesh file; scenes are flattened."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"mesh file not found: {path}")
+    trimesh = require_trimesh()
+    try:
+        loaded = trimesh.load(path, process=False)
+    except Exception as exc:  # noqa: BLE001 - translate into user terms
+        raise ValueError(f"could not read mesh file {path}: {exc}") from exc
+    if isinstance(loaded, trimesh.Scene):
+        return flatten_scene(loaded)
+    if not hasattr(loaded, "faces"):
+        raise ValueError(f"{path} holds no triangles (got {type(loaded).__name__})")
+    return np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64)
