@@ -52,10 +52,25 @@ def as_points(points, name, width=3):
     if a.ndim != 2 or a.shape[1] != width:
         raise ValueError(f"`{name}` must have shape (N, {width}), got {a.shape}")
     a = np.ascontiguousarray(a, dtype=np.float64)
-    if not np.all(np.isfinite(a)):
-        bad = int(np.argwhere(~np.isfinite(a))[0, 0])
-        raise ValueError(f"`{name}` must be finite, but row {bad} is {a[bad].tolist()}")
+    _finite_bounds(a, name)
     return a
+
+
+def _finite_bounds(a, name):
+    """Bounding box of the (N, 3) float64 array ``a`` (cached on nothing:
+    computed in the same parallel pass that checks every value is finite)."""
+    from .backends import cpu
+    if a.shape[0] == 0:
+        return None
+    if a.shape[1] != 3:
+        if not np.all(np.isfinite(a)):
+            bad = int(np.argwhere(~np.isfinite(a))[0, 0])
+            raise ValueError(f"`{name}` must be finite, but row {bad} is {a[bad].tolist()}")
+        return None
+    lo, hi, bad = cpu.bounds_and_first_bad(a)
+    if bad >= 0:
+        raise ValueError(f"`{name}` must be finite, but row {bad} is {a[bad].tolist()}")
+    return np.stack([lo, hi])
 
 
 def as_faces(faces, n_vertices, name="faces"):
@@ -103,7 +118,7 @@ def _as_bounds(bounds, points):
     if bounds is None:
         if points.shape[0] == 0:
             return np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
-        return np.stack([points.min(axis=0), points.max(axis=0)])
+        return _finite_bounds(points, "points")
     b = np.asarray(bounds, dtype=np.float64)
     if b.shape != (2, 3):
         raise ValueError(f"`bounds` must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
@@ -189,7 +204,8 @@ def _target(out, points, resolution, pitch, bounds, device):
 
 
 def _grid_units(points, grid):
-    return np.ascontiguousarray((points - grid.origin) / grid.pitch)
+    from .backends import cpu
+    return cpu.to_grid_units(points, grid.origin, grid.pitch)
 
 
 def _alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):

@@ -33,6 +33,7 @@ Guarantees
 import math
 
 from .._jit import jit
+from .atomics import atomic_or
 
 INF = math.inf
 FULL32 = 0xFFFFFFFF
@@ -167,7 +168,7 @@ def closed_first(lo):
     return int(math.ceil(lo)) - 1
 
 
-@jit
+@jit(inline="always")
 def word_mask(w, k0, k1):
     """uint32 mask (as int) of the bits of word w covering z indices k0..k1
     (inclusive); 0 when the word holds none of them."""
@@ -211,22 +212,152 @@ SLAB_PAD = 1e-6
 
 
 @jit
-def conservative_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny):
-    """y indices ``(j0, j1)`` of the columns of row i the triangle meets."""
-    lo, hi = triangle_range(ax, az, ay, bx, bz, by, cx, cz, cy, i, i + 1.0, -INF, INF, False)
-    if lo > hi:
-        return 0, -1
-    return max(closed_first(lo), 0), min(int(math.floor(hi)), ny - 1)
+def slab_clip(pa, pb, pc, qa, qb, qc, lo, hi):
+    """Ranges of coordinates b and c over the closed segment p-q clipped to
+    the closed slab a in [lo, hi]: ``(b_lo, b_hi, c_lo, c_hi)``, empty
+    (lo > hi) when the segment misses the slab."""
+    da = qa - pa
+    t0 = 0.0
+    t1 = 1.0
+    if da == 0.0:
+        if pa < lo or pa > hi:
+            return INF, -INF, INF, -INF
+    else:
+        ta = (lo - pa) / da
+        tb = (hi - pa) / da
+        if ta > tb:
+            ta, tb = tb, ta
+        t0 = max(t0, ta)
+        t1 = min(t1, tb)
+        if t0 > t1:
+            return INF, -INF, INF, -INF
+    b0 = (1.0 - t0) * pb + t0 * qb
+    b1 = (1.0 - t1) * pb + t1 * qb
+    c0 = (1.0 - t0) * pc + t0 * qc
+    c1 = (1.0 - t1) * pc + t1 * qc
+    return min(b0, b1), max(b0, b1), min(c0, c1), max(c0, c1)
 
 
 @jit
-def conservative_column(ax, ay, az, bx, by, bz, cx, cy, cz, i, j, nz):
-    """z indices ``(k0, k1)`` of the voxels of column (i, j) whose closed box
-    meets the closed triangle (empty when ``k0 > k1``)."""
-    lo, hi = triangle_range(ax, ay, az, bx, by, bz, cx, cy, cz, i, i + 1.0, j, j + 1.0, True)
-    if lo > hi:
-        return 0, -1
-    return max(closed_first(lo), 0), min(int(math.floor(hi)), nz - 1)
+def triangle_slab(aa, ab, ac, ba, bb, bc, ca, cb, cc, lo, hi):
+    """Exact ranges of b and c over the closed triangle clipped to the slab
+    a in [lo, hi] (the clipped polygon's vertices are all endpoints of the
+    clipped edges): ``(b_lo, b_hi, c_lo, c_hi)``."""
+    b0, b1, c0, c1 = slab_clip(aa, ab, ac, ba, bb, bc, lo, hi)
+    e0, e1, f0, f1 = slab_clip(ba, bb, bc, ca, cb, cc, lo, hi)
+    b0 = min(b0, e0)
+    b1 = max(b1, e1)
+    c0 = min(c0, f0)
+    c1 = max(c1, f1)
+    e0, e1, f0, f1 = slab_clip(ca, cb, cc, aa, ab, ac, lo, hi)
+    return min(b0, e0), max(b1, e1), min(c0, f0), max(c1, f1)
+
+
+# ---- conservative: the separating-axis test as integer intervals ---------
+#
+# A closed box and a closed triangle are disjoint iff one of 13 axes separates
+# them: the box normals x, y, z, the triangle normal n, and the 9 cross
+# products of box and triangle edges.  The cross products with x lie in the yz
+# plane: they are the edge normals of the triangle's yz projection, and so on.
+# For the box of voxel (i, j, k) every axis test reads "the projection of the
+# box centre lies in an interval", which, with i (and j) fixed, is an interval
+# of k.  So the exact voxel set of a column is an intersection of intervals,
+# computed from per-triangle constants with a few multiply-adds per column:
+#   xy edges + y extent    -> the columns j of row i
+#   xz edges + z extent    -> a k interval for the whole row i
+#   yz edges, plane        -> a k interval per column (i, j)
+# Each edge term is 5 numbers (lo, hi, slope, p_lo, p_hi): for the box-centre
+# coordinate pc on the projection's first axis, the term holds iff
+# p_lo <= pc <= p_hi and the second coordinate qc is in
+# [lo + slope * pc, hi + slope * pc].
+
+QMAX = 16777216.0   # 2^24 grid units: no grid axis is longer
+TERM = 5
+
+
+@jit
+def edge_term(mp, mq, ta, tb, tc):
+    """Term of the 2D separating axis m = (mp, mq) of one projected edge;
+    ta, tb, tc are the projections m . A, m . B, m . C of the vertices.  The
+    unit square centred at (pc, qc) is not separated along m iff
+    mp*pc + mq*qc lies in [min t - r, max t + r], r = (|mp| + |mq|) / 2."""
+    r = 0.5 * (abs(mp) + abs(mq))
+    lo = min(ta, min(tb, tc)) - r
+    hi = max(ta, max(tb, tc)) + r
+    if abs(mq) > 1e-12 * abs(mp):
+        inv = 1.0 / mq
+        if mq > 0.0:
+            return lo * inv, hi * inv, -mp * inv, -INF, INF
+        return hi * inv, lo * inv, -mp * inv, -INF, INF
+    # m along p: the term bounds pc only; |mq * qc| <= |mq| * QMAX widens it
+    # so that dropping qc never loses a voxel
+    lo -= abs(mq) * QMAX
+    hi += abs(mq) * QMAX
+    if mp > 0.0:
+        return -INF, INF, 0.0, lo / mp, hi / mp
+    if mp < 0.0:
+        return -INF, INF, 0.0, hi / mp, lo / mp
+    if lo <= 0.0 <= hi:
+        return -INF, INF, 0.0, -INF, INF
+    return -INF, INF, 0.0, INF, -INF
+
+
+@jit
+def projection_terms(pa, qa, pb, qb, pc, qc):
+    """The three edge terms (15 numbers) of the triangle projected on (p, q)."""
+    m0p, m0q = qa - qb, pb - pa
+    m1p, m1q = qb - qc, pc - pb
+    m2p, m2q = qc - qa, pa - pc
+    a0, a1, a2, a3, a4 = edge_term(m0p, m0q, m0p * pa + m0q * qa, m0p * pb + m0q * qb, m0p * pc + m0q * qc)
+    b0, b1, b2, b3, b4 = edge_term(m1p, m1q, m1p * pa + m1q * qa, m1p * pb + m1q * qb, m1p * pc + m1q * qc)
+    c0, c1, c2, c3, c4 = edge_term(m2p, m2q, m2p * pa + m2q * qa, m2p * pb + m2q * qb, m2p * pc + m2q * qc)
+    return (a0, a1, a2, a3, a4, b0, b1, b2, b3, b4, c0, c1, c2, c3, c4)
+
+
+@jit(inline="always")
+def apply_term(lo, hi, e_lo, e_hi, slope, p_lo, p_hi, pc):
+    if pc < p_lo or pc > p_hi:
+        return INF, -INF
+    return max(lo, e_lo + slope * pc), min(hi, e_hi + slope * pc)
+
+
+@jit(inline="always")
+def apply_terms(t, pc, lo, hi):
+    """Narrow the qc interval [lo, hi] by the three edge terms ``t`` at pc
+    (an empty interval, lo > hi, when a term fails).  Unrolled with constant
+    indices: dynamic indexing would copy the tuple to memory."""
+    lo, hi = apply_term(lo, hi, t[0], t[1], t[2], t[3], t[4], pc)
+    lo, hi = apply_term(lo, hi, t[5], t[6], t[7], t[8], t[9], pc)
+    return apply_term(lo, hi, t[10], t[11], t[12], t[13], t[14], pc)
+
+
+@jit
+def plane_term(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """The triangle-normal axis as (lo, hi, sx, sy, kind): for kind 1 the box
+    centre's z must lie in [lo + sx*xc + sy*yc, hi + sx*xc + sy*yc]; for kind
+    0 (plane parallel to z) |nx*xc + ny*yc - d| <= hi, with (sx, sy, lo) =
+    (nx, ny, d); kind 2: degenerate triangle, no plane to separate by."""
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    vx, vy, vz = cx - ax, cy - ay, cz - az
+    nx = uy * vz - uz * vy
+    ny = uz * vx - ux * vz
+    nz = ux * vy - uy * vx
+    if nx == 0.0 and ny == 0.0 and nz == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 2
+    d = nx * ax + ny * ay + nz * az
+    r = 0.5 * (abs(nx) + abs(ny) + abs(nz))
+    if abs(nz) > 1e-12 * (abs(nx) + abs(ny)):
+        inv = 1.0 / nz
+        if nz > 0.0:
+            return (d - r) * inv, (d + r) * inv, -nx * inv, -ny * inv, 1
+        return (d + r) * inv, (d - r) * inv, -nx * inv, -ny * inv, 1
+    return d, r + abs(nz) * QMAX, nx, ny, 0
+
+
+@jit(inline="always")
+def centre_span(lo, hi, n):
+    """Cells c (0 <= c < n) whose centre c + 0.5 lies in [lo, hi]."""
+    return max(int(math.ceil(lo - 0.5)), 0), min(int(math.floor(hi - 0.5)), n - 1)
 
 
 @jit
@@ -294,3 +425,111 @@ def fragment(aa, ab, ac, ba, bb, bc, ca, cb, cc, pa, pb, n, uv, alpha, threshold
         if not alpha_kept(uv, alpha, threshold, f, wa, wb, wc):
             return -1
     return k
+
+
+@jit(inline="always")
+def or_bits(words, i, j, w, mask):
+    """Set ``mask`` in word (i, j, w), atomically; skips the atomic when the
+    bits are already set (neighbouring triangles share most voxels)."""
+    if (words[i, j, w] & mask) != mask:
+        atomic_or(words, i, j, w, mask)
+
+
+@jit
+def voxelize_triangle(verts, faces, f, r0, r1, words, nz, method, uv, alpha, threshold, use_alpha):
+    """Voxelize rows r0..r1 of triangle f (vertices in grid units) into
+    ``words`` with method 0 (conservative), 1 (paper) or 2 (single-axis).
+    The one body every backend runs per work item."""
+    a = faces[f, 0]
+    b = faces[f, 1]
+    c = faces[f, 2]
+    if method == 0:
+        conservative_triangle(verts[a, 0], verts[a, 1], verts[a, 2], verts[b, 0], verts[b, 1],
+                              verts[b, 2], verts[c, 0], verts[c, 1], verts[c, 2], r0, r1, words, nz)
+    else:
+        sampled_triangle(verts[a, 0], verts[a, 1], verts[a, 2], verts[b, 0], verts[b, 1],
+                         verts[b, 2], verts[c, 0], verts[c, 1], verts[c, 2], r0, r1, words, nz,
+                         method == 1, uv, alpha, threshold, use_alpha, f)
+
+
+@jit
+def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz):
+    """Rows r0..r1 of the conservative voxelization of one triangle: every
+    voxel whose closed box meets the closed triangle."""
+    ny = words.shape[1]
+    # per-triangle constants of the separating-axis test (see above)
+    txy = projection_terms(ax, ay, bx, by, cx, cy)
+    txz = projection_terms(ax, az, bx, bz, cx, cz)
+    tyz = projection_terms(ay, az, by, bz, cy, cz)
+    plo, phi, psx, psy, pkind = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz)
+    # box extent terms: [c, c+1] meets [min, max] iff c + 0.5 in [min - .5, max + .5]
+    ylo = min(ay, min(by, cy)) - 0.5
+    yhi = max(ay, max(by, cy)) + 0.5
+    zlo = min(az, min(bz, cz)) - 0.5
+    zhi = max(az, max(bz, cz)) + 0.5
+    for i in range(r0, r1 + 1):
+        xc = i + 0.5
+        y0, y1 = apply_terms(txy, xc, ylo, yhi)
+        z0, z1 = apply_terms(txz, xc, zlo, zhi)
+        if y0 > y1 or z0 > z1:
+            continue
+        j0, j1 = centre_span(y0, y1, ny)
+        for j in range(j0, j1 + 1):
+            yc = j + 0.5
+            q0, q1 = apply_terms(tyz, yc, z0, z1)
+            if pkind == 1:
+                base = psx * xc + psy * yc
+                q0 = max(q0, plo + base)
+                q1 = min(q1, phi + base)
+            elif pkind == 0:
+                if abs(psx * xc + psy * yc - plo) > phi:
+                    continue
+            k0, k1 = centre_span(q0, q1, nz)
+            for w in range(k0 >> 5, (k1 >> 5) + 1):
+                or_bits(words, i, j, w, word_mask(w, k0, k1))
+
+
+@jit
+def sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, three_axes,
+                     uv, alpha, threshold, use_alpha, f):
+    """Rows r0..r1 of the sampling methods for triangle f: the -z projection,
+    and with ``three_axes`` (the paper's method) the -y and -x ones too."""
+    nx = words.shape[0]
+    ny = words.shape[1]
+    for i in range(r0, r1 + 1):
+        # -z projection: pixels (x, y), depth z
+        j0, j1 = zproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
+        for j in range(j0, j1 + 1):
+            k = fragment(ax, ay, az, bx, by, bz, cx, cy, cz, i + 0.5, j + 0.5, nz,
+                         uv, alpha, threshold, use_alpha, f)
+            if k >= 0:
+                or_bits(words, i, j, k >> 5, 1 << (k & 31))
+        if not three_axes:
+            continue
+        # -y projection: pixels (x, z), depth y
+        k0, k1 = yproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, nz)
+        for k in range(k0, k1 + 1):
+            j = fragment(ax, az, ay, bx, bz, by, cx, cz, cy, i + 0.5, k + 0.5, ny,
+                         uv, alpha, threshold, use_alpha, f)
+            if j >= 0:
+                or_bits(words, i, j, k >> 5, 1 << (k & 31))
+        # -x projection: pixels (y, z), depth x; row i keeps the depths in it
+        j0, j1 = xproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
+        for j in range(j0, j1 + 1):
+            k0, k1 = xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, i, j, nz)
+            for k in range(k0, k1 + 1):
+                d = fragment(ay, az, ax, by, bz, bx, cy, cz, cx, j + 0.5, k + 0.5, nx,
+                             uv, alpha, threshold, use_alpha, f)
+                if d == i:
+                    or_bits(words, i, j, k >> 5, 1 << (k & 31))
+
+
+@jit
+def work_item_count(verts, faces, f, nx, rows_per_item):
+    """Number of work items triangle f is split into (rows_per_item rows
+    each), so a huge triangle is shared among threads."""
+    r0, r1 = triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
+                               verts[faces[f, 2], 0], nx)
+    if r0 > r1:
+        return 0
+    return (r1 - r0) // rows_per_item + 1

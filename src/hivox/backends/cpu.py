@@ -1,12 +1,12 @@
 """CPU backend: Numba ``njit(parallel=True)`` drivers around the shared maths.
 
-Scheduling (the part that is CPU-specific): triangles are binned by the x rows
-(x-slabs of voxels) they can touch, and rows are processed in parallel, each
-row by one thread.  A thread only ever writes words of its own row, so no two
-threads touch the same word: race-free without atomics, and the result is
-independent of the thread count and schedule.  A huge triangle is split over
-all the rows it spans, so it does not serialize one thread for the whole run.
-Rows are dealt to threads interleaved, so a dense band of rows is shared.
+Scheduling (the part that is CPU-specific): each triangle becomes one or
+more work items of at most ROWS_PER_ITEM x rows (a prefix sum over
+per-triangle counts), so a huge triangle is shared among threads instead of
+serializing one.  Blocks of items are dealt round-robin to threads, which run
+the shared per-item body ``raster.voxelize_triangle``; it sets bits with an
+atomic OR, so threads never lose each other's bits and the words do not
+depend on the thread count or schedule (OR is commutative).
 """
 
 import numba
@@ -22,113 +22,65 @@ from .._kernels.bits import pair_or_compress, popcount32
 CONSERVATIVE, PAPER, SINGLE_AXIS = 0, 1, 2
 
 
-@pjit
-def _count_rows(verts, faces, nx, chunk):
-    nchunks = (faces.shape[0] + chunk - 1) // chunk
-    counts = np.zeros((nchunks, nx), np.int64)
-    for c in prange(nchunks):
-        for f in range(c * chunk, min((c + 1) * chunk, faces.shape[0])):
-            r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
-                                         verts[faces[f, 2], 0], nx)
-            for r in range(r0, r1 + 1):
-                counts[c, r] += 1
-    return counts
+ROWS_PER_ITEM = 8   # a work item is at most this many x rows of one triangle
+BLOCK = 256         # consecutive work items a thread takes at a time
 
 
 @pjit
-def _fill_rows(verts, faces, nx, chunk, counts):
-    nchunks = counts.shape[0]
-    starts = np.empty((nchunks, nx), np.int64)
-    offsets = np.empty(nx + 1, np.int64)
-    total = 0
-    for r in range(nx):
-        offsets[r] = total
-        for c in range(nchunks):
-            starts[c, r] = total
-            total += counts[c, r]
-    offsets[nx] = total
-    items = np.empty(total, np.int64)
-    for c in prange(nchunks):
-        cursor = starts[c].copy()
-        for f in range(c * chunk, min((c + 1) * chunk, faces.shape[0])):
-            r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
-                                         verts[faces[f, 2], 0], nx)
-            for r in range(r0, r1 + 1):
-                items[cursor[r]] = f
-                cursor[r] += 1
-    return offsets, items
+def _item_counts(verts, faces, nx, counts):
+    for f in prange(faces.shape[0]):
+        counts[f] = R.work_item_count(verts, faces, f, nx, ROWS_PER_ITEM)
 
 
-def bin_rows(verts, faces, nx):
-    """CSR lists of the triangles that can touch each x row: ``offsets[i]`` to
-    ``offsets[i+1]`` index into ``items``; triangles stay in input order."""
-    chunk = max(1024, -(-faces.shape[0] // (8 * numba.get_num_threads())))
-    counts = _count_rows(verts, faces, nx, chunk)
-    return _fill_rows(verts, faces, nx, chunk, counts)
+@pjit
+def _expand_items(offsets, item_face, item_piece):
+    for f in prange(offsets.shape[0] - 1):
+        for p in range(offsets[f + 1] - offsets[f]):
+            item_face[offsets[f] + p] = f
+            item_piece[offsets[f] + p] = p
 
 
-def row_order(nx):
-    """Rows dealt round-robin to the threads (prange splits its range into
-    contiguous blocks, one a thread)."""
-    t = max(1, numba.get_num_threads())
-    return np.concatenate([np.arange(s, nx, t) for s in range(t)]).astype(np.int64)
+def work_items(verts, faces, nx):
+    """(face, piece) of every work item: triangle f's rows split into pieces
+    of ROWS_PER_ITEM (the prefix sum the CUDA backend uses too)."""
+    counts = np.empty(faces.shape[0], np.int64)
+    _item_counts(verts, faces, nx, counts)
+    offsets = np.zeros(faces.shape[0] + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    item_face = np.empty(offsets[-1], np.int64)
+    item_piece = np.empty(offsets[-1], np.int64)
+    _expand_items(offsets, item_face, item_piece)
+    return item_face, item_piece
 
 
 @jit
-def _voxelize_row(i, verts, faces, offsets, items, words, nz, method,
-                  uv, alpha, threshold, use_alpha):
-    """Every triangle binned to row i, written into row i only."""
+def _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
+                   uv, alpha, threshold, use_alpha):
+    n = item_face.shape[0]
     nx = words.shape[0]
-    ny = words.shape[1]
-    for t in range(offsets[i], offsets[i + 1]):
-        f = items[t]
-        a = faces[f, 0]
-        b = faces[f, 1]
-        c = faces[f, 2]
-        ax, ay, az = verts[a, 0], verts[a, 1], verts[a, 2]
-        bx, by, bz = verts[b, 0], verts[b, 1], verts[b, 2]
-        cx, cy, cz = verts[c, 0], verts[c, 1], verts[c, 2]
-        if method == CONSERVATIVE:
-            j0, j1 = R.conservative_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
-            for j in range(j0, j1 + 1):
-                k0, k1 = R.conservative_column(ax, ay, az, bx, by, bz, cx, cy, cz, i, j, nz)
-                if k0 <= k1:
-                    for w in range(k0 >> 5, (k1 >> 5) + 1):
-                        words[i, j, w] |= R.word_mask(w, k0, k1)
-            continue
-        # -z projection: pixels (x, y), depth z
-        j0, j1 = R.zproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
-        for j in range(j0, j1 + 1):
-            k = R.fragment(ax, ay, az, bx, by, bz, cx, cy, cz, i + 0.5, j + 0.5, nz,
-                           uv, alpha, threshold, use_alpha, f)
-            if k >= 0:
-                words[i, j, k >> 5] |= np.uint32(1 << (k & 31))
-        if method == SINGLE_AXIS:
-            continue
-        # -y projection: pixels (x, z), depth y
-        k0, k1 = R.yproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, nz)
-        for k in range(k0, k1 + 1):
-            j = R.fragment(ax, az, ay, bx, bz, by, cx, cz, cy, i + 0.5, k + 0.5, ny,
-                           uv, alpha, threshold, use_alpha, f)
-            if j >= 0:
-                words[i, j, k >> 5] |= np.uint32(1 << (k & 31))
-        # -x projection: pixels (y, z), depth x; this row keeps depth i
-        j0, j1 = R.xproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
-        for j in range(j0, j1 + 1):
-            k0, k1 = R.xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, i, j, nz)
-            for k in range(k0, k1 + 1):
-                d = R.fragment(ay, az, ax, by, bz, bx, cy, cz, cx, j + 0.5, k + 0.5, nx,
-                               uv, alpha, threshold, use_alpha, f)
-                if d == i:
-                    words[i, j, k >> 5] |= np.uint32(1 << (k & 31))
+    nblocks = (n + BLOCK - 1) // BLOCK
+    for blk in range(lane, nblocks, lanes):
+        for t in range(blk * BLOCK, min((blk + 1) * BLOCK, n)):
+            f = item_face[t]
+            r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
+                                         verts[faces[f, 2], 0], nx)
+            r0 += item_piece[t] * ROWS_PER_ITEM
+            r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, method,
+                                uv, alpha, threshold, use_alpha)
 
 
 @pjit
-def _voxelize_rows(verts, faces, order, offsets, items, words, nz, method,
-                   uv, alpha, threshold, use_alpha):
-    for r in prange(words.shape[0]):
-        _voxelize_row(order[r], verts, faces, offsets, items, words, nz, method,
-                      uv, alpha, threshold, use_alpha)
+def _voxelize_items(verts, faces, item_face, item_piece, words, nz, method,
+                    uv, alpha, threshold, use_alpha, lanes):
+    """Blocks of BLOCK items are dealt round-robin to ``lanes`` parallel
+    lanes (prange gives each thread a contiguous range of lanes): balanced
+    and cache-friendly.  Bits are set with atomic OR, so lanes never lose
+    each other's bits.  The lane body is a separate function: Numba compiles
+    code inside a prange body markedly slower (measured 1.7x)."""
+    for lane in prange(lanes):
+        _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
+                       uv, alpha, threshold, use_alpha)
 
 
 def voxelize_triangles(verts, faces, words, nz, method, uv=None, alpha=None, threshold=0.5):
@@ -140,9 +92,10 @@ def voxelize_triangles(verts, faces, words, nz, method, uv=None, alpha=None, thr
     if not use_alpha:
         uv = np.zeros((1, 3, 2), np.float64)
         alpha = np.ones((1, 1), np.float32)
-    offsets, items = bin_rows(verts, faces, words.shape[0])
-    _voxelize_rows(verts, faces, row_order(words.shape[0]), offsets, items, words, nz,
-                   method, uv, alpha, np.float32(threshold), use_alpha)
+    item_face, item_piece = work_items(verts, faces, words.shape[0])
+    lanes = 8 * numba.get_num_threads()
+    _voxelize_items(verts, faces, item_face, item_piece, words, nz, method,
+                    uv, alpha, np.float32(threshold), use_alpha, lanes)
     return words
 
 
@@ -300,3 +253,56 @@ def voxelize_points_into(grid, points):
 def voxelize_device_arrays(*args, **kwargs):
     raise TypeError("GPU arrays were given with device='cpu'; pass device='cuda' "
                     "or copy them to the host first")
+
+
+# ------------------------------------------------- input preparation (fast)
+
+@pjit
+def _bounds_rows(points, lo, hi, bad):
+    """Per-chunk min/max and first non-finite row of an (N, 3) array."""
+    n = points.shape[0]
+    chunks = lo.shape[0]
+    step = (n + chunks - 1) // chunks
+    for c in prange(chunks):
+        l0 = l1 = l2 = np.inf
+        h0 = h1 = h2 = -np.inf
+        first = -1
+        for p in range(c * step, min((c + 1) * step, n)):
+            x, y, z = points[p, 0], points[p, 1], points[p, 2]
+            if first < 0 and not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+                first = p
+            l0 = min(l0, x)
+            l1 = min(l1, y)
+            l2 = min(l2, z)
+            h0 = max(h0, x)
+            h1 = max(h1, y)
+            h2 = max(h2, z)
+        lo[c, 0], lo[c, 1], lo[c, 2] = l0, l1, l2
+        hi[c, 0], hi[c, 1], hi[c, 2] = h0, h1, h2
+        bad[c] = first
+
+
+def bounds_and_first_bad(points):
+    """(lo, hi, first non-finite row or -1) of an (N, 3) float64 array, in
+    one parallel pass."""
+    chunks = max(1, min(64, points.shape[0] // 4096))
+    lo = np.empty((chunks, 3))
+    hi = np.empty((chunks, 3))
+    bad = np.empty(chunks, np.int64)
+    _bounds_rows(points, lo, hi, bad)
+    firsts = bad[bad >= 0]
+    return lo.min(axis=0), hi.max(axis=0), int(firsts.min()) if firsts.size else -1
+
+
+@pjit
+def _to_grid_units(points, origin, pitch, out):
+    for p in prange(points.shape[0]):
+        for a in range(3):
+            out[p, a] = (points[p, a] - origin[a]) / pitch[a]
+
+
+def to_grid_units(points, origin, pitch):
+    """(points - origin) / pitch, in parallel."""
+    out = np.empty((points.shape[0], 3))
+    _to_grid_units(points, np.asarray(origin, np.float64), np.asarray(pitch, np.float64), out)
+    return out
