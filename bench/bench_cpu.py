@@ -1,0 +1,176 @@
+"""CPU benchmark of issue 2: voxelization of the paper's three scenes per method
+at 128^3, 256^3, 512^3, hierarchy construction, and trimesh's ``voxelized``
+(methods "subdivide" and "ray") on the same scenes in the same run.
+
+Every timing: warm-up (JIT compile excluded, reported separately), then the
+median of ``--repeat`` runs.  trimesh gets a fresh ``Trimesh`` per run (its ray
+acceleration structure is part of voxelizing a new or moved mesh), fewer
+repeats when slow, and a time budget per case (skipped beyond it, reported).
+
+    python bench/bench_cpu.py [--quick] [--json out.json]
+"""
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+
+import hivox  # noqa: E402
+from hivox.hierarchy import Hierarchy  # noqa: E402
+
+METHODS = ("conservative", "paper", "single-axis")
+
+
+def machine():
+    import numba
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {"cpu": cpu, "threads": numba.get_num_threads(), "python": platform.python_version(),
+            "numba": numba.__version__, "numpy": np.__version__}
+
+
+def median_time(fn, repeat, warmup=1, budget=None):
+    for _ in range(warmup):
+        fn()
+    times = []
+    start = time.perf_counter()
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+        if budget is not None and time.perf_counter() - start > budget:
+            break
+    return statistics.median(times), len(times)
+
+
+def scene(name):
+    if name == "tree":
+        v, f, uv, tex = hivox.scenes.tree(return_texture=True)
+        return v, f, uv, tex
+    v, f = hivox.scenes.load(name)
+    return v, f, None, None
+
+
+def bench_hivox(name, v, f, uv, tex, res, repeat, results):
+    for method in METHODS:
+        kw = {}
+        if tex is not None and method != "conservative":
+            kw = dict(uv=uv, texture=tex)  # the paper's alpha-tested leaves
+        t0 = time.perf_counter()
+        g = hivox.voxelize(v, f, resolution=res, method=method, **kw)
+        first = time.perf_counter() - t0
+        med, n = median_time(lambda: hivox.voxelize(v, f, resolution=res, method=method, **kw),
+                             repeat, warmup=1)
+        results.append(dict(tool="hivox", scene=name, resolution=res, method=method,
+                            alpha=bool(kw), ms=med * 1e3, runs=n, first_call_ms=first * 1e3,
+                            voxels=g.count()))
+        print(f"  hivox {method:>12s} {name:>7s} {res:4d}^3  {med * 1e3:9.2f} ms  "
+              f"({g.count()} voxels{', alpha' if kw else ''})", flush=True)
+    g = hivox.voxelize(v, f, resolution=res)
+    med, n = median_time(lambda: Hierarchy.build(g), repeat)
+    h = Hierarchy.build(g)
+    med_re, _ = median_time(h.rebuild, repeat)
+    results.append(dict(tool="hivox", scene=name, resolution=res, method="hierarchy-build",
+                        ms=med * 1e3, runs=n))
+    results.append(dict(tool="hivox", scene=name, resolution=res, method="hierarchy-rebuild",
+                        ms=med_re * 1e3, runs=n))
+    print(f"  hivox    hierarchy {name:>7s} {res:4d}^3  {med * 1e3:9.2f} ms build, "
+          f"{med_re * 1e3:.2f} ms rebuild in place", flush=True)
+
+
+def bench_trimesh(name, v, f, res, repeat, budget, results):
+    try:
+        import trimesh
+    except ImportError:
+        print("  trimesh not installed: peer skipped")
+        return
+    pitch = float((v.max(axis=0) - v.min(axis=0)).max()) / res
+    for method in ("subdivide", "ray"):
+        def run():
+            m = trimesh.Trimesh(v, f, process=False)
+            return m.voxelized(pitch, method=method)
+        t0 = time.perf_counter()
+        try:
+            vg = run()
+        except Exception as exc:  # noqa: BLE001 - report the peer's failure
+            print(f"  trimesh {method:>10s} {name:>7s} {res:4d}^3  failed: {exc}")
+            results.append(dict(tool="trimesh", scene=name, resolution=res, method=method,
+                                error=str(exc)))
+            continue
+        once = time.perf_counter() - t0
+        if once > budget:
+            med, n = once, 1
+        else:
+            med, n = median_time(run, max(1, min(repeat, int(budget / max(once, 1e-3)))), warmup=0)
+        results.append(dict(tool="trimesh", scene=name, resolution=res, method=method,
+                            ms=med * 1e3, runs=n, voxels=int(vg.filled_count)))
+        print(f"  trimesh {method:>10s} {name:>7s} {res:4d}^3  {med * 1e3:9.2f} ms  "
+              f"({int(vg.filled_count)} voxels, {n} runs)", flush=True)
+
+
+def ratios(results):
+    rows = []
+    for r in results:
+        if r["tool"] != "trimesh" or "ms" not in r:
+            continue
+        for h in results:
+            if (h["tool"] == "hivox" and h["scene"] == r["scene"] and h["resolution"] == r["resolution"]
+                    and h["method"] == "conservative"):
+                rows.append(dict(scene=r["scene"], resolution=r["resolution"], peer=f"trimesh-{r['method']}",
+                                 speedup=r["ms"] / h["ms"]))
+    return rows
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small sizes, few repeats (smoke run)")
+    p.add_argument("--repeat", type=int, default=15)
+    p.add_argument("--resolutions", type=int, nargs="+", default=[128, 256, 512])
+    p.add_argument("--scenes", nargs="+", default=["spheres", "knot", "tree"])
+    p.add_argument("--no-peers", action="store_true")
+    p.add_argument("--peer-budget", type=float, default=60.0, help="seconds per trimesh case")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    if args.quick:
+        args.resolutions, args.repeat, args.peer_budget = [64], 3, 10.0
+    info = machine()
+    print(f"hivox {hivox.__version__} CPU benchmark on {info['cpu']} ({info['threads']} threads)")
+    t0 = time.perf_counter()
+    v, f = hivox.scenes.knot()
+    hivox.voxelize(v, f, resolution=32)
+    print(f"JIT warm-up (first call in this process): {time.perf_counter() - t0:.2f} s")
+    results = []
+    for name in args.scenes:
+        v, f, uv, tex = scene(name)
+        print(f"{name}: {len(f)} triangles")
+        for res in args.resolutions:
+            bench_hivox(name, v, f, uv, tex, res, args.repeat, results)
+            if not args.no_peers:
+                bench_trimesh(name, v, f, res, 3, args.peer_budget, results)
+    rr = ratios(results)
+    if rr:
+        print("\nspeed-up of hivox conservative over trimesh (same run):")
+        for r in rr:
+            print(f"  {r['scene']:>7s} {r['resolution']:4d}^3  {r['peer']:>18s}  {r['speedup']:8.1f}x")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(dict(machine=info, results=results, ratios=rr), fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

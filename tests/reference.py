@@ -1,0 +1,282 @@
+"""Slow, obviously-correct float64 NumPy oracles for hivox's kernels.
+
+Every function returns a DENSE bool ``(nx, ny, nz)`` array for a grid placed
+by ``shape``, ``origin``, ``pitch`` (the convention of :mod:`hivox.grid`), and
+takes WORLD coordinates, converted to grid units exactly as hivox does,
+``u = (world - origin) / pitch``, so the oracle and the kernels start from
+the same floats.  Nothing here shares code with ``hivox._kernels``.
+
+``conservative``
+    Per voxel, the 13-axis separating-axis test of the closed triangle against
+    the closed box ``[i, i+1] x [j, j+1] x [k, k+1]`` grown by ``grow`` voxel
+    on every side (``grow < 0`` shrinks it).  The axes are built from edges
+    and a normal computed EXACTLY (``fractions.Fraction``) and then rounded,
+    so the test is accurate to ~1e-13 voxel even for sliver triangles; a
+    zero axis never separates, which makes degenerate triangles (segments,
+    points) come out right with the same 13 axes.
+``sampled``
+    The paper's fragment rule, projection by projection: every pixel centre
+    tested against the closed projected triangle with the three edge
+    functions, the depth by barycentric interpolation, the voxel
+    ``floor(depth)`` (a depth exactly on the grid's max face belongs to the
+    last voxel).  Edge-function signs and depth floors that float64 cannot
+    decide (near zero / near an integer) are recomputed exactly with
+    fractions.  A projection of zero area produces nothing.  Optional alpha
+    test (nearest texel, repeat wrap, v up, row 0 at the top).
+``points``, ``segments``
+    The floor rule with the closed max face; the segment / closed-box
+    separating-axis test (6 axes).
+``mip_levels``, ``octree_levels``
+    The two OR pyramids by OR-reducing the dense grid over 2x2 (xy) or 2x2x2
+    blocks, odd sizes padded with zeros.
+"""
+
+from fractions import Fraction
+
+import numpy as np
+
+TOLERANCE = 1e-6    # "within 1e-6 voxel of a voxel face"
+
+
+def grid_units(points, origin, pitch):
+    return (np.asarray(points, dtype=np.float64) - np.asarray(origin, np.float64)) / np.asarray(
+        pitch, np.float64)
+
+
+# ------------------------------------------------------------- conservative
+
+def _exact_axes(tri):
+    """The 13 separating axes of a triangle (3x3 grid-unit floats) vs a box:
+    x, y, z, the normal, and e_i x unit_k; edges and normal exact, then rounded."""
+    v = [[Fraction(float(c)) for c in p] for p in tri]
+    e = [[v[(i + 1) % 3][k] - v[i][k] for k in range(3)] for i in range(3)]
+    n = [e[0][1] * e[1][2] - e[0][2] * e[1][1],
+         e[0][2] * e[1][0] - e[0][0] * e[1][2],
+         e[0][0] * e[1][1] - e[0][1] * e[1][0]]
+    axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [float(c) for c in n]]
+    for ei in e:
+        ex, ey, ez = (float(c) for c in ei)
+        axes += [[0.0, -ez, ey], [ez, 0.0, -ex], [-ey, ex, 0.0]]   # unit_k x e_i
+    return np.array(axes)
+
+
+def _candidates(lo, hi, h, shape):
+    """Voxel index ranges whose box [k + .5 - h, k + .5 + h] can meet [lo, hi]."""
+    k0 = np.maximum(np.ceil(lo - 0.5 - h).astype(np.int64) - 1, 0)
+    k1 = np.minimum(np.floor(hi - 0.5 + h).astype(np.int64) + 1, np.asarray(shape) - 1)
+    return k0, k1
+
+
+def _box_grid(k0, k1):
+    ii, jj, kk = np.meshgrid(*(np.arange(a, b + 1) for a, b in zip(k0, k1)), indexing="ij")
+    return np.stack([ii.ravel(), jj.ravel(), kk.ravel()], axis=1)
+
+
+def _sat_hits(verts, axes, idx, h):
+    """Which boxes (centres idx + 0.5, half size h) no axis separates from the
+    convex hull of ``verts`` (closed sets: touching is not separated)."""
+    centres = idx + 0.5
+    p = np.einsum("cvk,ak->cva", verts[None, :, :] - centres[:, None, :], axes)
+    r = h * np.abs(axes).sum(axis=1)
+    sep = (p.min(axis=1) > r) | (p.max(axis=1) < -r)
+    return ~sep.any(axis=1)
+
+
+def conservative(verts, faces, shape, origin, pitch, grow=0.0):
+    """Voxels whose closed box, grown by ``grow`` voxel, meets a closed triangle."""
+    u = grid_units(verts, origin, pitch)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    out = np.zeros(tuple(shape), np.bool_)
+    h = 0.5 + grow
+    for f in faces:
+        tri = u[f]
+        k0, k1 = _candidates(tri.min(axis=0), tri.max(axis=0), h, shape)
+        if np.any(k0 > k1):
+            continue
+        idx = _box_grid(k0, k1)
+        hit = _sat_hits(tri, _exact_axes(tri), idx, h)
+        sel = idx[hit]
+        out[sel[:, 0], sel[:, 1], sel[:, 2]] = True
+    return out
+
+
+def conservative_bounds(verts, faces, shape, origin, pitch, tol=TOLERANCE):
+    """(shrunk, grown): the conservative reference with boxes shrunk and grown
+    by ``tol`` voxel.  A correct implementation lies between the two."""
+    return (conservative(verts, faces, shape, origin, pitch, -tol),
+            conservative(verts, faces, shape, origin, pitch, +tol))
+
+
+def segments(segs, shape, origin, pitch, grow=0.0):
+    """Voxels whose closed box (grown by ``grow``) meets a closed segment:
+    SAT with the box normals and the 3 cross products d x unit_k."""
+    s = np.asarray(segs, dtype=np.float64).reshape(-1, 2, 3)
+    out = np.zeros(tuple(shape), np.bool_)
+    h = 0.5 + grow
+    for a, b in grid_units(s.reshape(-1, 3), origin, pitch).reshape(-1, 2, 3):
+        d = [float(Fraction(float(y)) - Fraction(float(x))) for x, y in zip(a, b)]
+        axes = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0],
+                         [0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
+        seg = np.stack([a, b])
+        k0, k1 = _candidates(seg.min(axis=0), seg.max(axis=0), h, shape)
+        if np.any(k0 > k1):
+            continue
+        idx = _box_grid(k0, k1)
+        sel = idx[_sat_hits(seg, axes, idx, h)]
+        out[sel[:, 0], sel[:, 1], sel[:, 2]] = True
+    return out
+
+
+# --------------------------------------------------------------- points
+
+def floor_index(d, n):
+    """Voxel index along an axis of n voxels (grid units d), -1 outside; the
+    max face d == n belongs to the last voxel."""
+    d = np.asarray(d, dtype=np.float64)
+    k = np.floor(d).astype(np.int64)
+    k = np.where(d == n, n - 1, k)
+    return np.where((d < 0) | (d > n) | ~np.isfinite(d), -1, k)
+
+
+def point_indices(pts, shape, origin, pitch):
+    u = grid_units(np.asarray(pts, np.float64).reshape(-1, 3), origin, pitch)
+    return np.stack([floor_index(u[:, a], shape[a]) for a in range(3)], axis=1)
+
+
+def points(pts, shape, origin, pitch):
+    out = np.zeros(tuple(shape), np.bool_)
+    idx = point_indices(pts, shape, origin, pitch)
+    idx = idx[(idx >= 0).all(axis=1)]
+    out[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return out
+
+
+# ------------------------------------------------------------- sampling
+
+def _exact_edge(xa, ya, xb, yb, px, py):
+    F = Fraction
+    return (F(xb) - F(xa)) * (F(py) - F(ya)) - (F(yb) - F(ya)) * (F(px) - F(xa))
+
+
+def _texel(alpha, u, v):
+    h, w = alpha.shape
+    x = np.floor(u * w).astype(np.int64) % w
+    y = np.floor((1.0 - v) * h).astype(np.int64) % h
+    return alpha[y, x]
+
+
+PROJECTIONS = {"z": (0, 1, 2), "y": (0, 2, 1), "x": (1, 2, 0)}   # (pixel a, pixel b, depth)
+
+
+def fragments(tri, shape, proj):
+    """Fragments of one triangle (grid units, 3x3) in projection ``proj``:
+    ``(ia, ib, kc, w)`` pixel indices, depth voxel (-1 outside the grid) and
+    barycentric weights (n, 3)."""
+    A, B, C = PROJECTIONS[proj]
+    na, nb, nc = shape[A], shape[B], shape[C]
+    xa, ya, za = tri[0, A], tri[0, B], tri[0, C]
+    xb, yb, zb = tri[1, A], tri[1, B], tri[1, C]
+    xc, yc, zc = tri[2, A], tri[2, B], tri[2, C]
+    empty = (np.zeros(0, np.int64),) * 3 + (np.zeros((0, 3)),)
+    F = Fraction
+    area_x = (F(xb) - F(xa)) * (F(yc) - F(ya)) - (F(yb) - F(ya)) * (F(xc) - F(xa))
+    if area_x == 0:
+        return empty
+    # pixels whose centre can be in the triangle's projected bounding box
+    ia0 = max(int(np.floor(min(xa, xb, xc))) - 1, 0)
+    ia1 = min(int(np.floor(max(xa, xb, xc))) + 1, na - 1)
+    ib0 = max(int(np.floor(min(ya, yb, yc))) - 1, 0)
+    ib1 = min(int(np.floor(max(ya, yb, yc))) + 1, nb - 1)
+    if ia0 > ia1 or ib0 > ib1:
+        return empty
+    ia, ib = np.meshgrid(np.arange(ia0, ia1 + 1), np.arange(ib0, ib1 + 1), indexing="ij")
+    ia, ib = ia.ravel(), ib.ravel()
+    px, py = ia + 0.5, ib + 0.5
+    verts2 = [(xa, ya), (xb, yb), (xc, yc)]
+    es = []
+    for (x0, y0), (x1, y1) in zip(verts2, verts2[1:] + verts2[:1]):
+        e = (x1 - x0) * (py - y0) - (y1 - y0) * (px - x0)
+        # float64 cannot decide the sign of a tiny edge function: do it exactly
+        scale = (abs(x1 - x0) + abs(y1 - y0)) * (np.abs(px) + np.abs(py) + abs(x0) + abs(y0) + 1.0)
+        unsure = np.abs(e) <= 1e-12 * scale
+        for q in np.flatnonzero(unsure):
+            ex = _exact_edge(x0, y0, x1, y1, float(px[q]), float(py[q]))
+            e[q] = 0.0 if ex == 0 else (1.0 if ex > 0 else -1.0) * max(abs(float(ex)), 1e-300)
+        es.append(e)
+    e0, e1, e2 = es
+    inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
+    area = float(area_x)
+    wa, wb, wc = e1 / area, e2 / area, e0 / area
+    depth = wa * za + wb * zb + wc * zc
+    kc = floor_index(depth, nc)
+    # depths float64 cannot floor with certainty: exact barycentric depth
+    near = inside & (np.abs(depth - np.round(depth)) <= 1e-9 * (1.0 + np.abs(depth)))
+    for q in np.flatnonzero(near):
+        P, Q = float(px[q]), float(py[q])
+        E0 = _exact_edge(xa, ya, xb, yb, P, Q)
+        E1 = _exact_edge(xb, yb, xc, yc, P, Q)
+        E2 = _exact_edge(xc, yc, xa, ya, P, Q)
+        d = (E1 * F(za) + E2 * F(zb) + E0 * F(zc)) / area_x
+        if d < 0 or d > nc:
+            kc[q] = -1
+        else:
+            kc[q] = min(int(np.floor(d)), nc - 1) if d.denominator != 1 else min(int(d), nc - 1)
+    sel = inside
+    return ia[sel], ib[sel], kc[sel], np.stack([wa[sel], wb[sel], wc[sel]], axis=1)
+
+
+def sampled(verts, faces, shape, origin, pitch, method="paper", uv=None, alpha=None,
+            threshold=0.5):
+    """The paper's method (projections -z, -y, -x) or single-axis (-z only).
+
+    ``uv``: per-corner (F, 3, 2) texture coordinates; ``alpha``: (H, W)
+    float alpha in [0, 1]; fragments with alpha < threshold are killed."""
+    projs = ("z", "y", "x") if method == "paper" else ("z",)
+    u = grid_units(verts, origin, pitch)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    out = np.zeros(tuple(shape), np.bool_)
+    for f_index, f in enumerate(faces):
+        tri = u[f]
+        for proj in projs:
+            ia, ib, kc, w = fragments(tri, shape, proj)
+            keep = kc >= 0
+            if alpha is not None:
+                t = uv[f_index]
+                tu = w[:, 0] * t[0, 0] + w[:, 1] * t[1, 0] + w[:, 2] * t[2, 0]
+                tv = w[:, 0] * t[0, 1] + w[:, 1] * t[1, 1] + w[:, 2] * t[2, 1]
+                keep &= _texel(alpha, tu, tv) >= threshold
+            A, B, C = PROJECTIONS[proj]
+            idx = np.zeros((int(keep.sum()), 3), np.int64)
+            idx[:, A], idx[:, B], idx[:, C] = ia[keep], ib[keep], kc[keep]
+            out[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return out
+
+
+# ------------------------------------------------------------- hierarchy
+
+def _or_reduce(a, factors):
+    pad = [(0, (-s) % f) for s, f in zip(a.shape, factors)]
+    a = np.pad(a, pad)
+    s = a.shape
+    a = a.reshape(s[0] // factors[0], factors[0], s[1] // factors[1], factors[1],
+                  s[2] // factors[2], factors[2])
+    return a.any(axis=(1, 3, 5))
+
+
+def mip_levels(dense):
+    """levels[k]: (ceil(nx/2^k), ceil(ny/2^k), nz), columns OR-ed 2x2, to 1x1."""
+    out = [dense]
+    while out[-1].shape[0] > 1 or out[-1].shape[1] > 1:
+        out.append(_or_reduce(out[-1], (2, 2, 1)))
+    return out
+
+
+def octree_levels(dense):
+    """octree[k]: voxel = OR of its 2^k cube, down to 1x1x1, computed directly
+    from the dense grid (not level by level)."""
+    out = [dense]
+    k = 1
+    while max(out[-1].shape) > 1:
+        out.append(_or_reduce(dense, (2 ** k,) * 3))
+        k += 1
+    return out
