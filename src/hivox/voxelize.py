@@ -253,7 +253,7 @@ def _backend(device):
 
 def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bounds=None,
              method="conservative", device="cpu", uv=None, texture=None, alpha_threshold=0.5,
-             out=None):
+             out=None, fill=None):
     """Voxelize a triangle mesh into a :class:`hivox.BitGrid`.
 
     Parameters
@@ -282,6 +282,8 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     out : BitGrid, optional
         Re-voxelize into this grid (cleared first, no reallocation); its
         placement is kept.
+    fill : {None, "parity", "vote", "winding", "flood"}
+        Solid voxelization: also set the voxels whose centre is inside (see :mod:`hivox.fill`).
 
     Returns
     -------
@@ -290,6 +292,8 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     """
     if method not in METHODS:
         raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
+    from .fill import check_fill, fill_into  # fill=: the solid interior, hivox/fill.py
+    check_fill(fill)
     device = _devices.normalize(device)
     backend = _backend(device)
     vertices, faces = load_mesh(mesh_or_vertices, faces)
@@ -303,7 +307,7 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     grid = _target(out, vertices, resolution, pitch, bounds, device)
     backend.voxelize_triangles_into(grid, _grid_units(vertices, grid), faces, METHODS[method],
                                     uv_c, alpha, float(alpha_threshold))
-    return grid
+    return fill_into(grid, vertices, faces, fill)
 
 
 def voxelize_points(points, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None):

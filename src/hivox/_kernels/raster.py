@@ -16,18 +16,18 @@ three projections of the paper.
 
 Guarantees
 ----------
-``triangle_range``
-    Exact range of coordinate ``c`` over the closed triangle intersected with
-    the closed prism ``[a0, a1] x [b0, b1] x R`` (``a0 == a1`` or infinite
-    bounds allowed).  The intersection is convex, so a voxel box of that
-    column meets the triangle iff its ``c`` interval meets this range: this is
-    what makes ``conservative`` an exact triangle/box overlap, computed per
-    column instead of per voxel.
-``sample_triangle``
+``conservative_triangle``
+    Sets exactly the voxels whose closed box meets the closed triangle: the
+    13-axis separating-axis test, evaluated as intersections of integer
+    intervals per row and column (see the section comment below).
+``sampled_triangle``
     The paper's fragment rule: a pixel centre inside the closed projected
     triangle (edge functions, on-edge counts) gives one fragment whose depth is
-    the barycentric interpolation of the vertices' depths.  Triangles whose
+    the barycentric interpolation of the vertices' depths, and the voxel
+    ``floor(depth)`` (closed max face, :func:`depth_index`).  Triangles whose
     projection has zero area produce no fragment (the rasterizer's rule).
+    Candidate pixels come from the same interval machinery, padded by
+    ``PIXEL_PAD``; the fragment test alone decides.
 """
 
 import math
@@ -37,43 +37,6 @@ from .atomics import atomic_or
 
 INF = math.inf
 FULL32 = 0xFFFFFFFF
-
-
-@jit
-def clip_segment(pa, pb, pc, qa, qb, qc, a0, a1, b0, b1):
-    """Range of ``c`` over the closed segment p-q inside the closed prism
-    ``[a0, a1] x [b0, b1]`` (Liang-Barsky).  Returns ``(lo, hi)``, with
-    ``lo > hi`` when the segment misses the prism."""
-    t0 = 0.0
-    t1 = 1.0
-    da = qa - pa
-    if da == 0.0:
-        if pa < a0 or pa > a1:
-            return INF, -INF
-    else:
-        ta = (a0 - pa) / da
-        tb = (a1 - pa) / da
-        if ta > tb:
-            ta, tb = tb, ta
-        t0 = max(t0, ta)
-        t1 = min(t1, tb)
-    db = qb - pb
-    if db == 0.0:
-        if pb < b0 or pb > b1:
-            return INF, -INF
-    else:
-        ta = (b0 - pb) / db
-        tb = (b1 - pb) / db
-        if ta > tb:
-            ta, tb = tb, ta
-        t0 = max(t0, ta)
-        t1 = min(t1, tb)
-    if t0 > t1:
-        return INF, -INF
-    # lerp written so that t = 0 and t = 1 give the endpoints exactly
-    c0 = (1.0 - t0) * pc + t0 * qc
-    c1 = (1.0 - t1) * pc + t1 * qc
-    return min(c0, c1), max(c0, c1)
 
 
 @jit
@@ -90,62 +53,6 @@ def edge_functions(xa, ya, xb, yb, xc, yc, px, py):
 @jit
 def inside_closed(e0, e1, e2):
     return (e0 >= 0.0 and e1 >= 0.0 and e2 >= 0.0) or (e0 <= 0.0 and e1 <= 0.0 and e2 <= 0.0)
-
-
-@jit
-def triangle_range(aa, ab, ac, ba, bb, bc, ca, cb, cc, a0, a1, b0, b1, corners):
-    """Exact range of the ``c`` coordinate over the closed triangle (vertices
-    A, B, C given as (a, b, c) triples) intersected with the closed prism
-    ``[a0, a1] x [b0, b1]``.  Returns ``(lo, hi)``; ``lo > hi`` when empty.
-
-    The extremes of a linear function over the convex polygon triangle∩prism
-    are at its vertices: triangle vertices inside the prism and edge/face
-    crossings (both are endpoints of the clipped edges), and the prism's four
-    vertical edges where they pierce the triangle (``corners=True``; skipped
-    when the prism is unbounded, where they do not exist).  A triangle whose
-    plane contains the c axis pierces nothing, and its polygon's vertices are
-    all on clipped edges."""
-    lo, hi = clip_segment(aa, ab, ac, ba, bb, bc, a0, a1, b0, b1)
-    l2, h2 = clip_segment(ba, bb, bc, ca, cb, cc, a0, a1, b0, b1)
-    lo = min(lo, l2)
-    hi = max(hi, h2)
-    l2, h2 = clip_segment(ca, cb, cc, aa, ab, ac, a0, a1, b0, b1)
-    lo = min(lo, l2)
-    hi = max(hi, h2)
-    if corners:
-        area = (ba - aa) * (cb - ab) - (bb - ab) * (ca - aa)
-        if area != 0.0:
-            cmin = min(ac, min(bc, cc))
-            cmax = max(ac, max(bc, cc))
-            for q in range(4):
-                pa = a0 if (q & 1) == 0 else a1
-                pb = b0 if (q & 2) == 0 else b1
-                e0, e1, e2 = edge_functions(aa, ab, ba, bb, ca, cb, pa, pb)
-                if inside_closed(e0, e1, e2):
-                    # barycentric depth, clamped to the vertices' range so a
-                    # near-degenerate projection cannot overshoot
-                    d = (e1 * ac + e2 * bc + e0 * cc) / area
-                    d = min(max(d, cmin), cmax)
-                    lo = min(lo, d)
-                    hi = max(hi, d)
-    return lo, hi
-
-
-@jit
-def sample_triangle(aa, ab, ac, ba, bb, bc, ca, cb, cc, pa, pb):
-    """The paper's fragment at pixel centre (pa, pb) of the projection along
-    c.  Returns ``(hit, depth, wa, wb, wc)`` with the barycentric weights of
-    A, B, C (for interpolating texture coordinates)."""
-    area = (ba - aa) * (cb - ab) - (bb - ab) * (ca - aa)
-    if area == 0.0:
-        return False, 0.0, 0.0, 0.0, 0.0
-    e0, e1, e2 = edge_functions(aa, ab, ba, bb, ca, cb, pa, pb)
-    if not inside_closed(e0, e1, e2):
-        return False, 0.0, 0.0, 0.0, 0.0
-    wa = e1 / area
-    wb = e2 / area
-    wc = e0 / area
-    return True, wa * ac + wb * bc + wc * cc, wa, wb, wc
 
 
 @jit
@@ -168,7 +75,7 @@ def closed_first(lo):
     return int(math.ceil(lo)) - 1
 
 
-@jit(inline="always")
+@jit
 def word_mask(w, k0, k1):
     """uint32 mask (as int) of the bits of word w covering z indices k0..k1
     (inclusive); 0 when the word holds none of them."""
@@ -200,59 +107,6 @@ def texel_alpha(alpha, u, v):
     return alpha[y, x]
 
 
-# ---------------------------------------------------------------------------
-# Row / column steps of the three methods.  A "row" is the x-slab of voxels
-# with index i; each backend decides how rows, columns and triangles are
-# scheduled, but every decision about which voxel is set is made here.
-# Candidate ranges for the sampling methods are padded by one pixel (and the
-# slab by SLAB_PAD): they only bound the search; the fragment test decides.
-# ---------------------------------------------------------------------------
-
-SLAB_PAD = 1e-6
-
-
-@jit
-def slab_clip(pa, pb, pc, qa, qb, qc, lo, hi):
-    """Ranges of coordinates b and c over the closed segment p-q clipped to
-    the closed slab a in [lo, hi]: ``(b_lo, b_hi, c_lo, c_hi)``, empty
-    (lo > hi) when the segment misses the slab."""
-    da = qa - pa
-    t0 = 0.0
-    t1 = 1.0
-    if da == 0.0:
-        if pa < lo or pa > hi:
-            return INF, -INF, INF, -INF
-    else:
-        ta = (lo - pa) / da
-        tb = (hi - pa) / da
-        if ta > tb:
-            ta, tb = tb, ta
-        t0 = max(t0, ta)
-        t1 = min(t1, tb)
-        if t0 > t1:
-            return INF, -INF, INF, -INF
-    b0 = (1.0 - t0) * pb + t0 * qb
-    b1 = (1.0 - t1) * pb + t1 * qb
-    c0 = (1.0 - t0) * pc + t0 * qc
-    c1 = (1.0 - t1) * pc + t1 * qc
-    return min(b0, b1), max(b0, b1), min(c0, c1), max(c0, c1)
-
-
-@jit
-def triangle_slab(aa, ab, ac, ba, bb, bc, ca, cb, cc, lo, hi):
-    """Exact ranges of b and c over the closed triangle clipped to the slab
-    a in [lo, hi] (the clipped polygon's vertices are all endpoints of the
-    clipped edges): ``(b_lo, b_hi, c_lo, c_hi)``."""
-    b0, b1, c0, c1 = slab_clip(aa, ab, ac, ba, bb, bc, lo, hi)
-    e0, e1, f0, f1 = slab_clip(ba, bb, bc, ca, cb, cc, lo, hi)
-    b0 = min(b0, e0)
-    b1 = max(b1, e1)
-    c0 = min(c0, f0)
-    c1 = max(c1, f1)
-    e0, e1, f0, f1 = slab_clip(ca, cb, cc, aa, ab, ac, lo, hi)
-    return min(b0, e0), max(b1, e1), min(c0, f0), max(c1, f1)
-
-
 # ---- conservative: the separating-axis test as integer intervals ---------
 #
 # A closed box and a closed triangle are disjoint iff one of 13 axes separates
@@ -276,12 +130,13 @@ TERM = 5
 
 
 @jit
-def edge_term(mp, mq, ta, tb, tc):
+def edge_term(mp, mq, ta, tb, tc, hp, hq):
     """Term of the 2D separating axis m = (mp, mq) of one projected edge;
     ta, tb, tc are the projections m . A, m . B, m . C of the vertices.  The
-    unit square centred at (pc, qc) is not separated along m iff
-    mp*pc + mq*qc lies in [min t - r, max t + r], r = (|mp| + |mq|) / 2."""
-    r = 0.5 * (abs(mp) + abs(mq))
+    box of half-widths (hp, hq) centred at (pc, qc) is not separated along m
+    iff mp*pc + mq*qc lies in [min t - r, max t + r], r = hp|mp| + hq|mq|
+    (hp = hq = 0: the point (pc, qc) is inside the closed triangle)."""
+    r = hp * abs(mp) + hq * abs(mq)
     lo = min(ta, min(tb, tc)) - r
     hi = max(ta, max(tb, tc)) + r
     if abs(mq) > 1e-12 * abs(mp):
@@ -303,25 +158,29 @@ def edge_term(mp, mq, ta, tb, tc):
 
 
 @jit
-def projection_terms(pa, qa, pb, qb, pc, qc):
-    """The three edge terms (15 numbers) of the triangle projected on (p, q)."""
+def projection_terms(pa, qa, pb, qb, pc, qc, hp, hq):
+    """The three edge terms (15 numbers) of the triangle projected on (p, q),
+    for boxes of half-widths (hp, hq)."""
     m0p, m0q = qa - qb, pb - pa
     m1p, m1q = qb - qc, pc - pb
     m2p, m2q = qc - qa, pa - pc
-    a0, a1, a2, a3, a4 = edge_term(m0p, m0q, m0p * pa + m0q * qa, m0p * pb + m0q * qb, m0p * pc + m0q * qc)
-    b0, b1, b2, b3, b4 = edge_term(m1p, m1q, m1p * pa + m1q * qa, m1p * pb + m1q * qb, m1p * pc + m1q * qc)
-    c0, c1, c2, c3, c4 = edge_term(m2p, m2q, m2p * pa + m2q * qa, m2p * pb + m2q * qb, m2p * pc + m2q * qc)
+    a0, a1, a2, a3, a4 = edge_term(m0p, m0q, m0p * pa + m0q * qa, m0p * pb + m0q * qb,
+                                   m0p * pc + m0q * qc, hp, hq)
+    b0, b1, b2, b3, b4 = edge_term(m1p, m1q, m1p * pa + m1q * qa, m1p * pb + m1q * qb,
+                                   m1p * pc + m1q * qc, hp, hq)
+    c0, c1, c2, c3, c4 = edge_term(m2p, m2q, m2p * pa + m2q * qa, m2p * pb + m2q * qb,
+                                   m2p * pc + m2q * qc, hp, hq)
     return (a0, a1, a2, a3, a4, b0, b1, b2, b3, b4, c0, c1, c2, c3, c4)
 
 
-@jit(inline="always")
+@jit
 def apply_term(lo, hi, e_lo, e_hi, slope, p_lo, p_hi, pc):
     if pc < p_lo or pc > p_hi:
         return INF, -INF
     return max(lo, e_lo + slope * pc), min(hi, e_hi + slope * pc)
 
 
-@jit(inline="always")
+@jit
 def apply_terms(t, pc, lo, hi):
     """Narrow the qc interval [lo, hi] by the three edge terms ``t`` at pc
     (an empty interval, lo > hi, when a term fails).  Unrolled with constant
@@ -332,11 +191,12 @@ def apply_terms(t, pc, lo, hi):
 
 
 @jit
-def plane_term(ax, ay, az, bx, by, bz, cx, cy, cz):
-    """The triangle-normal axis as (lo, hi, sx, sy, kind): for kind 1 the box
-    centre's z must lie in [lo + sx*xc + sy*yc, hi + sx*xc + sy*yc]; for kind
-    0 (plane parallel to z) |nx*xc + ny*yc - d| <= hi, with (sx, sy, lo) =
-    (nx, ny, d); kind 2: degenerate triangle, no plane to separate by."""
+def plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, hx, hy, hz):
+    """The triangle-normal axis for boxes of half-widths (hx, hy, hz), as
+    (lo, hi, sx, sy, kind): for kind 1 the box centre's z must lie in
+    [lo + sx*xc + sy*yc, hi + sx*xc + sy*yc]; for kind 0 (plane parallel to
+    z) |sx*xc + sy*yc - lo| <= hi; kind 2: degenerate triangle, no plane to
+    separate by."""
     ux, uy, uz = bx - ax, by - ay, bz - az
     vx, vy, vz = cx - ax, cy - ay, cz - az
     nx = uy * vz - uz * vy
@@ -345,7 +205,7 @@ def plane_term(ax, ay, az, bx, by, bz, cx, cy, cz):
     if nx == 0.0 and ny == 0.0 and nz == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 2
     d = nx * ax + ny * ay + nz * az
-    r = 0.5 * (abs(nx) + abs(ny) + abs(nz))
+    r = hx * abs(nx) + hy * abs(ny) + hz * abs(nz)
     if abs(nz) > 1e-12 * (abs(nx) + abs(ny)):
         inv = 1.0 / nz
         if nz > 0.0:
@@ -354,53 +214,21 @@ def plane_term(ax, ay, az, bx, by, bz, cx, cy, cz):
     return d, r + abs(nz) * QMAX, nx, ny, 0
 
 
-@jit(inline="always")
+@jit
+def apply_plane(lo, hi, plo, phi, psx, psy, pkind, xc, yc):
+    """Narrow the z-centre interval [lo, hi] by a plane term at (xc, yc)."""
+    if pkind == 1:
+        base = psx * xc + psy * yc
+        return max(lo, plo + base), min(hi, phi + base)
+    if pkind == 0 and abs(psx * xc + psy * yc - plo) > phi:
+        return INF, -INF
+    return lo, hi
+
+
+@jit
 def centre_span(lo, hi, n):
     """Cells c (0 <= c < n) whose centre c + 0.5 lies in [lo, hi]."""
     return max(int(math.ceil(lo - 0.5)), 0), min(int(math.floor(hi - 0.5)), n - 1)
-
-
-@jit
-def pixel_span(lo, hi, n):
-    """Padded candidate pixel indices whose centre p + 0.5 may lie in [lo, hi]."""
-    if lo > hi:
-        return 0, -1
-    return max(int(math.ceil(lo - 0.5)) - 1, 0), min(int(math.floor(hi - 0.5)) + 1, n - 1)
-
-
-@jit
-def zproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny):
-    """-z projection: candidate pixels j on the pixel row x = i + 0.5."""
-    p = i + 0.5
-    lo, hi = triangle_range(ax, az, ay, bx, bz, by, cx, cz, cy, p, p, -INF, INF, False)
-    return pixel_span(lo, hi, ny)
-
-
-@jit
-def yproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, nz):
-    """-y projection: candidate pixels k on the pixel row x = i + 0.5."""
-    p = i + 0.5
-    lo, hi = triangle_range(ax, ay, az, bx, by, bz, cx, cy, cz, p, p, -INF, INF, False)
-    return pixel_span(lo, hi, nz)
-
-
-@jit
-def xproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny):
-    """-x projection: candidate pixel rows j whose fragments may have depth
-    in the slab x in [i, i+1]."""
-    lo, hi = triangle_range(ax, az, ay, bx, bz, by, cx, cz, cy,
-                            i - SLAB_PAD, i + 1.0 + SLAB_PAD, -INF, INF, False)
-    return pixel_span(lo, hi, ny)
-
-
-@jit
-def xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, i, j, nz):
-    """-x projection: candidate pixels k on pixel row y = j + 0.5 whose
-    fragments may have depth in the slab x in [i, i+1]."""
-    p = j + 0.5
-    lo, hi = triangle_range(ax, ay, az, bx, by, bz, cx, cy, cz,
-                            i - SLAB_PAD, i + 1.0 + SLAB_PAD, p, p, True)
-    return pixel_span(lo, hi, nz)
 
 
 @jit
@@ -413,21 +241,6 @@ def alpha_kept(uv, alpha, threshold, f, wa, wb, wc):
 
 
 @jit
-def fragment(aa, ab, ac, ba, bb, bc, ca, cb, cc, pa, pb, n, uv, alpha, threshold, use_alpha, f):
-    """Voxel index along the projection axis of the fragment of triangle f at
-    pixel centre (pa, pb), or -1 (no fragment, outside the grid, or killed by
-    the alpha test)."""
-    hit, d, wa, wb, wc = sample_triangle(aa, ab, ac, ba, bb, bc, ca, cb, cc, pa, pb)
-    if not hit:
-        return -1
-    k = depth_index(d, n)
-    if k >= 0 and use_alpha:
-        if not alpha_kept(uv, alpha, threshold, f, wa, wb, wc):
-            return -1
-    return k
-
-
-@jit(inline="always")
 def or_bits(words, i, j, w, mask):
     """Set ``mask`` in word (i, j, w), atomically; skips the atomic when the
     bits are already set (neighbouring triangles share most voxels)."""
@@ -458,10 +271,10 @@ def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz)
     voxel whose closed box meets the closed triangle."""
     ny = words.shape[1]
     # per-triangle constants of the separating-axis test (see above)
-    txy = projection_terms(ax, ay, bx, by, cx, cy)
-    txz = projection_terms(ax, az, bx, bz, cx, cz)
-    tyz = projection_terms(ay, az, by, bz, cy, cz)
-    plo, phi, psx, psy, pkind = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz)
+    txy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.5)
+    txz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.5)
+    tyz = projection_terms(ay, az, by, bz, cy, cz, 0.5, 0.5)
+    plo, phi, psx, psy, pkind = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.5, 0.5)
     # box extent terms: [c, c+1] meets [min, max] iff c + 0.5 in [min - .5, max + .5]
     ylo = min(ay, min(by, cy)) - 0.5
     yhi = max(ay, max(by, cy)) + 0.5
@@ -477,50 +290,148 @@ def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz)
         for j in range(j0, j1 + 1):
             yc = j + 0.5
             q0, q1 = apply_terms(tyz, yc, z0, z1)
-            if pkind == 1:
-                base = psx * xc + psy * yc
-                q0 = max(q0, plo + base)
-                q1 = min(q1, phi + base)
-            elif pkind == 0:
-                if abs(psx * xc + psy * yc - plo) > phi:
-                    continue
+            q0, q1 = apply_plane(q0, q1, plo, phi, psx, psy, pkind, xc, yc)
             k0, k1 = centre_span(q0, q1, nz)
             for w in range(k0 >> 5, (k1 >> 5) + 1):
                 or_bits(words, i, j, w, word_mask(w, k0, k1))
+
+
+PIXEL_PAD = 1e-6  # row-membership candidates of the -x projection are padded by this
+
+
+@jit
+def depth_plane(pa, qa, ra, pb, qb, rb, pc, qc, rc):
+    """Depth r over the projection plane (p, q) of the triangle's plane as
+    (r0, sp, sq) with r = r0 + sp*p + sq*q, and the projected doubled area
+    (0: the projection is degenerate and produces no fragment)."""
+    up, uq, ur = pb - pa, qb - qa, rb - ra
+    vp, vq, vr = pc - pa, qc - qa, rc - ra
+    area = up * vq - uq * vp
+    if area == 0.0:
+        return 0.0, 0.0, 0.0, area
+    # normal (np, nq, area) = u x v; plane np*p + nq*q + area*r = const
+    n_p = uq * vr - ur * vq
+    n_q = ur * vp - up * vr
+    sp = -n_p / area
+    sq = -n_q / area
+    return ra - sp * pa - sq * qa, sp, sq, area
+
+
+@jit
+def alpha_at(ap, aq, bp, bq, cp, cq, area, pp, pq, uv, alpha, threshold, f):
+    """Alpha test at pixel centre (pp, pq) of triangle f's projection."""
+    e0, e1, e2 = edge_functions(ap, aq, bp, bq, cp, cq, pp, pq)
+    return alpha_kept(uv, alpha, threshold, f, e1 / area, e2 / area, e0 / area)
 
 
 @jit
 def sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, three_axes,
                      uv, alpha, threshold, use_alpha, f):
     """Rows r0..r1 of the sampling methods for triangle f: the -z projection,
-    and with ``three_axes`` (the paper's method) the -y and -x ones too."""
+    and with ``three_axes`` (the paper's method) the -y and -x ones too.
+
+    A pixel row's fragments are the pixel centres in the exact interval where
+    the row crosses the closed projected triangle (the edge terms with zero
+    half-width); each fragment's depth is the triangle's plane there, clamped
+    to the triangle's own depth range (a near-degenerate projection cannot
+    throw a fragment off the triangle), and picks voxel ``floor(depth)``."""
+    zproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
+               use_alpha, f)
+    if three_axes:
+        yproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
+                   use_alpha, f)
+        xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
+                   use_alpha, f)
+
+
+@jit
+def zproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
+               use_alpha, f):
+    """-z projection: pixels (x, y), depth z."""
+    z0, sx, sy, area = depth_plane(ax, ay, az, bx, by, bz, cx, cy, cz)
+    if area == 0.0:
+        return
+    ny = words.shape[1]
+    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
+    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
+    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
+    pxy = projection_terms(ax, ay, bx, by, cx, cy, 0.0, 0.0)
+    for i in range(r0, r1 + 1):
+        xc = i + 0.5
+        if xc < xmin or xc > xmax:
+            continue
+        lo, hi = apply_terms(pxy, xc, ymin, ymax)
+        j0, j1 = centre_span(lo, hi, ny)
+        for j in range(j0, j1 + 1):
+            yc = j + 0.5
+            k = depth_index(min(max(z0 + sx * xc + sy * yc, zmin), zmax), nz)
+            if k >= 0 and (not use_alpha or alpha_at(ax, ay, bx, by, cx, cy, area, xc, yc,
+                                                     uv, alpha, threshold, f)):
+                or_bits(words, i, j, k >> 5, 1 << (k & 31))
+
+
+@jit
+def yproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
+               use_alpha, f):
+    """-y projection: pixels (x, z), depth y."""
+    y0, sx, sz, area = depth_plane(ax, az, ay, bx, bz, by, cx, cz, cy)
+    if area == 0.0:
+        return
+    ny = words.shape[1]
+    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
+    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
+    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
+    pxz = projection_terms(ax, az, bx, bz, cx, cz, 0.0, 0.0)
+    for i in range(r0, r1 + 1):
+        xc = i + 0.5
+        if xc < xmin or xc > xmax:
+            continue
+        lo, hi = apply_terms(pxz, xc, zmin, zmax)
+        k0, k1 = centre_span(lo, hi, nz)
+        for k in range(k0, k1 + 1):
+            zc = k + 0.5
+            j = depth_index(min(max(y0 + sx * xc + sz * zc, ymin), ymax), ny)
+            if j >= 0 and (not use_alpha or alpha_at(ax, az, bx, bz, cx, cz, area, xc, zc,
+                                                     uv, alpha, threshold, f)):
+                or_bits(words, i, j, k >> 5, 1 << (k & 31))
+
+
+@jit
+def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
+               use_alpha, f):
+    """-x projection: pixels (y, z), depth x.  Row i keeps the fragments whose
+    depth falls in it; its candidate pixels are those of the triangle's part
+    inside the row's slab (padded by PIXEL_PAD), the depth decides."""
+    x0, sy, sz, area = depth_plane(ay, az, ax, by, bz, bx, cy, cz, cx)
+    if area == 0.0:
+        return
     nx = words.shape[0]
     ny = words.shape[1]
+    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
+    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
+    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
+    pyz = projection_terms(ay, az, by, bz, cy, cz, 0.0, 0.0)
+    sxy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.0)
+    sxz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.0)
+    plo, phi, psx, psy, pkind = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.0, 0.0)
     for i in range(r0, r1 + 1):
-        # -z projection: pixels (x, y), depth z
-        j0, j1 = zproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
-        for j in range(j0, j1 + 1):
-            k = fragment(ax, ay, az, bx, by, bz, cx, cy, cz, i + 0.5, j + 0.5, nz,
-                         uv, alpha, threshold, use_alpha, f)
-            if k >= 0:
-                or_bits(words, i, j, k >> 5, 1 << (k & 31))
-        if not three_axes:
+        xc = i + 0.5
+        ylo, yhi = apply_terms(sxy, xc, ymin, ymax)
+        zs0, zs1 = apply_terms(sxz, xc, zmin, zmax)
+        if ylo > yhi or zs0 > zs1:
             continue
-        # -y projection: pixels (x, z), depth y
-        k0, k1 = yproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, nz)
-        for k in range(k0, k1 + 1):
-            j = fragment(ax, az, ay, bx, bz, by, cx, cz, cy, i + 0.5, k + 0.5, ny,
-                         uv, alpha, threshold, use_alpha, f)
-            if j >= 0:
-                or_bits(words, i, j, k >> 5, 1 << (k & 31))
-        # -x projection: pixels (y, z), depth x; row i keeps the depths in it
-        j0, j1 = xproj_row(ax, ay, az, bx, by, bz, cx, cy, cz, i, ny)
+        j0, j1 = centre_span(ylo - PIXEL_PAD, yhi + PIXEL_PAD, ny)
         for j in range(j0, j1 + 1):
-            k0, k1 = xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, i, j, nz)
+            yc = j + 0.5
+            lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plo - PIXEL_PAD, phi + PIXEL_PAD,
+                                 psx, psy, pkind, xc, yc)
+            lo, hi = apply_terms(pyz, yc, max(lo, zmin), min(hi, zmax))
+            k0, k1 = centre_span(lo, hi, nz)
             for k in range(k0, k1 + 1):
-                d = fragment(ay, az, ax, by, bz, bx, cy, cz, cx, j + 0.5, k + 0.5, nx,
-                             uv, alpha, threshold, use_alpha, f)
-                if d == i:
+                zc = k + 0.5
+                d = depth_index(min(max(x0 + sy * yc + sz * zc, xmin), xmax), nx)
+                if d == i and (not use_alpha or alpha_at(ay, az, by, bz, cy, cz, area, yc, zc,
+                                                         uv, alpha, threshold, f)):
                     or_bits(words, i, j, k >> 5, 1 << (k & 31))
 
 
