@@ -31,6 +31,7 @@ the same floats.  Nothing here shares code with ``hivox._kernels``.
     blocks, odd sizes padded with zeros.
 """
 
+import math
 from fractions import Fraction
 
 import numpy as np
@@ -133,9 +134,10 @@ def floor_index(d, n):
     """Voxel index along an axis of n voxels (grid units d), -1 outside; the
     max face d == n belongs to the last voxel."""
     d = np.asarray(d, dtype=np.float64)
-    k = np.floor(d).astype(np.int64)
+    bad = (d < 0) | (d > n) | ~np.isfinite(d)
+    k = np.floor(np.where(bad, -1.0, d)).astype(np.int64)
     k = np.where(d == n, n - 1, k)
-    return np.where((d < 0) | (d > n) | ~np.isfinite(d), -1, k)
+    return np.where(bad, -1, k)
 
 
 def point_indices(pts, shape, origin, pitch):
@@ -168,32 +170,49 @@ def _texel(alpha, u, v):
 PROJECTIONS = {"z": (0, 1, 2), "y": (0, 2, 1), "x": (1, 2, 0)}   # (pixel a, pixel b, depth)
 
 
-def fragments(tri, shape, proj):
-    """Fragments of one triangle (grid units, 3x3) in projection ``proj``:
-    ``(ia, ib, kc, w)`` pixel indices, depth voxel (-1 outside the grid) and
-    barycentric weights (n, 3)."""
+def _projection(tri, proj):
+    A, B, C = PROJECTIONS[proj]
+    return [(float(tri[v, A]), float(tri[v, B]), float(tri[v, C])) for v in range(3)]
+
+
+def fragments(tri, shape, proj, tol=0.0):
+    """Fragments of one triangle (grid units, 3x3) in projection ``proj``.
+
+    Returns ``(ia, ib, k_lo, k_hi, certain, w)``: pixel indices, the range
+    of depth voxels (-1: outside the grid), whether the fragment is certain
+    and the barycentric weights (n, 3).  With ``tol == 0`` the answer is
+    exact (``k_lo == k_hi``, every fragment certain).  With ``tol > 0`` every
+    pixel centre within ``tol`` voxel of an edge is only a possible fragment,
+    and the depth voxel may be any of those the depth reaches within ``tol``
+    of the pixel centre (and ``tol`` in depth): the answer of any
+    implementation whose rounding stays below ``tol``."""
+    with np.errstate(all="ignore"):
+        return _fragments(tri, shape, proj, tol)
+
+
+def _fragments(tri, shape, proj, tol):
     A, B, C = PROJECTIONS[proj]
     na, nb, nc = shape[A], shape[B], shape[C]
-    xa, ya, za = tri[0, A], tri[0, B], tri[0, C]
-    xb, yb, zb = tri[1, A], tri[1, B], tri[1, C]
-    xc, yc, zc = tri[2, A], tri[2, B], tri[2, C]
-    empty = (np.zeros(0, np.int64),) * 3 + (np.zeros((0, 3)),)
+    (xa, ya, za), (xb, yb, zb), (xc, yc, zc) = _projection(tri, proj)
+    none = np.zeros(0, np.int64)
+    empty = (none, none, none, none, np.zeros(0, bool), np.zeros((0, 3)))
     F = Fraction
     area_x = (F(xb) - F(xa)) * (F(yc) - F(ya)) - (F(yb) - F(ya)) * (F(xc) - F(xa))
     if area_x == 0:
         return empty
+    area = float(area_x)
     # pixels whose centre can be in the triangle's projected bounding box
-    ia0 = max(int(np.floor(min(xa, xb, xc))) - 1, 0)
-    ia1 = min(int(np.floor(max(xa, xb, xc))) + 1, na - 1)
-    ib0 = max(int(np.floor(min(ya, yb, yc))) - 1, 0)
-    ib1 = min(int(np.floor(max(ya, yb, yc))) + 1, nb - 1)
+    ia0 = max(int(np.floor(min(xa, xb, xc) - tol)) - 1, 0)
+    ia1 = min(int(np.floor(max(xa, xb, xc) + tol)) + 1, na - 1)
+    ib0 = max(int(np.floor(min(ya, yb, yc) - tol)) - 1, 0)
+    ib1 = min(int(np.floor(max(ya, yb, yc) + tol)) + 1, nb - 1)
     if ia0 > ia1 or ib0 > ib1:
         return empty
     ia, ib = np.meshgrid(np.arange(ia0, ia1 + 1), np.arange(ib0, ib1 + 1), indexing="ij")
     ia, ib = ia.ravel(), ib.ravel()
     px, py = ia + 0.5, ib + 0.5
     verts2 = [(xa, ya), (xb, yb), (xc, yc)]
-    es = []
+    es, dist = [], []
     for (x0, y0), (x1, y1) in zip(verts2, verts2[1:] + verts2[:1]):
         e = (x1 - x0) * (py - y0) - (y1 - y0) * (px - x0)
         # float64 cannot decide the sign of a tiny edge function: do it exactly
@@ -203,9 +222,12 @@ def fragments(tri, shape, proj):
             ex = _exact_edge(x0, y0, x1, y1, float(px[q]), float(py[q]))
             e[q] = 0.0 if ex == 0 else (1.0 if ex > 0 else -1.0) * max(abs(float(ex)), 1e-300)
         es.append(e)
+        length = float(np.hypot(x1 - x0, y1 - y0))
+        # signed distance to the edge's line, positive towards the inside
+        dist.append(np.sign(area) * e / length if length > 0 else np.full(e.shape, np.inf))
     e0, e1, e2 = es
+    margin = np.minimum(np.minimum(dist[0], dist[1]), dist[2])
     inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
-    area = float(area_x)
     wa, wb, wc = e1 / area, e2 / area, e0 / area
     depth = wa * za + wb * zb + wc * zc
     kc = floor_index(depth, nc)
@@ -217,39 +239,72 @@ def fragments(tri, shape, proj):
         E1 = _exact_edge(xb, yb, xc, yc, P, Q)
         E2 = _exact_edge(xc, yc, xa, ya, P, Q)
         d = (E1 * F(za) + E2 * F(zb) + E0 * F(zc)) / area_x
-        if d < 0 or d > nc:
-            kc[q] = -1
-        else:
-            kc[q] = min(int(np.floor(d)), nc - 1) if d.denominator != 1 else min(int(d), nc - 1)
-    sel = inside
-    return ia[sel], ib[sel], kc[sel], np.stack([wa[sel], wb[sel], wc[sel]], axis=1)
+        kc[q] = -1 if (d < 0 or d > nc) else min(math.floor(d), nc - 1)
+    w = np.stack([wa, wb, wc], axis=1)
+    if tol == 0.0:
+        return ia[inside], ib[inside], kc[inside], kc[inside], np.ones(int(inside.sum()), bool), w[inside]
+    # depth gradient over the projection plane, from the exact normal
+    n = _exact_axes(np.array([[xa, ya, za], [xb, yb, zb], [xc, yc, zc]]))[3]
+    grad = float(np.hypot(n[0], n[1]) / abs(n[2])) if n[2] != 0 else math.inf
+    zmin, zmax = min(za, zb, zc), max(za, zb, zc)
+    slack = tol * (1.0 + grad)
+    d_lo = np.clip(np.minimum(depth, zmax) - slack, zmin, zmax)
+    d_hi = np.clip(np.maximum(depth, zmin) + slack, zmin, zmax)
+    k_lo, k_hi = floor_index(d_lo, nc), floor_index(d_hi, nc)
+    one_voxel = (k_lo == k_hi) & (k_lo >= 0)
+    # a depth range that leaves the grid on one side may still end inside it
+    k_lo = np.where((k_lo < 0) & (k_hi >= 0), 0, k_lo)
+    k_hi = np.where((k_hi < 0) & (k_lo >= 0), nc - 1, k_hi)
+    both_out = (k_lo < 0) & (k_hi < 0) & (d_lo < 0) & (d_hi > nc)
+    k_lo, k_hi = np.where(both_out, 0, k_lo), np.where(both_out, nc - 1, k_hi)
+    possible = margin >= -tol
+    certain = (margin > tol) & one_voxel & np.isfinite(depth)
+    sel = possible | inside
+    k_lo = np.where(inside & ~possible, kc, k_lo)[sel]
+    k_hi = np.where(inside & ~possible, kc, k_hi)[sel]
+    return ia[sel], ib[sel], k_lo, k_hi, certain[sel], w[sel]
 
 
-def sampled(verts, faces, shape, origin, pitch, method="paper", uv=None, alpha=None,
-            threshold=0.5):
-    """The paper's method (projections -z, -y, -x) or single-axis (-z only).
-
-    ``uv``: per-corner (F, 3, 2) texture coordinates; ``alpha``: (H, W)
-    float alpha in [0, 1]; fragments with alpha < threshold are killed."""
+def sampled_bounds(verts, faces, shape, origin, pitch, method="paper", tol=TOLERANCE, uv=None,
+                   alpha=None, threshold=0.5):
+    """(certain, possible) for the sampling methods: voxels every correct
+    implementation sets, and voxels it may set, when rounding below ``tol``
+    voxel may move pixel centres across edges and depths across faces.
+    ``tol == 0`` gives the exact answer twice."""
     projs = ("z", "y", "x") if method == "paper" else ("z",)
     u = grid_units(verts, origin, pitch)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    out = np.zeros(tuple(shape), np.bool_)
+    certain = np.zeros(tuple(shape), np.bool_)
+    possible = np.zeros(tuple(shape), np.bool_)
     for f_index, f in enumerate(faces):
         tri = u[f]
         for proj in projs:
-            ia, ib, kc, w = fragments(tri, shape, proj)
-            keep = kc >= 0
+            ia, ib, k_lo, k_hi, sure, w = fragments(tri, shape, proj, tol)
+            keep = k_hi >= 0
             if alpha is not None:
                 t = uv[f_index]
                 tu = w[:, 0] * t[0, 0] + w[:, 1] * t[1, 0] + w[:, 2] * t[2, 0]
                 tv = w[:, 0] * t[0, 1] + w[:, 1] * t[1, 1] + w[:, 2] * t[2, 1]
                 keep &= _texel(alpha, tu, tv) >= threshold
             A, B, C = PROJECTIONS[proj]
-            idx = np.zeros((int(keep.sum()), 3), np.int64)
-            idx[:, A], idx[:, B], idx[:, C] = ia[keep], ib[keep], kc[keep]
-            out[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    return out
+            one = keep & (k_lo == k_hi)
+            idx = np.zeros((len(ia), 3), np.int64)
+            idx[:, A], idx[:, B], idx[:, C] = ia, ib, k_lo
+            for mask, target in ((one, possible), (one & sure, certain)):
+                target[idx[mask, 0], idx[mask, 1], idx[mask, 2]] = True
+            for q in np.flatnonzero(keep & ~one):      # a range of possible depths
+                for k in range(max(k_lo[q], 0), k_hi[q] + 1):
+                    idx[q, C] = k
+                    possible[tuple(idx[q])] = True
+    return certain, possible
+
+
+def sampled(verts, faces, shape, origin, pitch, method="paper", uv=None, alpha=None,
+            threshold=0.5):
+    """The paper's method (projections -z, -y, -x) or single-axis (-z only),
+    exactly.  ``uv``: per-corner (F, 3, 2) texture coordinates; ``alpha``:
+    (H, W) float alpha in [0, 1]; fragments with alpha < threshold are killed."""
+    return sampled_bounds(verts, faces, shape, origin, pitch, method, 0.0, uv, alpha, threshold)[0]
 
 
 # ------------------------------------------------------------- hierarchy
@@ -280,3 +335,24 @@ def octree_levels(dense):
         out.append(_or_reduce(dense, (2 ** k,) * 3))
         k += 1
     return out
+
+
+# ------------------------------------------------------------- helpers
+
+def dense(grid):
+    """``grid.to_dense()`` after checking the words invariants: layout
+    (nx, ny, ceil(nz/32)) uint32 and no bit set past nz."""
+    nx, ny, nz = grid.shape
+    words = np.asarray(grid.words)
+    assert words.dtype == np.uint32 and words.shape == (nx, ny, -(-nz // 32))
+    if nz % 32:
+        assert not np.any(words[:, :, -1] >> np.uint32(nz % 32)), "bits past nz are set"
+    return grid.to_dense()
+
+
+def unpack(words, nz):
+    """Dense bool array from words, bit by bit (independent of BitGrid)."""
+    words = np.asarray(words, dtype=np.uint64)
+    nx, ny, nw = words.shape
+    k = np.arange(nz)
+    return ((words[:, :, k // 32] >> (k % 32).astype(np.uint64)) & 1).astype(bool)

@@ -54,8 +54,9 @@ def available_memory():
         return None
 
 
-def check_shape(shape, name="shape"):
-    """Validate a grid shape and that its words fit in memory."""
+def check_shape(shape, name="shape", check_memory=True):
+    """Validate a grid shape and (unless ``check_memory=False``, for tiled
+    grids that never hold all their words) that its words fit in memory."""
     try:
         shape = tuple(int(s) for s in shape)
     except TypeError:
@@ -63,7 +64,7 @@ def check_shape(shape, name="shape"):
     if len(shape) != 3 or min(shape) < 1:
         raise ValueError(f"`{name}` must be three positive integers, got {shape!r}")
     need = words_nbytes(shape)
-    have = available_memory()
+    have = available_memory() if check_memory else None
     if have is not None and need > have:
         raise MemoryError(
             f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {_human(need)} of words, "
@@ -124,7 +125,7 @@ class BitGrid:
         self.shape = shape
         self.origin = _vec3(origin, "origin")
         self.pitch = _vec3(pitch, "pitch", positive=True)
-        self.device = device
+        self.device = _devices.normalize(device)
         self._hierarchy = None
 
     # ------------------------------------------------------------ creation
@@ -240,6 +241,54 @@ class BitGrid:
             np.asarray(self._host().words), np.asarray(other._host().words))
 
     __hash__ = None
+
+    # boolean operators (same placement, same device): hivox/ops.py
+    def __or__(self, other):
+        from .ops import union
+        return union(self, other)
+
+    def __and__(self, other):
+        from .ops import intersection
+        return intersection(self, other)
+
+    def __sub__(self, other):
+        from .ops import difference
+        return difference(self, other)
+
+    def __xor__(self, other):
+        from .ops import symmetric_difference
+        return symmetric_difference(self, other)
+
+    def __invert__(self):
+        from .ops import complement
+        return complement(self)
+
+    # files and other libraries: hivox/io/formats.py, hivox/convert.py
+    def save(self, path, **options):
+        """Write this grid to ``path`` (format by extension): :func:`hivox.save`."""
+        from .io.formats import save
+        return save(self, path, **options)
+
+    def to_trimesh(self):
+        """``trimesh.voxel.VoxelGrid`` with the same placement: :func:`hivox.convert.to_trimesh`."""
+        from .convert import to_trimesh
+        return to_trimesh(self)
+
+    def to_open3d(self, **options):
+        """``open3d.geometry.VoxelGrid``: :func:`hivox.convert.to_open3d`."""
+        from .convert import to_open3d
+        return to_open3d(self, **options)
+
+    def to_torch(self, **options):
+        """Dense (1, X, Y, Z) torch tensor, on this grid's GPU for CUDA grids:
+        :func:`hivox.to_torch`."""
+        from .convert import to_torch
+        return to_torch(self, **options)
+
+    def to_cupy(self, **options):
+        """Dense (1, X, Y, Z) cupy array: :func:`hivox.convert.to_cupy`."""
+        from .convert import to_cupy
+        return to_cupy(self, **options)
 
     def __repr__(self):
         nx, ny, nz = self.shape

@@ -79,6 +79,11 @@ class Hierarchy:
 
     def rebuild(self):
         """Recompute every level from ``levels[0]`` (the grid's words)."""
+        if self.grid.device.startswith("cuda"):
+            # both pyramids in one launch per level, level 1 from one read
+            from .backends import cuda
+            cuda.rebuild_hierarchy([g.words for g in self.levels], [g.words for g in self.octree])
+            return self
         mip_xy, mip_xyz = _reducers(self.grid.device)
         for k in range(1, len(self.levels)):
             mip_xy(self.levels[k - 1].words, self.levels[k].words)

@@ -129,7 +129,7 @@ def _as_bounds(bounds, points):
     return b
 
 
-def place(points, *, resolution=None, pitch=None, bounds=None):
+def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True):
     """Grid placement ``(shape, origin, pitch)`` for the voxelizers.
 
     - ``resolution=N``: N^3 cubic voxels over the cube enclosing ``bounds``,
@@ -140,6 +140,8 @@ def place(points, *, resolution=None, pitch=None, bounds=None):
     - ``pitch=h`` (or 3 values): shape ``ceil(extent / h)`` per axis (at
       least 1), origin at the ``bounds`` min.
     ``bounds`` defaults to the bounding box of ``points``.
+    ``check_memory=False`` skips the check that the words fit in memory
+    (:func:`hivox.voxelize_tiled` places grids it never holds whole).
     """
     if resolution is not None and pitch is not None:
         raise ValueError("give `resolution` or `pitch`, not both")
@@ -153,7 +155,7 @@ def place(points, *, resolution=None, pitch=None, bounds=None):
         if p.shape != (3,) or not np.all(np.isfinite(p)) or np.any(p <= 0):
             raise ValueError(f"`pitch` must be a positive number or 3 positive numbers, got {pitch!r}")
         shape = tuple(max(1, int(math.ceil(e / h - 1e-9))) for e, h in zip(extent, p))
-        return check_shape(shape), lo.copy(), p
+        return check_shape(shape, check_memory=check_memory), lo.copy(), p
     if resolution is None:
         resolution = DEFAULT_RESOLUTION
     res = np.asarray(resolution)
@@ -170,11 +172,11 @@ def place(points, *, resolution=None, pitch=None, bounds=None):
                              "give `bounds` with a volume or use `pitch`")
         h = size / n
         centre = 0.5 * (lo + hi)
-        shape = check_shape((n, n, n), "resolution")
+        shape = check_shape((n, n, n), "resolution", check_memory)
         return shape, centre - 0.5 * n * h, np.full(3, h)
     if res.shape != (3,) or np.any(res < 1):
         raise ValueError(f"`resolution` must be a positive integer or 3 positive integers, got {resolution!r}")
-    shape = check_shape(tuple(int(r) for r in res), "resolution")
+    shape = check_shape(tuple(int(r) for r in res), "resolution", check_memory)
     n = np.asarray(shape, dtype=np.float64)
     p = extent / n
     if np.all(p == 0.0):
@@ -339,6 +341,9 @@ def voxelize_lines(segments, *, resolution=None, pitch=None, bounds=None, device
     n = s.shape[0]
     faces = np.stack([np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2), np.arange(1, 2 * n, 2)], axis=1)
     grid = _target(out, pts, resolution, pitch, bounds, device)
+    if hasattr(backend, "voxelize_lines_into"):  # native line primitives (gl), same voxel set
+        backend.voxelize_lines_into(grid, _grid_units(pts, grid).reshape(n, 2, 3))
+        return grid
     backend.voxelize_triangles_into(grid, _grid_units(pts, grid), faces.astype(np.int64),
                                     METHODS["conservative"], None, None, 0.5)
     return grid

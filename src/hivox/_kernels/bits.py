@@ -26,3 +26,37 @@ def popcount32(x):
     x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
     x = (x + (x >> 4)) & 0x0F0F0F0F
     return ((x * 0x01010101) & 0xFFFFFFFF) >> 24
+
+
+@jit(inline="always")
+def column_or_2x2(src, I, J, w):
+    """Word w of the OR of the (up to) 2x2 columns (2I..2I+1, 2J..2J+1) of
+    ``src``: one xy-mip step (Figure 4a).  Columns past the end of an odd
+    axis do not exist and are skipped."""
+    nx = src.shape[0]
+    ny = src.shape[1]
+    v = src[2 * I, 2 * J, w]
+    if 2 * J + 1 < ny:
+        v |= src[2 * I, 2 * J + 1, w]
+    if 2 * I + 1 < nx:
+        v |= src[2 * I + 1, 2 * J, w]
+        if 2 * J + 1 < ny:
+            v |= src[2 * I + 1, 2 * J + 1, w]
+    return v
+
+
+@jit(inline="always")
+def compress_pair(lo, hi):
+    """One octree z step of two consecutive words (64 voxels -> 32): bit
+    pairs of ``lo`` give bits 0..15, those of ``hi`` bits 16..31."""
+    return pair_or_compress(lo) | (pair_or_compress(hi) << 16)
+
+
+@jit(inline="always")
+def octree_word(src, I, J, W):
+    """Word W of octree cell column (I, J) one level above ``src``: the xy OR
+    of words 2W and 2W+1 (absent past the last word), compressed (Figure 4b)."""
+    lo = column_or_2x2(src, I, J, 2 * W)
+    if 2 * W + 1 < src.shape[2]:
+        return compress_pair(lo, column_or_2x2(src, I, J, 2 * W + 1))
+    return pair_or_compress(lo)

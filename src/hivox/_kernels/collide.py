@@ -1,0 +1,278 @@
+"""Hierarchical collision maths shared by the CPU and CUDA drivers.
+
+The octree levels of a :class:`hivox.Hierarchy` (``h.octree``; level 0 the
+grid) are packed into one flat uint32 buffer, level ``l`` at
+``table[l, 0]`` with shape ``table[l, 1:4]`` (nx, ny, nz) and
+``table[l, 4]`` words per column.  Node ``(l, I, J, K)`` covers the voxels
+``[I * 2^l, (I + 1) * 2^l)`` (and so on), clipped to the grid.
+
+Same placement
+    A work item is one node of a start level; it descends the two octrees
+    together, only into children set in BOTH, and at level 0 the voxel is a
+    contact.
+Rigid transform (``T`` maps b's world frame into a's)
+    A work item is one node of b's start level paired with a's root; a
+    popped pair of set nodes is kept when their world boxes (a's axis-aligned,
+    b's turned by T) are not separated, and the larger of the two (or the one
+    that is not a leaf) is split.  Internal pairs use the 6 face axes of the
+    separating-axis test, leaf pairs all 15 (exact for two boxes); every
+    comparison is widened by ``slack``, so rounding can add a contact between
+    boxes closer than ``slack`` but never lose one.
+
+Stacks are passed in (``stack[base + 8 * e + field]``), so no allocation
+happens here; ``found[0]`` is set on the first contact and polled so that a
+yes/no query stops early.
+"""
+
+from .._jit import jit
+from .atomics import atomic_or
+
+FIELDS = 8
+
+
+@jit
+def node_set(buf, table, l, I, J, K):
+    """Bit of node (l, I, J, K); False outside the level."""
+    nx = table[l, 1]
+    ny = table[l, 2]
+    nz = table[l, 3]
+    if I < 0 or J < 0 or K < 0 or I >= nx or J >= ny or K >= nz:
+        return False
+    nw = table[l, 4]
+    word = buf[table[l, 0] + (I * ny + J) * nw + (K >> 5)]
+    return (int(word) >> (K & 31)) & 1 == 1
+
+
+@jit
+def mark(contacts, I, J, K):
+    atomic_or(contacts, I, J, K >> 5, 1 << (K & 31))
+
+
+@jit
+def descend_same(abuf, bbuf, table, l0, I0, J0, K0, stack, base, found, want_contacts,
+                 contacts):
+    """Work item of the same-placement query rooted at node (l0, I0, J0, K0);
+    returns the number of contact voxels found (stops at one without
+    ``want_contacts``)."""
+    if not (node_set(abuf, table, l0, I0, J0, K0) and node_set(bbuf, table, l0, I0, J0, K0)):
+        return 0
+    n = 0
+    top = 0
+    stack[base] = l0
+    stack[base + 1] = I0
+    stack[base + 2] = J0
+    stack[base + 3] = K0
+    top = 1
+    while top > 0:
+        if not want_contacts and found[0] != 0:
+            return n
+        top -= 1
+        e = base + FIELDS * top
+        l = stack[e]
+        I = stack[e + 1]
+        J = stack[e + 2]
+        K = stack[e + 3]
+        if l == 0:
+            n += 1
+            found[0] = 1
+            if want_contacts:
+                mark(contacts, I, J, K)
+                continue
+            return n
+        for c in range(8):
+            ci = 2 * I + (c & 1)
+            cj = 2 * J + ((c >> 1) & 1)
+            ck = 2 * K + ((c >> 2) & 1)
+            if node_set(abuf, table, l - 1, ci, cj, ck) and node_set(bbuf, table, l - 1, ci, cj, ck):
+                e = base + FIELDS * top
+                stack[e] = l - 1
+                stack[e + 1] = ci
+                stack[e + 2] = cj
+                stack[e + 3] = ck
+                top += 1
+    return n
+
+
+@jit
+def node_box(table, origin, pitch, l, I, J, K):
+    """World box of node (l, I, J, K) clipped to the grid: centre and half
+    extents (6 floats)."""
+    s = 1 << l
+    x0 = I * s
+    y0 = J * s
+    z0 = K * s
+    x1 = min(x0 + s, table[0, 1])
+    y1 = min(y0 + s, table[0, 2])
+    z1 = min(z0 + s, table[0, 3])
+    hx = 0.5 * (x1 - x0) * pitch[0]
+    hy = 0.5 * (y1 - y0) * pitch[1]
+    hz = 0.5 * (z1 - z0) * pitch[2]
+    return (origin[0] + x0 * pitch[0] + hx, origin[1] + y0 * pitch[1] + hy,
+            origin[2] + z0 * pitch[2] + hz, hx, hy, hz)
+
+
+@jit
+def boxes_overlap(ac0, ac1, ac2, ah0, ah1, ah2, bc0, bc1, bc2, bh0, bh1, bh2, R, t, slack,
+                  edges):
+    """Closed box A (axis aligned, centre ac, half extents ah) against closed
+    box B (centre bc, half extents bh, in b's frame) mapped by x -> R x + t:
+    False only when a separating axis is found (faces of A, faces of B, and
+    with ``edges`` the 9 edge-edge axes), each test widened by ``slack``."""
+    # B's centre in A's frame, relative to A's centre
+    d0 = R[0, 0] * bc0 + R[0, 1] * bc1 + R[0, 2] * bc2 + t[0] - ac0
+    d1 = R[1, 0] * bc0 + R[1, 1] * bc1 + R[1, 2] * bc2 + t[1] - ac1
+    d2 = R[2, 0] * bc0 + R[2, 1] * bc1 + R[2, 2] * bc2 + t[2] - ac2
+    a00 = abs(R[0, 0])
+    a01 = abs(R[0, 1])
+    a02 = abs(R[0, 2])
+    a10 = abs(R[1, 0])
+    a11 = abs(R[1, 1])
+    a12 = abs(R[1, 2])
+    a20 = abs(R[2, 0])
+    a21 = abs(R[2, 1])
+    a22 = abs(R[2, 2])
+    # faces of A
+    if abs(d0) > ah0 + a00 * bh0 + a01 * bh1 + a02 * bh2 + slack:
+        return False
+    if abs(d1) > ah1 + a10 * bh0 + a11 * bh1 + a12 * bh2 + slack:
+        return False
+    if abs(d2) > ah2 + a20 * bh0 + a21 * bh1 + a22 * bh2 + slack:
+        return False
+    # faces of B (its axes are the columns of R)
+    if abs(R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2) > a00 * ah0 + a10 * ah1 + a20 * ah2 + bh0 + slack:
+        return False
+    if abs(R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2) > a01 * ah0 + a11 * ah1 + a21 * ah2 + bh1 + slack:
+        return False
+    if abs(R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2) > a02 * ah0 + a12 * ah1 + a22 * ah2 + bh2 + slack:
+        return False
+    if not edges:
+        return True
+    # edge-edge axes e_i x (R e_j) (Gottschalk, Lin and Manocha 1996); for
+    # parallel edges the axis is ~0 and the slack keeps the test from
+    # separating on rounding noise
+    if abs(d2 * R[1, 0] - d1 * R[2, 0]) > ah1 * a20 + ah2 * a10 + bh1 * a02 + bh2 * a01 + slack:
+        return False
+    if abs(d2 * R[1, 1] - d1 * R[2, 1]) > ah1 * a21 + ah2 * a11 + bh0 * a02 + bh2 * a00 + slack:
+        return False
+    if abs(d2 * R[1, 2] - d1 * R[2, 2]) > ah1 * a22 + ah2 * a12 + bh0 * a01 + bh1 * a00 + slack:
+        return False
+    if abs(d0 * R[2, 0] - d2 * R[0, 0]) > ah0 * a20 + ah2 * a00 + bh1 * a12 + bh2 * a11 + slack:
+        return False
+    if abs(d0 * R[2, 1] - d2 * R[0, 1]) > ah0 * a21 + ah2 * a01 + bh0 * a12 + bh2 * a10 + slack:
+        return False
+    if abs(d0 * R[2, 2] - d2 * R[0, 2]) > ah0 * a22 + ah2 * a02 + bh0 * a11 + bh1 * a10 + slack:
+        return False
+    if abs(d1 * R[0, 0] - d0 * R[1, 0]) > ah0 * a10 + ah1 * a00 + bh1 * a22 + bh2 * a21 + slack:
+        return False
+    if abs(d1 * R[0, 1] - d0 * R[1, 1]) > ah0 * a11 + ah1 * a01 + bh0 * a22 + bh2 * a20 + slack:
+        return False
+    if abs(d1 * R[0, 2] - d0 * R[1, 2]) > ah0 * a12 + ah1 * a02 + bh0 * a21 + bh1 * a20 + slack:
+        return False
+    return True
+
+
+@jit
+def pair_overlap(atable, aorigin, apitch, btable, borigin, bpitch, la, Ia, Ja, Ka,
+                 lb, Ib, Jb, Kb, R, t, slack):
+    ac0, ac1, ac2, ah0, ah1, ah2 = node_box(atable, aorigin, apitch, la, Ia, Ja, Ka)
+    bc0, bc1, bc2, bh0, bh1, bh2 = node_box(btable, borigin, bpitch, lb, Ib, Jb, Kb)
+    return boxes_overlap(ac0, ac1, ac2, ah0, ah1, ah2, bc0, bc1, bc2, bh0, bh1, bh2, R, t,
+                         slack, la == 0 and lb == 0)
+
+
+@jit
+def descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+                  la0, lb0, Ib0, Jb0, Kb0, stack, base, found, want_contacts, acontacts,
+                  bcontacts):
+    """Work item of the transformed query: a's root (level ``la0``) against
+    b's node (lb0, Ib0, Jb0, Kb0).  Returns the number of contact voxel
+    pairs found (stops at one without ``want_contacts``)."""
+    if not node_set(bbuf, btable, lb0, Ib0, Jb0, Kb0) or not node_set(abuf, atable, la0, 0, 0, 0):
+        return 0
+    n = 0
+    stack[base] = la0
+    stack[base + 1] = 0
+    stack[base + 2] = 0
+    stack[base + 3] = 0
+    stack[base + 4] = lb0
+    stack[base + 5] = Ib0
+    stack[base + 6] = Jb0
+    stack[base + 7] = Kb0
+    top = 1
+    while top > 0:
+        if not want_contacts and found[0] != 0:
+            return n
+        top -= 1
+        e = base + FIELDS * top
+        la = stack[e]
+        Ia = stack[e + 1]
+        Ja = stack[e + 2]
+        Ka = stack[e + 3]
+        lb = stack[e + 4]
+        Ib = stack[e + 5]
+        Jb = stack[e + 6]
+        Kb = stack[e + 7]
+        if not pair_overlap(atable, aorigin, apitch, btable, borigin, bpitch, la, Ia, Ja, Ka,
+                            lb, Ib, Jb, Kb, R, t, slack):
+            continue
+        if la == 0 and lb == 0:
+            n += 1
+            found[0] = 1
+            if not want_contacts:
+                return n
+            mark(acontacts, Ia, Ja, Ka)
+            mark(bcontacts, Ib, Jb, Kb)
+            continue
+        # split the node with the larger world extent (a leaf is never split)
+        split_a = lb == 0
+        if la > 0 and lb > 0:
+            sa = (1 << la) * max(apitch[0], max(apitch[1], apitch[2]))
+            sb = (1 << lb) * max(bpitch[0], max(bpitch[1], bpitch[2]))
+            split_a = sa >= sb
+        for c in range(8):
+            di = c & 1
+            dj = (c >> 1) & 1
+            dk = (c >> 2) & 1
+            if split_a:
+                ci = 2 * Ia + di
+                cj = 2 * Ja + dj
+                ck = 2 * Ka + dk
+                if not node_set(abuf, atable, la - 1, ci, cj, ck):
+                    continue
+                e = base + FIELDS * top
+                stack[e] = la - 1
+                stack[e + 1] = ci
+                stack[e + 2] = cj
+                stack[e + 3] = ck
+                stack[e + 4] = lb
+                stack[e + 5] = Ib
+                stack[e + 6] = Jb
+                stack[e + 7] = Kb
+            else:
+                ci = 2 * Ib + di
+                cj = 2 * Jb + dj
+                ck = 2 * Kb + dk
+                if not node_set(bbuf, btable, lb - 1, ci, cj, ck):
+                    continue
+                e = base + FIELDS * top
+                stack[e] = la
+                stack[e + 1] = Ia
+                stack[e + 2] = Ja
+                stack[e + 3] = Ka
+                stack[e + 4] = lb - 1
+                stack[e + 5] = ci
+                stack[e + 6] = cj
+                stack[e + 7] = ck
+            top += 1
+    return n
+
+
+@jit
+def start_node(item, table, l):
+    """(I, J, K) of work item ``item``: the nodes of level l in C order."""
+    ny = table[l, 2]
+    nz = table[l, 3]
+    K = item % nz
+    J = (item // nz) % ny
+    I = item // (nz * ny)
+    return I, J, K

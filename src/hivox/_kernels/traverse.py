@@ -1,0 +1,399 @@
+"""Per-ray traversal of the xy-mip pyramid with the paper's adaptive column
+mask (section 3.1.1), shared by the CPU and CUDA drivers.
+
+Rules of this module (as in :mod:`hivox._kernels.raster`): plain scalar
+functions compiled with ``numba.njit`` and no signature, so the
+``njit(parallel=True)`` drivers (``backends/trace_cpu.py``) and the
+``numba.cuda.jit`` kernels (``backends/trace_cuda.py``) run the very same
+bodies; no allocation, no NumPy calls, no recursion, no ``fastmath``.
+
+Data
+----
+The pyramid is packed into one flat ``uint32`` array ``pyr``: level ``L``
+(``hierarchy.levels[L]``, shape ``(X_L, Y_L, nz)``, words ``(X_L, Y_L, nw)``)
+starts at ``meta[L, 0]``, and ``meta[L, 1:3] = (X_L, Y_L)``; word ``w`` of
+column ``(I, J)`` is ``pyr[meta[L, 0] + (I * Y_L + J) * nw + w]``.  Column
+``(I, J)`` of level ``L`` is the OR of the finest columns
+``[I 2^L, (I+1) 2^L) x [J 2^L, (J+1) 2^L)`` with the full z resolution kept,
+so one word tells which of 32 z cells of the whole block are occupied.
+
+Everything is in GRID UNITS (``hivox.grid``): voxel ``(i, j, k)`` is the
+closed box ``[i, i+1] x [j, j+1] x [k, k+1]``.  A ray is ``p(t) = o + t d``
+for ``t`` in ``[0, t1]``; a segment is the ray with ``d = e - o`` and
+``t1 = 1``.  The question answered is exact and closed: which set voxel's
+closed box does the closed segment meet first (or at all)?
+
+Algorithm
+---------
+1. Clip ``[0, t1]`` to the closed grid box ``[0, nx] x [0, ny] x [0, nz]``
+   (slab test): ``[t_lo, t_hi]``; empty means no hit.
+2. Walk the pyramid top-down without recursion.  The whole state is the
+   current level ``L``, the current column ``(I, J)`` of that level, the
+   parameter ``t_in`` (and height ``z_in``) where the ray entered it, and
+   the parameters ``tx``, ``ty`` where it leaves it through its next x and
+   y faces: a fixed handful of scalars, never a stack.  Each iteration:
+
+   - ADAPTIVE COLUMN MASK: the ray is inside the column's closed prism for
+     ``t`` in ``[t_in, t_out]``, ``t_out = min(tx, ty, t_hi)``; there its
+     height runs over ``[z_lo, z_hi]`` (z is monotone along a ray), which
+     meets the closed cells ``k0 = ceil(z_lo) - 1 .. k1 = floor(z_hi)``.
+     Only those bits of the column's words are tested (paper Figure 10b),
+     so a column is refined only if the ray's own z-range in it holds a set
+     voxel.  At level 0 this test is exact: the closed segment meets the
+     closed voxel box iff its z-range in the voxel's column meets
+     ``[k, k+1]``.
+   - occupied and ``L > 0``: DESCEND.  ``L -= 1`` and pick, of the 2x2
+     children, the one whose closed box holds ``p(t_in)``; ``t_in`` stays.
+   - occupied and ``L == 0``: HIT.  For ``first_hit`` the first set bit in
+     ray order and its entry parameter give ``(t, voxel)``.
+   - empty: STEP to the neighbouring column across the nearer of the x and
+     y exit faces (``t_in = min(tx, ty)``: the same number the previous
+     column used as its exit, so no gap can open between columns), then
+     ASCEND while the step left the parent block (the new index is even
+     after a +1 step, odd after a -1 step): the state is restarted one
+     level up from the current point, which is what makes empty space
+     cost one column test per coarse block.
+   The ray's columns are visited in increasing ``t``, so the first occupied
+   level-0 column holds the first hit.  Every iteration either descends
+   (at most ``len(levels)`` times in a row) or moves the column index one
+   step along the ray, so the walk terminates.
+3. The "flat" baseline is the same walk started at ``top = 0``: a
+   finest-level column DDA with the same column mask and no hierarchy.
+
+Negative directions need no mirroring (the paper mirrors texture
+coordinates): the step signs ``sx, sy`` and the exit faces are chosen per
+sign.  Robustness tricks, each named where it is used:
+
+- ``d == 0`` (+0 and -0 alike): compared with ``== 0.0``, never divided by,
+  so no ``inf``/``nan`` is formed; the exit parameter is ``inf``.
+- no ``t * 0`` with ``t = inf``: a coordinate whose direction is 0 is the
+  origin's (``_at``).
+- exact ends: ``p(t1)`` is the given end point, not ``o + 1 * d`` (which
+  can be off by an ulp), so a segment ending exactly on a face touches the
+  voxel behind it.
+- exit parameters are true divisions ``(face - o) / d``, not products with
+  a reciprocal: equal real quotients round to equal numbers, so a ray
+  through a column corner is seen as a tie.
+- closed start: when ``p(t_in)`` lies exactly on a face between two
+  children, the child BEHIND it (the one the ray leaves) is taken; the walk
+  tests it over the single point and steps on at once, so an origin on a
+  face or edge touches the voxels behind it.
+- corner probe: a tie ``tx == ty`` (the ray passes exactly through a
+  vertical column edge) steps x first; the one column that the x-then-y
+  step skips touches the ray only at that point, and its finest column is
+  probed there directly.
+- side runs: a ray with ``dx == 0`` lying exactly on a grid plane
+  ``x = X`` touches the columns on both sides along its whole length; the
+  walk is run once with the "-" side and once with the "+" side picked at
+  every tie (likewise for y: at most 4 runs, only for such rays).
+- cells past the last column of an odd level hold nothing (never read).
+- a ray parallel to z (``dx == dy == 0``) has no next column: the walk
+  stops even when ``t_hi`` is infinite.
+"""
+
+import math
+
+from .._jit import jit
+from .raster import word_mask
+
+INF = math.inf
+
+
+@jit(inline="always")
+def _at(o, d, e, t, t1):
+    """Coordinate of p(t) along one axis."""
+    if t == t1:
+        return e          # exact ends: the given end point, not o + 1 * d
+    if d == 0.0:
+        return o          # no t * 0 with t = inf (handles d = +/-0)
+    return o + t * d
+
+
+@jit(inline="always")
+def _exit(i, s, o, d):
+    """Parameter where the ray leaves cell i (size s) along one axis."""
+    if d > 0.0:
+        return ((i + 1) * s - o) / d     # true division: equal quotients tie
+    if d < 0.0:
+        return (i * s - o) / d
+    return INF                           # d = +/-0: never leaves
+
+
+@jit(inline="always")
+def _pick(c, s, lo, hi, d, side):
+    """Cell (size s, index clamped to [lo, hi]) whose closed box holds
+    coordinate c; on a face between two cells, the one BEHIND the ray
+    (closed start), or the ``side`` one (0: lower, 1: upper) when d == 0."""
+    q = c / s                            # s is a power of two: exact
+    i = int(math.floor(q))
+    if q == i:
+        if d > 0.0 or (d == 0.0 and side == 0):
+            i -= 1
+    if i < lo:
+        i = lo
+    if i > hi:
+        i = hi
+    return i
+
+
+@jit(inline="always")
+def _slab(o, d, n, t_lo, t_hi):
+    """Clip [t_lo, t_hi] to the closed slab 0 <= o + t d <= n."""
+    if d == 0.0:                         # handles d = +/-0: parallel to the slab
+        if o < 0.0 or o > n:
+            return 1.0, 0.0
+        return t_lo, t_hi
+    ta = (0.0 - o) / d
+    tb = (n - o) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t_lo, ta), min(t_hi, tb)
+
+
+@jit(inline="always")
+def _cells(zlo, zhi, nz):
+    """Closed z cells k0..k1 (clamped to the grid) met by heights [zlo, zhi]."""
+    k0 = int(math.ceil(zlo)) - 1
+    k1 = int(math.floor(zhi))
+    if k0 < 0:
+        k0 = 0
+    if k1 > nz - 1:
+        k1 = nz - 1
+    return k0, k1
+
+
+@jit
+def column_any(pyr, base, k0, k1):
+    """Whether any bit k0..k1 of the column whose words start at pyr[base]
+    is set: the adaptive column mask, one word fetch per 32 cells."""
+    for w in range(k0 >> 5, (k1 >> 5) + 1):
+        if (pyr[base + w] & word_mask(w, k0, k1)) != 0:
+            return True
+    return False
+
+
+@jit
+def first_set(pyr, base, k0, k1, up):
+    """The first set cell of k0..k1 in ray order (lowest when ``up``, else
+    highest), or -1."""
+    if up:
+        for w in range(k0 >> 5, (k1 >> 5) + 1):
+            v = pyr[base + w] & word_mask(w, k0, k1)
+            if v != 0:
+                b = 0
+                while (v >> b) & 1 == 0:
+                    b += 1
+                return 32 * w + b
+    else:
+        for w in range(k1 >> 5, (k0 >> 5) - 1, -1):
+            v = pyr[base + w] & word_mask(w, k0, k1)
+            if v != 0:
+                b = 31
+                while (v >> b) & 1 == 0:
+                    b -= 1
+                return 32 * w + b
+    return -1
+
+
+@jit(inline="always")
+def _voxel_entry(t_in, k, oz, dz):
+    """Parameter where the ray enters cell k of a column it entered at t_in."""
+    if dz > 0.0:
+        return max(t_in, (k - oz) / dz)
+    if dz < 0.0:
+        return max(t_in, (k + 1 - oz) / dz)
+    return t_in
+
+
+@jit
+def _probe(pyr, meta, nz, nw, px, py, z, dz, first):
+    """Closed cells of finest column (px, py) at height z: the corner probe.
+    Returns the hit cell or -1."""
+    if px < 0 or py < 0 or px >= meta[0, 1] or py >= meta[0, 2]:
+        return -1
+    k0, k1 = _cells(z, z, nz)
+    if k0 > k1:
+        return -1
+    base = meta[0, 0] + (px * meta[0, 2] + py) * nw
+    if not first:
+        return k0 if column_any(pyr, base, k0, k1) else -1
+    return first_set(pyr, base, k0, k1, dz >= 0.0)
+
+
+@jit
+def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t_hi,
+         side_x, side_y, first):
+    """One top-down walk of the pyramid from level ``top`` over
+    ``[t_lo, t_hi]`` (already clipped to the grid).  Returns
+    ``(hit, t, i, j, k)``; with ``first=False`` it stops at any hit and ``t``
+    is only a bound."""
+    sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
+    sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
+    lvl = top
+    s = 1.0
+    for _ in range(top):
+        s *= 2.0
+    t_in = t_lo
+    z_in = _at(oz, dz, ez, t_in, t1)
+    I = _pick(_at(ox, dx, ex, t_in, t1), s, 0, meta[lvl, 1] - 1, dx, side_x)
+    J = _pick(_at(oy, dy, ey, t_in, t1), s, 0, meta[lvl, 2] - 1, dy, side_y)
+    tx = _exit(I, s, ox, dx)
+    ty = _exit(J, s, oy, dy)
+    while True:
+        t_next = min(tx, ty)
+        t_out = min(t_next, t_hi)
+        z_out = _at(oz, dz, ez, t_out, t1)
+        # cells past the last column of an odd level hold nothing
+        if I < meta[lvl, 1] and J < meta[lvl, 2]:
+            k0, k1 = _cells(min(z_in, z_out), max(z_in, z_out), nz)
+            if k0 <= k1:
+                base = meta[lvl, 0] + (I * meta[lvl, 2] + J) * nw
+                if column_any(pyr, base, k0, k1):
+                    if lvl == 0:
+                        if not first:
+                            return True, t_in, I, J, k0
+                        k = first_set(pyr, base, k0, k1, dz >= 0.0)
+                        return True, _voxel_entry(t_in, k, oz, dz), I, J, k
+                    # DESCEND into the child holding p(t_in) (closed start)
+                    lvl -= 1
+                    s *= 0.5
+                    I = _pick(_at(ox, dx, ex, t_in, t1), s, 2 * I, 2 * I + 1, dx, side_x)
+                    J = _pick(_at(oy, dy, ey, t_in, t1), s, 2 * J, 2 * J + 1, dy, side_y)
+                    tx = _exit(I, s, ox, dx)
+                    ty = _exit(J, s, oy, dy)
+                    continue
+        # a ray parallel to z has no next column, even when t_hi is infinite
+        if t_next > t_hi or t_next == INF:
+            return False, INF, -1, -1, -1
+        if tx <= ty:
+            if tx == ty:
+                # corner probe: the ray passes exactly through a column edge;
+                # the side column the x-then-y step skips is touched there only
+                px = int((I + 1) * s) - 1 if sx > 0 else int(I * s)
+                py = int((J + 1) * s) if sy > 0 else int(J * s) - 1
+                k = _probe(pyr, meta, nz, nw, px, py, z_out, dz, first)
+                if k >= 0:
+                    return True, tx, px, py, k
+            I += sx
+            t_in = tx
+            z_in = z_out
+            if I < 0 or I >= meta[lvl, 1]:
+                return False, INF, -1, -1, -1
+            up = False
+            # ASCEND while the step left the parent block
+            while lvl < top and (I & 1) == (0 if sx > 0 else 1):
+                I >>= 1
+                J >>= 1
+                lvl += 1
+                s *= 2.0
+                up = True
+            tx = _exit(I, s, ox, dx)
+            if up:
+                ty = _exit(J, s, oy, dy)
+        else:
+            J += sy
+            t_in = ty
+            z_in = z_out
+            if J < 0 or J >= meta[lvl, 2]:
+                return False, INF, -1, -1, -1
+            up = False
+            while lvl < top and (J & 1) == (0 if sy > 0 else 1):
+                I >>= 1
+                J >>= 1
+                lvl += 1
+                s *= 2.0
+                up = True
+            ty = _exit(J, s, oy, dy)
+            if up:
+                tx = _exit(I, s, ox, dx)
+
+
+@jit(inline="always")
+def _sides(o, d, n):
+    """Side runs for one axis: (first, last) side index.  Two runs only for a
+    ray with d == 0 lying exactly on an inner grid plane."""
+    if d == 0.0 and o == math.floor(o):
+        if o <= 0.0:
+            return 1, 1
+        if o >= n:
+            return 0, 0
+        return 0, 1
+    return 0, 0
+
+
+@jit
+def trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, first):
+    """The first (``first=True``) or any set voxel met by the closed ray
+    ``o + t d``, ``t`` in ``[0, t1]``, whose point at ``t1`` is ``e`` (grid
+    units).  Returns ``(hit, t, i, j, k)``; ``t = inf`` and ``-1`` when none.
+    ``top`` is the level the walk starts at (``len(levels) - 1`` for the
+    hierarchical traversal, 0 for the flat baseline)."""
+    nx = meta[0, 1]
+    ny = meta[0, 2]
+    t_lo, t_hi = _slab(ox, dx, nx, 0.0, t1)
+    t_lo, t_hi = _slab(oy, dy, ny, t_lo, t_hi)
+    t_lo, t_hi = _slab(oz, dz, nz, t_lo, t_hi)
+    if not t_lo <= t_hi:
+        return False, INF, -1, -1, -1
+    ax0, ax1 = _sides(ox, dx, nx)
+    ay0, ay1 = _sides(oy, dy, ny)
+    best_t = INF
+    bi = -1
+    bj = -1
+    bk = -1
+    found = False
+    for side_x in range(ax0, ax1 + 1):
+        for side_y in range(ay0, ay1 + 1):
+            hit, t, i, j, k = walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez,
+                                   t1, t_lo, t_hi, side_x, side_y, first)
+            if hit:
+                if not first:
+                    return True, t, i, j, k
+                if not found or t < best_t:
+                    found = True
+                    best_t = t
+                    bi = i
+                    bj = j
+                    bk = k
+    return found, best_t, bi, bj, bk
+
+
+@jit
+def segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez):
+    """Whether the closed segment o-e (grid units) meets a set voxel's
+    closed box."""
+    hit, t, i, j, k = trace(pyr, meta, top, nz, nw, ox, oy, oz, ex - ox, ey - oy, ez - oz,
+                            ex, ey, ez, 1.0, False)
+    return hit
+
+
+@jit
+def occluded_row(pyr, meta, top, nz, nw, origin, pitch, starts, ends, r):
+    """``segment_occluded`` for world segment r of (R, 3) arrays."""
+    ox = (starts[r, 0] - origin[0]) / pitch[0]
+    oy = (starts[r, 1] - origin[1]) / pitch[1]
+    oz = (starts[r, 2] - origin[2]) / pitch[2]
+    ex = (ends[r, 0] - origin[0]) / pitch[0]
+    ey = (ends[r, 1] - origin[1]) / pitch[1]
+    ez = (ends[r, 2] - origin[2]) / pitch[2]
+    return segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez)
+
+
+@jit
+def first_hit_row(pyr, meta, top, nz, nw, origin, pitch, origins, directions, t_max, r):
+    """``trace(first=True)`` for world ray r of (R, 3) arrays; ``t`` is the
+    parameter along the direction as given (grid units change nothing)."""
+    ox = (origins[r, 0] - origin[0]) / pitch[0]
+    oy = (origins[r, 1] - origin[1]) / pitch[1]
+    oz = (origins[r, 2] - origin[2]) / pitch[2]
+    dx = directions[r, 0] / pitch[0]
+    dy = directions[r, 1] / pitch[1]
+    dz = directions[r, 2] / pitch[2]
+    t1 = t_max[r]
+    if t1 == INF:
+        ex, ey, ez = ox, oy, oz          # never used as an end: only d == 0 reaches t = inf
+    else:
+        ex = ox + t1 * dx if dx != 0.0 else ox
+        ey = oy + t1 * dy if dy != 0.0 else oy
+        ez = oz + t1 * dz if dz != 0.0 else oz
+    return trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, True)

@@ -1,0 +1,280 @@
+"""Per-fragment and per-pixel maths of the soft-shadow renderer, shared by the
+CPU and CUDA drivers (same rules as :mod:`hivox._kernels.traverse`: njit, no
+signature, no allocation, no NumPy calls).
+
+Arrays passed in (float64 unless said):
+
+``cam`` (16,)
+    ``C(3) R(3) U(3) F(3) tan_x tan_y near depth_scale``: eye, right, up and
+    forward unit vectors; the ray through pixel centre ``(px, py)`` (row 0 at
+    the top) is ``C + t (F + a R + b U)`` with
+    ``a = (2 (px + .5) / W - 1) tan_x`` and ``b = (1 - 2 (py + .5) / H) tan_y``,
+    so ``t`` is the camera-space depth.
+``light`` (12,)
+    ``corner(3) edge1(3) edge2(3) colour(3)``: the rectangle
+    ``corner + a edge1 + b edge2``, ``a, b`` in ``[0, 1]``.
+``params`` (10,)
+    ``bias ambient n_object strata_x strata_y bg_r bg_g bg_b textured 0``:
+    ``bias`` is the world distance the shadow-ray origin is pushed along the
+    normal; triangles ``>= n_object`` are receivers only (the ground).
+
+Visibility buffer: one int64 key per pixel, ``(q << 32) | face`` with ``q``
+the depth quantized to 31 bits, so an atomic min keeps the nearest fragment
+(ties: the lowest face index, whatever the thread order).  Coverage is the
+closed ray-triangle test at the pixel centre (Moller-Trumbore), and the
+shading pass recomputes the exact float64 hit from the face index.
+"""
+
+import math
+
+from .._jit import jit
+from .raster import texel_alpha
+from .traverse import segment_occluded
+
+EMPTY_KEY = (1 << 63) - 1
+FACE_MASK = 0xFFFFFFFF
+M32 = 0xFFFFFFFF
+
+
+@jit(inline="always")
+def pixel_dir(cam, px, py, width, height):
+    a = (2.0 * (px + 0.5) / width - 1.0) * cam[12]
+    b = (1.0 - 2.0 * (py + 0.5) / height) * cam[13]
+    return (cam[9] + a * cam[3] + b * cam[6], cam[10] + a * cam[4] + b * cam[7],
+            cam[11] + a * cam[5] + b * cam[8])
+
+
+@jit
+def ray_triangle(ox, oy, oz, dx, dy, dz, verts, faces, f):
+    """Closed Moller-Trumbore test: ``(hit, t, u, v)``, barycentric weights
+    ``(1 - u - v, u, v)`` of the face's vertices."""
+    a = faces[f, 0]
+    b = faces[f, 1]
+    c = faces[f, 2]
+    e1x = verts[b, 0] - verts[a, 0]
+    e1y = verts[b, 1] - verts[a, 1]
+    e1z = verts[b, 2] - verts[a, 2]
+    e2x = verts[c, 0] - verts[a, 0]
+    e2y = verts[c, 1] - verts[a, 1]
+    e2z = verts[c, 2] - verts[a, 2]
+    px = dy * e2z - dz * e2y
+    py = dz * e2x - dx * e2z
+    pz = dx * e2y - dy * e2x
+    det = e1x * px + e1y * py + e1z * pz
+    if det == 0.0:
+        return False, 0.0, 0.0, 0.0
+    inv = 1.0 / det
+    sx = ox - verts[a, 0]
+    sy = oy - verts[a, 1]
+    sz = oz - verts[a, 2]
+    u = (sx * px + sy * py + sz * pz) * inv
+    if u < 0.0 or u > 1.0:
+        return False, 0.0, 0.0, 0.0
+    qx = sy * e1z - sz * e1y
+    qy = sz * e1x - sx * e1z
+    qz = sx * e1y - sy * e1x
+    v = (dx * qx + dy * qy + dz * qz) * inv
+    if v < 0.0 or u + v > 1.0:
+        return False, 0.0, 0.0, 0.0
+    return True, (e2x * qx + e2y * qy + e2z * qz) * inv, u, v
+
+
+@jit(inline="always")
+def _uv(uv, f, u, v):
+    w = 1.0 - u - v
+    return (w * uv[f, 0, 0] + u * uv[f, 1, 0] + v * uv[f, 2, 0],
+            w * uv[f, 0, 1] + u * uv[f, 1, 1] + v * uv[f, 2, 1])
+
+
+@jit
+def fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, width, height):
+    """Visibility-buffer key of face f at pixel (px, py), or EMPTY_KEY."""
+    dx, dy, dz = pixel_dir(cam, px, py, width, height)
+    hit, t, u, v = ray_triangle(cam[0], cam[1], cam[2], dx, dy, dz, verts, faces, f)
+    if not hit or t <= cam[14]:
+        return EMPTY_KEY
+    if f < n_alpha:
+        tu, tv = _uv(uv, f, u, v)
+        if texel_alpha(alpha, tu, tv) < threshold:
+            return EMPTY_KEY
+    q = int(t * cam[15])
+    if q > 0x7FFFFFFE:
+        q = 0x7FFFFFFE
+    return (q << 32) | f
+
+
+@jit(inline="always")
+def _mix(x):
+    """A 32-bit integer hash (xorshift-multiply; multipliers below 2^31 so
+    every product fits a signed 64-bit integer on every target)."""
+    x = x & M32
+    x ^= x >> 16
+    x = (x * 0x21F0AAAD) & M32
+    x ^= x >> 15
+    x = (x * 0x735A2D97) & M32
+    x ^= x >> 15
+    return x
+
+
+@jit(inline="always")
+def _uniform(seed, q, k, axis):
+    h = _mix(_mix(_mix(seed * 2 + axis) ^ (q & M32)) ^ (k & M32))
+    return (h >> 8) * (1.0 / 16777216.0)
+
+
+@jit
+def light_sample(light, params, spp, seed, q, k):
+    """Sample k of pixel q on the light: jittered stratum k of a
+    strata_x x strata_y grid (row major), fixed by ``seed``."""
+    nsx = int(params[3])
+    nsy = int(params[4])
+    a = ((k % nsx) + _uniform(seed, q, k, 0)) / nsx
+    b = ((k // nsx) % nsy + _uniform(seed, q, k, 1)) / nsy
+    return (light[0] + a * light[3] + b * light[6], light[1] + a * light[4] + b * light[7],
+            light[2] + a * light[5] + b * light[8])
+
+
+@jit
+def surface(cam, verts, faces, keys, width, height, q):
+    """Surface point, unit normal facing the camera, face and barycentrics
+    of covered pixel q: ``(ok, px, py, pz, nx, ny, nz, f, u, v)``."""
+    key = keys[q]
+    if key == EMPTY_KEY:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1, 0.0, 0.0
+    f = key & FACE_MASK
+    dx, dy, dz = pixel_dir(cam, q % width, q // width, width, height)
+    hit, t, u, v = ray_triangle(cam[0], cam[1], cam[2], dx, dy, dz, verts, faces, f)
+    a = faces[f, 0]
+    b = faces[f, 1]
+    c = faces[f, 2]
+    e1x = verts[b, 0] - verts[a, 0]
+    e1y = verts[b, 1] - verts[a, 1]
+    e1z = verts[b, 2] - verts[a, 2]
+    e2x = verts[c, 0] - verts[a, 0]
+    e2y = verts[c, 1] - verts[a, 1]
+    e2z = verts[c, 2] - verts[a, 2]
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    n = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if n == 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1, 0.0, 0.0
+    if nx * dx + ny * dy + nz * dz > 0.0:    # two-sided: face the camera
+        n = -n
+    return (True, cam[0] + t * dx, cam[1] + t * dy, cam[2] + t * dz, nx / n, ny / n, nz / n,
+            f, u, v)
+
+
+@jit
+def pixel_rays(cam, light, verts, faces, keys, params, width, height, spp, seed, q,
+               points, normals, starts, ends, lit, row):
+    """Write the spp shadow segments of pixel q from row ``row`` on."""
+    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+    bias = params[0]
+    for k in range(spp):
+        lx, ly, lz = light_sample(light, params, spp, seed, q, k)
+        r = row + k
+        points[r, 0] = px
+        points[r, 1] = py
+        points[r, 2] = pz
+        normals[r, 0] = nx
+        normals[r, 1] = ny
+        normals[r, 2] = nz
+        starts[r, 0] = px + bias * nx
+        starts[r, 1] = py + bias * ny
+        starts[r, 2] = pz + bias * nz
+        ends[r, 0] = lx
+        ends[r, 1] = ly
+        ends[r, 2] = lz
+        lit[r] = ok and (lx - px) * nx + (ly - py) * ny + (lz - pz) * nz > 0.0
+
+
+@jit
+def visible_fraction(pyr, meta, top, nz, nw, origin, pitch, light, params, spp, seed, q,
+                     px, py, pz, nx, ny, nz_):
+    """Fraction of the spp light samples of pixel q seen from surface point p
+    (normal n): a sample counts if it is above the surface's horizon and the
+    shadow segment from ``p + bias n`` to it meets no set voxel."""
+    bias = params[0]
+    gx = (px + bias * nx - origin[0]) / pitch[0]
+    gy = (py + bias * ny - origin[1]) / pitch[1]
+    gz = (pz + bias * nz_ - origin[2]) / pitch[2]
+    count = 0
+    for k in range(spp):
+        lx, ly, lz = light_sample(light, params, spp, seed, q, k)
+        if (lx - px) * nx + (ly - py) * ny + (lz - pz) * nz_ <= 0.0:
+            continue
+        if not segment_occluded(pyr, meta, top, nz, nw, gx, gy, gz,
+                                (lx - origin[0]) / pitch[0], (ly - origin[1]) / pitch[1],
+                                (lz - origin[2]) / pitch[2]):
+            count += 1
+    return count / spp
+
+
+@jit
+def _albedo(uv, texture, colours, params, f, u, v):
+    """Object colour (the texture's RGB when ``params[8]``) or ground colour."""
+    if f >= int(params[2]):
+        return colours[1, 0], colours[1, 1], colours[1, 2]
+    if params[8] == 0.0:
+        return colours[0, 0], colours[0, 1], colours[0, 2]
+    tu, tv = _uv(uv, f, u, v)
+    h = texture.shape[0]
+    w = texture.shape[1]
+    tx = int(math.floor(tu * w)) % w
+    ty = int(math.floor((1.0 - tv) * h)) % h
+    return texture[ty, tx, 0] / 255.0, texture[ty, tx, 1] / 255.0, texture[ty, tx, 2] / 255.0
+
+
+@jit
+def _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz, vis):
+    """albedo x (ambient + (1 - ambient) x colour x max(0, n . l_centre) x vis)."""
+    cx = light[0] + 0.5 * (light[3] + light[6]) - px
+    cy = light[1] + 0.5 * (light[4] + light[7]) - py
+    cz = light[2] + 0.5 * (light[5] + light[8]) - pz
+    cl = math.sqrt(cx * cx + cy * cy + cz * cz)
+    diffuse = 0.0
+    if cl > 0.0:
+        diffuse = max(0.0, (cx * nx + cy * ny + cz * nz) / cl)
+    ambient = params[1]
+    direct = (1.0 - ambient) * diffuse * vis
+    image[q, 0] = r * (ambient + direct * light[9])
+    image[q, 1] = g * (ambient + direct * light[10])
+    image[q, 2] = b * (ambient + direct * light[11])
+
+
+@jit
+def _background(image, q, params):
+    image[q, 0] = params[5]
+    image[q, 1] = params[6]
+    image[q, 2] = params[7]
+
+
+@jit
+def shade_pixel(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv, texture,
+                colours, keys, params, width, height, spp, seed, q, image, visible):
+    """Pixel q of the image: direct diffuse lighting times the visible
+    fraction of the light (see ``_write``); the background colour where no
+    triangle covers it (visible = -1 there)."""
+    ok, px, py, pz, nx, ny, nz_, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+    if not ok:
+        _background(image, q, params)
+        visible[q] = -1.0
+        return
+    r, g, b = _albedo(uv, texture, colours, params, f, u, v)
+    vis = visible_fraction(pyr, meta, top, nz, nw, origin, pitch, light, params, spp, seed, q,
+                           px, py, pz, nx, ny, nz_)
+    _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz_, vis)
+    visible[q] = vis
+
+
+@jit
+def compose_pixel(cam, light, verts, faces, uv, texture, colours, keys, params, width, height,
+                  vis, q, image):
+    """``shade_pixel`` with the visible fraction given (``vis[q]``)."""
+    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+    if not ok:
+        _background(image, q, params)
+        return
+    r, g, b = _albedo(uv, texture, colours, params, f, u, v)
+    _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz, vis[q])

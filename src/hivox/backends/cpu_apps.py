@@ -1,0 +1,369 @@
+"""CPU drivers of the applications (solid fill, resampling, collision,
+distance fields): ``njit(parallel=True)`` loops around the per-item maths of
+``_kernels/fill.py``, ``_kernels/collide.py`` and ``_kernels/distance.py``.
+The CUDA twins are in ``backends/cuda_apps.py``; the public functions (which
+validate and dispatch) in ``hivox/fill.py``, ``ops.py``, ``collide.py``,
+``distance.py``."""
+
+import numba
+import numpy as np
+from numba import prange
+
+from .._jit import jit, pjit
+from .._kernels import fill as KF
+from .._kernels import ops as KO
+from .._kernels import distance as KD
+from .._kernels import collide as KC
+
+PARITY_ROWS = 8      # pixel rows per parity work item
+
+
+# ------------------------------------------------------------------ fill
+
+@pjit
+def _parity_counts(verts, faces, axis, na, counts):
+    for f in prange(faces.shape[0]):
+        counts[f] = KF.parity_item_count(verts, faces, f, axis, na, PARITY_ROWS)
+
+
+@pjit
+def _expand(offsets, item_face, item_piece):
+    for f in prange(offsets.shape[0] - 1):
+        for p in range(offsets[f + 1] - offsets[f]):
+            item_face[offsets[f] + p] = f
+            item_piece[offsets[f] + p] = p
+
+
+def parity_items(verts, faces, axis, na):
+    """(face, piece) of every parity work item along ``axis``."""
+    counts = np.empty(faces.shape[0], np.int64)
+    _parity_counts(verts, faces, axis, na, counts)
+    offsets = np.zeros(faces.shape[0] + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    item_face = np.empty(offsets[-1], np.int64)
+    item_piece = np.empty(offsets[-1], np.int64)
+    _expand(offsets, item_face, item_piece)
+    return item_face, item_piece
+
+
+@pjit
+def _parity_flips(verts, faces, item_face, item_piece, axis, words, above, na, nb, nc):
+    for t in prange(item_face.shape[0]):
+        KF.parity_rows(verts, faces, item_face[t], item_piece[t], PARITY_ROWS, axis,
+                       words, above, na, nb, nc)
+
+
+@pjit
+def _prefix_z(words, above, nz, odd):
+    for i in prange(words.shape[0]):
+        s = 0
+        for j in range(words.shape[1]):
+            s += KF.column_prefix_xor(words, i, j, nz, above)
+        odd[i] = s
+
+
+@pjit
+def _prefix_x(words, above, nz, odd):
+    for j in prange(words.shape[1]):
+        for w in range(words.shape[2]):
+            KF.prefix_x(words, j, w)
+        s = 0
+        for k in range(nz):
+            s += KF.odd_line(words, above, 0, j, k)
+        odd[j] = s
+
+
+@pjit
+def _prefix_y(words, above, nz, odd):
+    for i in prange(words.shape[0]):
+        for w in range(words.shape[2]):
+            KF.prefix_y(words, i, w)
+        s = 0
+        for k in range(nz):
+            s += KF.odd_line(words, above, 1, i, k)
+        odd[i] = s
+
+
+def parity(verts, faces, shape, axis, device="cpu"):
+    """Words of the voxels whose centre is inside by parity along ``axis``,
+    and the number of pixel lines crossed an odd number of times."""
+    nx, ny, nz = shape
+    na, nb, nc = ((ny, nz, nx), (nx, nz, ny), (nx, ny, nz))[axis]
+    words = np.zeros((nx, ny, -(-nz // 32)), np.uint32)
+    above = np.zeros((na, nb, 1), np.uint32)
+    if faces.shape[0]:
+        item_face, item_piece = parity_items(verts, faces, axis, na)
+        _parity_flips(verts, faces, item_face, item_piece, axis, words, above, na, nb, nc)
+    odd = np.zeros(na, np.int64)
+    (_prefix_x, _prefix_y, _prefix_z)[axis](words, above, nz, odd)
+    return words, int(odd.sum())
+
+
+@pjit
+def _majority(a, b, c, out):
+    for i in prange(a.shape[0]):
+        for j in range(a.shape[1]):
+            for w in range(a.shape[2]):
+                out[i, j, w] = KF.majority3(a[i, j, w], b[i, j, w], c[i, j, w])
+
+
+def majority(a, b, c):
+    out = np.empty_like(a)
+    _majority(a, b, c, out)
+    return out
+
+
+@pjit
+def _winding(verts, faces, words, nz, threshold):
+    nx, ny, nw = words.shape
+    for col in prange(nx * ny):
+        i = col // ny
+        j = col % ny
+        for w in range(nw):
+            KF.winding_word(verts, faces, words, i, j, w, nz, threshold)
+
+
+def winding(verts, faces, shape, device="cpu", threshold=0.5):
+    nx, ny, nz = shape
+    words = np.zeros((nx, ny, -(-nz // 32)), np.uint32)
+    if faces.shape[0]:
+        _winding(verts, faces, words, nz, threshold)
+    return words
+
+
+@pjit
+def _flood_sweep(outside, solid, nz, changed):
+    for i in prange(outside.shape[0]):
+        c = 0
+        for j in range(outside.shape[1]):
+            c |= KF.flood_column(outside, solid, i, j, nz)
+        changed[i] = c
+
+
+def exterior(solid_words, nz):
+    """Words of the free voxels 6-connected to the outside of the grid
+    through free (unset) voxels: in-place sweeps until nothing changes."""
+    outside = np.zeros_like(solid_words)
+    changed = np.ones(solid_words.shape[0], np.int64)
+    sweeps = 0
+    while changed.any():
+        _flood_sweep(outside, solid_words, nz, changed)
+        sweeps += 1
+    return outside, sweeps
+
+
+@pjit
+def _enclosed(solid, outside, nz, out):
+    for i in prange(solid.shape[0]):
+        for j in range(solid.shape[1]):
+            for w in range(solid.shape[2]):
+                out[i, j, w] = (~(solid[i, j, w] | outside[i, j, w])) & KF.tail_mask(nz, w)
+
+
+def enclosed(solid_words, outside, nz):
+    """Words of the voxels neither solid nor outside."""
+    out = np.empty_like(solid_words)
+    _enclosed(solid_words, outside, nz, out)
+    return out
+
+
+def or_into(dst, src):
+    np.bitwise_or(dst, src, out=dst)
+
+
+# ------------------------------------------------------------------ ops
+
+def combine(op, a, b):
+    """Words of a op b (0 or, 1 and, 2 and-not, 3 xor)."""
+    if op == 0:
+        return a | b
+    if op == 1:
+        return a & b
+    if op == 2:
+        return a & ~b
+    return a ^ b
+
+
+def invert(a, nz):
+    """Words of the complement, tail bits kept clear."""
+    out = ~a
+    r = nz % 32
+    if r:
+        out[:, :, -1] &= np.uint32((1 << r) - 1)
+    return out
+
+
+@pjit
+def _resample(src, snz, out, tnz, sx, ox, sy, oy, sz, oz, rule):
+    snx, sny, _ = src.shape
+    nx, ny, nw = out.shape
+    for col in prange(nx * ny):
+        i = col // ny
+        j = col % ny
+        for w in range(nw):
+            out[i, j, w] = KO.resample_word(src, snx, sny, snz, i, j, w, tnz,
+                                            sx, ox, sy, oy, sz, oz, rule)
+
+
+def resample(src, src_shape, dst_shape, scale, offset, rule):
+    out = np.zeros((dst_shape[0], dst_shape[1], -(-dst_shape[2] // 32)), np.uint32)
+    _resample(src, src_shape[2], out, dst_shape[2], scale[0], offset[0], scale[1], offset[1],
+              scale[2], offset[2], rule)
+    return out
+
+
+# ------------------------------------------------------------ distance
+
+@pjit
+def _edt_z(words, out, nz, hz, invert):
+    for i in prange(words.shape[0]):
+        for j in range(words.shape[1]):
+            KD.column_z(words, out, i, j, nz, hz, invert)
+
+
+@pjit
+def _edt_y(out, hy):
+    nx, ny, nz = out.shape
+    for i in prange(nx):
+        v = np.empty(ny, np.int64)
+        z = np.empty(ny + 1, np.float64)
+        f = np.empty(ny, np.float64)
+        for k in range(nz):
+            KD.envelope_line(out, 1, i, k, ny, hy, v, z, f, 0, 1)
+
+
+@pjit
+def _edt_x(out, hx):
+    nx, ny, nz = out.shape
+    for j in prange(ny):
+        v = np.empty(nx, np.int64)
+        z = np.empty(nx + 1, np.float64)
+        f = np.empty(nx, np.float64)
+        for k in range(nz):
+            KD.envelope_line(out, 0, j, k, nx, hx, v, z, f, 0, 1)
+
+
+def squared_edt(words, shape, pitch, invert=False):
+    """float32 (nx, ny, nz) squared world distances from each voxel centre to
+    the nearest set (unset when ``invert``) voxel centre."""
+    out = np.empty(shape, np.float32)
+    _edt_z(words, out, shape[2], float(pitch[2]), invert)
+    _edt_y(out, float(pitch[1]))
+    _edt_x(out, float(pitch[0]))
+    return out
+
+
+@pjit
+def _finish(sq_out, sq_in, signed, max_distance):
+    nx, ny, nz = sq_out.shape
+    for i in prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                sq_out[i, j, k] = KD.finish(sq_out[i, j, k], sq_in[i, j, k], signed, max_distance)
+
+
+@pjit
+def _quantize(d, step, out):
+    nx, ny, nz = d.shape
+    for i in prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                out[i, j, k] = KD.quantize(d[i, j, k], step)
+
+
+def distance_field(words, shape, pitch, signed, max_distance, step):
+    """The distance field (see hivox.distance): float32, or uint8 codes when
+    ``step`` is not None."""
+    d = squared_edt(words, shape, pitch)
+    sq_in = squared_edt(words, shape, pitch, invert=True) if signed else d
+    _finish(d, sq_in, signed, max_distance)
+    if step is None:
+        return d
+    out = np.empty(shape, np.uint8)
+    _quantize(d, step, out)
+    return out
+
+
+# ------------------------------------------------------------ collision
+
+@pjit
+def _collide_same(abuf, bbuf, table, ls, items, lanes, stack_len, found, want, contacts, counts):
+    for lane in prange(lanes):
+        stack = np.empty(stack_len, np.int64)
+        n = 0
+        for item in range(lane, items, lanes):
+            if not want and found[0] != 0:
+                break
+            I, J, K = KC.start_node(item, table, ls)
+            n += KC.descend_same(abuf, bbuf, table, ls, I, J, K, stack, 0, found, want, contacts)
+        counts[lane] = n
+
+
+@pjit
+def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+                   la0, ls, items, lanes, stack_len, found, want, acontacts, bcontacts, counts):
+    for lane in prange(lanes):
+        stack = np.empty(stack_len, np.int64)
+        n = 0
+        for item in range(lane, items, lanes):
+            if not want and found[0] != 0:
+                break
+            I, J, K = KC.start_node(item, btable, ls)
+            n += KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch,
+                                  R, t, slack, la0, ls, I, J, K, stack, 0, found, want,
+                                  acontacts, bcontacts)
+        counts[lane] = n
+
+
+def pack_octree(octree):
+    """(flat uint32 buffer, (L, 5) int64 table) of a list of octree levels."""
+    sizes = [g.words.size for g in octree]
+    table = np.zeros((len(octree), 5), np.int64)
+    table[1:, 0] = np.cumsum(sizes)[:-1]
+    for l, g in enumerate(octree):
+        table[l, 1:4] = g.shape
+        table[l, 4] = g.words.shape[2]
+    buf = np.empty(sum(sizes), np.uint32)
+    for l, g in enumerate(octree):
+        buf[table[l, 0]:table[l, 0] + sizes[l]] = g.words.reshape(-1)
+    return buf, table
+
+
+def _lanes(items):
+    return max(1, min(items, 8 * numba.get_num_threads()))
+
+
+def collide_same(a_octree, b_octree, ls, want, words_shape):
+    abuf, table = pack_octree(a_octree)
+    bbuf, _ = pack_octree(b_octree)
+    items = int(np.prod(table[ls, 1:4]))
+    lanes = _lanes(items)
+    found = np.zeros(1, np.int32)
+    contacts = np.zeros(words_shape if want else (1, 1, 1), np.uint32)
+    counts = np.zeros(lanes, np.int64)
+    _collide_same(abuf, bbuf, table, ls, items, lanes, 8 * (8 * (ls + 1) + 1), found, want,
+                  contacts, counts)
+    return bool(found[0]), int(counts.sum()), (contacts if want else None)
+
+
+def collide_rigid(a, b, R, t, slack, ls, want):
+    """a, b: (octree levels, origin, pitch); b's start level ls."""
+    abuf, atable = pack_octree(a[0])
+    bbuf, btable = pack_octree(b[0])
+    la0 = len(a[0]) - 1
+    items = int(np.prod(btable[ls, 1:4]))
+    lanes = _lanes(items)
+    found = np.zeros(1, np.int32)
+    aw = a[0][0].words.shape if want else (1, 1, 1)
+    bw = b[0][0].words.shape if want else (1, 1, 1)
+    acontacts = np.zeros(aw, np.uint32)
+    bcontacts = np.zeros(bw, np.uint32)
+    counts = np.zeros(lanes, np.int64)
+    stack_len = 8 * (8 * (la0 + ls + 1) + 1)
+    _collide_rigid(abuf, atable, a[1], a[2], bbuf, btable, b[1], b[2], R, t, slack, la0, ls,
+                   items, lanes, stack_len, found, want, acontacts, bcontacts, counts)
+    return bool(found[0]), int(counts.sum()), (acontacts if want else None), (bcontacts if want else None)
+
+
+def copy_words(words):
+    return words.copy()

@@ -1,0 +1,466 @@
+"""CUDA drivers of the applications (solid fill, grid operators,
+resampling, collision, distance fields): ``numba.cuda.jit`` kernels around the
+per-item maths of ``_kernels/fill.py``, ``ops.py``, ``collide.py`` and
+``distance.py`` (the CPU twins are in ``backends/cpu_apps.py``; same bodies,
+same answers).
+
+Same conventions as the voxelizer's CUDA backend (``cuda_kernels.py``,
+``cuda_runtime.py``, whose helpers this module uses): grids' words are
+``DeviceWords``; kernels are grid-stride loops of ``BLOCK`` threads
+(``HIVOX_CUDA_BLOCK``, tiny in the simulator tests so that small inputs span
+several blocks); every kernel that runs hivox maths is compiled without FMA
+contraction (``cuda_kernels.install_strict_fp``), so floating point matches
+the CPU.  Imported only when a CUDA grid is used.
+"""
+
+import numpy as np
+from numba import cuda, int32, uint32
+
+from . import cuda as _cuda_backend
+from .._kernels import collide as KC
+from .._kernels import distance as KD
+from .._kernels import fill as KF
+from .._kernels import ops as KO
+
+_cuda_backend._runtime()                  # a clear error when numba-cuda or the GPU is missing
+from . import cuda_kernels as K  # noqa: E402  (registers atomic_or, strict fp)
+from . import cuda_runtime as rt  # noqa: E402
+from .cuda import DeviceWords  # noqa: E402
+
+BLOCK = K.BLOCK
+STACK_ENTRIES = 184          # collision DFS stack: 7 * (levels of a + levels of b) + 1
+SCRATCH_BYTES = 1 << 30      # distance-transform line scratch per batch
+
+
+def _register_atomic_xor():
+    from numba.extending import overload
+
+    @overload(KF.atomic_xor, target="cuda")
+    def _atomic_xor_cuda(words, i, j, w, mask):
+        def impl(words, i, j, w, mask):
+            return cuda.atomic.xor(words, (i, j, w), uint32(mask))
+        return impl
+
+
+if not K.SIMULATOR:
+    # the simulator runs plain Python: atomic_xor's own body (under a lock)
+    _register_atomic_xor()
+
+
+def _index(device_or_words):
+    if isinstance(device_or_words, str):
+        return int(device_or_words.split(":")[1])
+    return rt._words_index(device_or_words)
+
+
+def _blocks(n):
+    return max(1, min(rt._blocks(n), 1 << 16))
+
+
+def _wrap(arr, index):
+    return DeviceWords(arr, index)
+
+
+def _zeros(dev, shape, dtype=np.uint32):
+    arr = rt.alloc(dev, shape, dtype)
+    rt._memset0(dev, arr)
+    return arr
+
+
+# ------------------------------------------------------------------ fill
+
+@cuda.jit
+def _parity_flips(verts, faces, item_face, item_piece, rows, axis, words, above, na, nb, nc):
+    for t in range(cuda.grid(1), item_face.shape[0], cuda.gridsize(1)):
+        KF.parity_rows(verts, faces, item_face[t], item_piece[t], rows, axis, words, above,
+                       na, nb, nc)
+
+
+@cuda.jit
+def _prefix_z(words, above, nz, odd):
+    nx, ny = words.shape[0], words.shape[1]
+    for c in range(cuda.grid(1), nx * ny, cuda.gridsize(1)):
+        if KF.column_prefix_xor(words, c // ny, c % ny, nz, above):
+            cuda.atomic.add(odd, 0, 1)
+
+
+@cuda.jit
+def _prefix_x(words):
+    ny, nw = words.shape[1], words.shape[2]
+    for c in range(cuda.grid(1), ny * nw, cuda.gridsize(1)):
+        KF.prefix_x(words, c // nw, c % nw)
+
+
+@cuda.jit
+def _prefix_y(words):
+    nx, nw = words.shape[0], words.shape[2]
+    for c in range(cuda.grid(1), nx * nw, cuda.gridsize(1)):
+        KF.prefix_y(words, c // nw, c % nw)
+
+
+@cuda.jit
+def _odd_lines(words, above, axis, nq, odd):
+    n = above.shape[0] * nq
+    for c in range(cuda.grid(1), n, cuda.gridsize(1)):
+        if KF.odd_line(words, above, axis, c // nq, c % nq):
+            cuda.atomic.add(odd, 0, 1)
+
+
+def parity(verts, faces, shape, axis, device):
+    from . import cpu_apps
+    index = _index(device)
+    dev = rt.get_device(index)
+    nx, ny, nz = shape
+    na, nb, nc = ((ny, nz, nx), (nx, nz, ny), (nx, ny, nz))[axis]
+    item_face, item_piece = cpu_apps.parity_items(verts, faces, axis, na) if faces.shape[0] else (
+        np.zeros(0, np.int64), np.zeros(0, np.int64))
+    with dev.gpu, dev.lock:
+        words = _zeros(dev, (nx, ny, -(-nz // 32)))
+        above = _zeros(dev, (na, nb, 1))
+        odd = cuda.to_device(np.zeros(1, np.int64))
+        if item_face.shape[0]:
+            d_verts = cuda.to_device(np.ascontiguousarray(verts, np.float64))
+            d_faces = cuda.to_device(np.ascontiguousarray(faces, np.int64))
+            _parity_flips[_blocks(item_face.shape[0]), BLOCK](
+                d_verts, d_faces, cuda.to_device(item_face), cuda.to_device(item_piece),
+                cpu_apps.PARITY_ROWS, axis, words, above, na, nb, nc)
+        if axis == 2:
+            _prefix_z[_blocks(nx * ny), BLOCK](words, above, nz, odd)
+        else:
+            if axis == 0:
+                _prefix_x[_blocks(ny * words.shape[2]), BLOCK](words)
+            else:
+                _prefix_y[_blocks(nx * words.shape[2]), BLOCK](words)
+            _odd_lines[_blocks(na * nb), BLOCK](words, above, axis, nb, odd)
+        n_odd = int(odd.copy_to_host()[0])
+    return _wrap(words, index), n_odd
+
+
+@cuda.jit
+def _majority(a, b, c, out):
+    for t in range(cuda.grid(1), a.shape[0], cuda.gridsize(1)):
+        out[t] = KF.majority3(a[t], b[t], c[t])
+
+
+def majority(a, b, c):
+    index = _index(a)
+    dev = rt.get_device(index)
+    ra, rb, rc = rt.raw(a), rt.raw(b), rt.raw(c)
+    with dev.gpu, dev.lock:
+        out = rt.alloc(dev, ra.shape, np.uint32)
+        _majority[_blocks(ra.size), BLOCK](ra.reshape(-1), rb.reshape(-1), rc.reshape(-1),
+                                           out.reshape(-1))
+    return _wrap(out, index)
+
+
+@cuda.jit
+def _winding(verts, faces, words, nz, threshold):
+    ny, nw = words.shape[1], words.shape[2]
+    for t in range(cuda.grid(1), words.shape[0] * ny * nw, cuda.gridsize(1)):
+        w = t % nw
+        c = t // nw
+        KF.winding_word(verts, faces, words, c // ny, c % ny, w, nz, threshold)
+
+
+def winding(verts, faces, shape, device, threshold=0.5):
+    index = _index(device)
+    dev = rt.get_device(index)
+    nx, ny, nz = shape
+    with dev.gpu, dev.lock:
+        words = _zeros(dev, (nx, ny, -(-nz // 32)))
+        if faces.shape[0]:
+            _winding[_blocks(words.size), BLOCK](cuda.to_device(np.ascontiguousarray(verts)),
+                                                 cuda.to_device(np.ascontiguousarray(faces)),
+                                                 words, nz, threshold)
+    return _wrap(words, index)
+
+
+@cuda.jit
+def _flood_sweep(outside, solid, nz, changed):
+    nx, ny = outside.shape[0], outside.shape[1]
+    for c in range(cuda.grid(1), nx * ny, cuda.gridsize(1)):
+        if KF.flood_column(outside, solid, c // ny, c % ny, nz):
+            changed[0] = 1
+
+
+def exterior(solid_words, nz):
+    index = _index(solid_words)
+    dev = rt.get_device(index)
+    solid = rt.raw(solid_words)
+    sweeps = 0
+    with dev.gpu, dev.lock:
+        outside = _zeros(dev, solid.shape)
+        changed = cuda.to_device(np.ones(1, np.int32))
+        zero = np.zeros(1, np.int32)
+        n = solid.shape[0] * solid.shape[1]
+        while True:
+            changed.copy_to_device(zero)
+            _flood_sweep[_blocks(n), BLOCK](outside, solid, nz, changed)
+            sweeps += 1
+            if not changed.copy_to_host()[0]:
+                break
+    return _wrap(outside, index), sweeps
+
+
+@cuda.jit
+def _enclosed(solid, outside, nz, out):
+    nw = solid.shape[2]
+    for t in range(cuda.grid(1), solid.size, cuda.gridsize(1)):
+        w = t % nw
+        c = t // nw
+        i = c // solid.shape[1]
+        j = c % solid.shape[1]
+        out[i, j, w] = (~(int(solid[i, j, w]) | int(outside[i, j, w]))) & KF.tail_mask(nz, w)
+
+
+def enclosed(solid_words, outside_words, nz):
+    index = _index(solid_words)
+    dev = rt.get_device(index)
+    solid, outside = rt.raw(solid_words), rt.raw(outside_words)
+    with dev.gpu, dev.lock:
+        out = rt.alloc(dev, solid.shape, np.uint32)
+        _enclosed[_blocks(solid.size), BLOCK](solid, outside, nz, out)
+    return _wrap(out, index)
+
+
+# ------------------------------------------------------------------ ops
+
+@cuda.jit
+def _combine(op, a, b, out):
+    for t in range(cuda.grid(1), a.shape[0], cuda.gridsize(1)):
+        out[t] = KO.combine(op, a[t], b[t])
+
+
+@cuda.jit
+def _invert(a, nz, out):
+    nw = a.shape[2]
+    for t in range(cuda.grid(1), a.size, cuda.gridsize(1)):
+        w = t % nw
+        c = t // nw
+        i = c // a.shape[1]
+        j = c % a.shape[1]
+        out[i, j, w] = (~int(a[i, j, w])) & KO.tail_mask(nz, w)
+
+
+def combine(op, a, b):
+    index = _index(a)
+    dev = rt.get_device(index)
+    ra, rb = rt.raw(a), rt.raw(b)
+    with dev.gpu, dev.lock:
+        out = rt.alloc(dev, ra.shape, np.uint32)
+        if ra.size:
+            _combine[_blocks(ra.size), BLOCK](op, ra.reshape(-1), rb.reshape(-1), out.reshape(-1))
+    return _wrap(out, index)
+
+
+def or_into(dst, src):
+    index = _index(dst)
+    dev = rt.get_device(index)
+    rd, rs = rt.raw(dst), rt.raw(src)
+    with dev.gpu, dev.lock:
+        if rd.size:
+            _combine[_blocks(rd.size), BLOCK](0, rd.reshape(-1), rs.reshape(-1), rd.reshape(-1))
+
+
+def invert(a, nz):
+    index = _index(a)
+    dev = rt.get_device(index)
+    ra = rt.raw(a)
+    with dev.gpu, dev.lock:
+        out = rt.alloc(dev, ra.shape, np.uint32)
+        if ra.size:
+            _invert[_blocks(ra.size), BLOCK](ra, nz, out)
+    return _wrap(out, index)
+
+
+def copy_words(words):
+    return rt.copy(_index(words), words)
+
+
+@cuda.jit
+def _resample(src, snz, out, tnz, sx, ox, sy, oy, sz, oz, rule):
+    snx, sny = src.shape[0], src.shape[1]
+    ny, nw = out.shape[1], out.shape[2]
+    for t in range(cuda.grid(1), out.size, cuda.gridsize(1)):
+        w = t % nw
+        c = t // nw
+        i = c // ny
+        j = c % ny
+        out[i, j, w] = KO.resample_word(src, snx, sny, snz, i, j, w, tnz, sx, ox, sy, oy,
+                                        sz, oz, rule)
+
+
+def resample(src_words, src_shape, dst_shape, scale, offset, rule):
+    index = _index(src_words)
+    dev = rt.get_device(index)
+    src = rt.raw(src_words)
+    with dev.gpu, dev.lock:
+        out = _zeros(dev, (dst_shape[0], dst_shape[1], -(-dst_shape[2] // 32)))
+        _resample[_blocks(out.size), BLOCK](src, src_shape[2], out, dst_shape[2],
+                                            float(scale[0]), float(offset[0]), float(scale[1]),
+                                            float(offset[1]), float(scale[2]), float(offset[2]),
+                                            rule)
+    return _wrap(out, index)
+
+
+# ------------------------------------------------------------ distance
+
+@cuda.jit
+def _edt_z(words, out, nz, hz, invert):
+    nx, ny = words.shape[0], words.shape[1]
+    for c in range(cuda.grid(1), nx * ny, cuda.gridsize(1)):
+        KD.column_z(words, out, c // ny, c % ny, nz, hz, invert)
+
+
+@cuda.jit
+def _edt_lines(out, axis, start, count, nq, n, h, v, z, f):
+    """Lines start..start+count-1 of pass y (axis 1: line (i, k)) or x
+    (axis 0: line (j, k)); neighbouring threads take neighbouring k, so the
+    grid reads and the scratch (line-minor layout) are coalesced."""
+    for local in range(cuda.grid(1), count, cuda.gridsize(1)):
+        g = start + local
+        KD.envelope_line(out, axis, g // nq, g % nq, n, h, v, z, f, local, count)
+
+
+@cuda.jit
+def _finish(sq_out, sq_in, signed, max_distance):
+    for t in range(cuda.grid(1), sq_out.shape[0], cuda.gridsize(1)):
+        sq_out[t] = KD.finish(sq_out[t], sq_in[t], signed, max_distance)
+
+
+@cuda.jit
+def _quantize(d, step, out):
+    for t in range(cuda.grid(1), d.shape[0], cuda.gridsize(1)):
+        out[t] = KD.quantize(d[t], step)
+
+
+def _envelope_pass(dev, out, axis, lines, nq, n, h):
+    per_line = 16 * (n + 1)
+    batch = max(1, min(lines, SCRATCH_BYTES // per_line))
+    v = rt.alloc(dev, (n * batch,), np.int32, what="distance scratch")
+    z = rt.alloc(dev, ((n + 1) * batch,), np.float64, what="distance scratch")
+    f = rt.alloc(dev, (n * batch,), np.float32, what="distance scratch")
+    for start in range(0, lines, batch):
+        count = min(batch, lines - start)
+        _edt_lines[_blocks(count), BLOCK](out, axis, start, count, nq, n, h, v, z, f)
+
+
+def squared_edt(dev, words, shape, pitch, invert):
+    nx, ny, nz = shape
+    out = rt.alloc(dev, shape, np.float32, what="the distance field")
+    _edt_z[_blocks(nx * ny), BLOCK](words, out, nz, float(pitch[2]), invert)
+    _envelope_pass(dev, out, 1, nx * nz, nz, ny, float(pitch[1]))
+    _envelope_pass(dev, out, 0, ny * nz, nz, nx, float(pitch[0]))
+    return out
+
+
+def distance_field(words, shape, pitch, signed, max_distance, step):
+    index = _index(words)
+    dev = rt.get_device(index)
+    src = rt.raw(words)
+    with dev.gpu, dev.lock:
+        d = squared_edt(dev, src, shape, pitch, False)
+        sq_in = squared_edt(dev, src, shape, pitch, True) if signed else d
+        n = d.size
+        _finish[_blocks(n), BLOCK](d.reshape(n), sq_in.reshape(n), signed, max_distance)
+        if step is None:
+            return d
+        out = rt.alloc(dev, shape, np.uint8, what="the distance field")
+        _quantize[_blocks(n), BLOCK](d.reshape(n), step, out.reshape(n))
+        return out
+
+
+# ------------------------------------------------------------ collision
+
+@cuda.jit
+def _collide_same(abuf, bbuf, table, ls, items, found, want, contacts, count):
+    stack = cuda.local.array(STACK_ENTRIES * KC.FIELDS, int32)
+    for item in range(cuda.grid(1), items, cuda.gridsize(1)):
+        if not want and found[0] != 0:
+            return
+        I, J, K_ = KC.start_node(item, table, ls)
+        n = KC.descend_same(abuf, bbuf, table, ls, I, J, K_, stack, 0, found, want, contacts)
+        if n:
+            cuda.atomic.add(count, 0, n)
+
+
+@cuda.jit
+def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+                   la0, ls, items, found, want, acontacts, bcontacts, count):
+    stack = cuda.local.array(STACK_ENTRIES * KC.FIELDS, int32)
+    for item in range(cuda.grid(1), items, cuda.gridsize(1)):
+        if not want and found[0] != 0:
+            return
+        I, J, K_ = KC.start_node(item, btable, ls)
+        n = KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
+                             slack, la0, ls, I, J, K_, stack, 0, found, want, acontacts,
+                             bcontacts)
+        if n:
+            cuda.atomic.add(count, 0, n)
+
+
+def pack_octree(dev, octree):
+    """(flat device buffer, host table, device table) of the octree levels."""
+    sizes = [g.words.size for g in octree]
+    table = np.zeros((len(octree), 5), np.int64)
+    table[1:, 0] = np.cumsum(sizes)[:-1]
+    for l, g in enumerate(octree):
+        table[l, 1:4] = g.shape
+        table[l, 4] = g.words.shape[2]
+    buf = rt.alloc(dev, (sum(sizes),), np.uint32, what="the packed octree")
+    for l, g in enumerate(octree):
+        lo = int(table[l, 0])
+        buf[lo:lo + sizes[l]].copy_to_device(rt.raw(g.words).reshape(sizes[l]))
+    return buf, table, cuda.to_device(table)
+
+
+def _check_stack(entries):
+    if entries > STACK_ENTRIES:
+        raise ValueError(f"the grids are too deep for the CUDA collision stack ({entries} > "
+                         f"{STACK_ENTRIES} entries); use device='cpu'")
+
+
+def collide_same(a_octree, b_octree, ls, want, words_shape):
+    index = _index(a_octree[0].words)
+    dev = rt.get_device(index)
+    _check_stack(7 * ls + 1)
+    with dev.gpu, dev.lock:
+        abuf, table, d_table = pack_octree(dev, a_octree)
+        bbuf, _, _ = pack_octree(dev, b_octree)
+        items = int(np.prod(table[ls, 1:4]))
+        found = cuda.to_device(np.zeros(1, np.int32))
+        count = cuda.to_device(np.zeros(1, np.int64))
+        contacts = _zeros(dev, words_shape if want else (1, 1, 1))
+        _collide_same[_blocks(items), BLOCK](abuf, bbuf, d_table, ls, items, found, want,
+                                            contacts, count)
+        hit = bool(found.copy_to_host()[0])
+        pairs = int(count.copy_to_host()[0])
+    return hit, pairs, (_wrap(contacts, index) if want else None)
+
+
+def collide_rigid(a, b, R, t, slack, ls, want):
+    index = _index(a[0][0].words)
+    dev = rt.get_device(index)
+    la0 = len(a[0]) - 1
+    _check_stack(7 * (la0 + ls) + 1)
+    with dev.gpu, dev.lock:
+        abuf, _, d_atable = pack_octree(dev, a[0])
+        bbuf, btable, d_btable = pack_octree(dev, b[0])
+        items = int(np.prod(btable[ls, 1:4]))
+        found = cuda.to_device(np.zeros(1, np.int32))
+        count = cuda.to_device(np.zeros(1, np.int64))
+        acontacts = _zeros(dev, a[0][0].words.shape if want else (1, 1, 1))
+        bcontacts = _zeros(dev, b[0][0].words.shape if want else (1, 1, 1))
+        to = cuda.to_device
+        _collide_rigid[_blocks(items), BLOCK](
+            abuf, d_atable, to(np.asarray(a[1], np.float64)), to(np.asarray(a[2], np.float64)),
+            bbuf, d_btable, to(np.asarray(b[1], np.float64)), to(np.asarray(b[2], np.float64)),
+            to(R), to(t), float(slack), la0, ls, items, found, want, acontacts, bcontacts, count)
+        hit = bool(found.copy_to_host()[0])
+        pairs = int(count.copy_to_host()[0])
+    return (hit, pairs, _wrap(acontacts, index) if want else None,
+            _wrap(bcontacts, index) if want else None)
+
+
+__all__ = ["parity", "majority", "winding", "exterior", "enclosed", "combine", "invert",
+           "or_into", "resample", "distance_field", "collide_same", "collide_rigid"]

@@ -1,0 +1,443 @@
+"""CUDA kernels (numba-cuda) and the launches that run them.
+
+Imported only through :mod:`hivox.backends.cuda` once numba-cuda and a GPU
+(or the numba-cuda simulator) are known to be there.  Every kernel runs the
+shared maths of ``hivox._kernels`` (one body, two targets): what is here is
+scheduling only.
+
+Design notes
+------------
+Work balance (triangles)
+    ``_triangles`` runs one thread per triangle.  A triangle whose rows fit
+    one work item (the common case: a few voxels) is voxelized there and then.
+    A bigger one reserves a contiguous range of work items with ONE 64-bit
+    atomic add on a packed (triangle count, item count) counter, which is a
+    prefix sum computed on the fly: slot s (in triangle order of arrival)
+    starts at item ``big_start[s]``, and the starts increase with s.
+    ``_items`` (a grid-stride kernel of fixed size, so the host never reads
+    the item count) maps item t to its triangle by binary search over the
+    starts and voxelizes its rows.  An item is ``rows_per_item`` rows, fewer
+    the wider the triangle (down to one row), so a ground quad of thousands
+    of columns is spread over thousands of threads.  No host sync, two
+    launches, and the counter is reset for the next call by the second
+    kernel (two counters used alternately, so the reset never races a read).
+Bit-exact results
+    Bits are set with ``atomic_or`` (``cuda.atomic.or_`` on uint32 here); OR is
+    commutative, so the words do not depend on the schedule.  Floating point
+    matches the CPU bit for bit because NVVM's FMA contraction is switched
+    off for these kernels (see ``strict_fp``; with contraction on, a*b + c is
+    rounded once instead of twice and voxels on boundaries flip).
+Hierarchy
+    One launch per level builds BOTH pyramids (``levels[k]`` and
+    ``octree[k]``); level 1 reads the grid's words once for both.
+"""
+
+import contextlib
+import math
+import os
+import threading
+
+import numpy as np
+from numba import cuda, float64, int64, uint32, uint64
+
+from .._kernels import raster as R
+from .._kernels.atomics import atomic_or
+from .._kernels.bits import (column_or_2x2, compress_pair, octree_word, pair_or_compress,
+                             popcount32)
+
+SIMULATOR = os.environ.get("NUMBA_ENABLE_CUDASIM", "0") not in ("", "0")
+
+
+def _env_int(name, default):
+    value = os.environ.get(name, "")
+    try:
+        return int(value) if value else default
+    except ValueError:
+        raise ValueError(f"environment variable {name} must be an integer, got {value!r}") from None
+
+
+# Threads per block (a power of two: the reductions halve it).  Tests under the
+# simulator set HIVOX_CUDA_BLOCK=4 so that tiny inputs span several blocks.
+BLOCK = _env_int("HIVOX_CUDA_BLOCK", 128)
+if BLOCK < 1 or BLOCK & (BLOCK - 1) or BLOCK > 1024:
+    raise ValueError(f"HIVOX_CUDA_BLOCK must be a power of two in [1, 1024], got {BLOCK}")
+# Blocks of the grid-stride kernels (0: 4 per multiprocessor).
+GRID_BLOCKS = _env_int("HIVOX_CUDA_GRID", 0)
+
+ITEM_ROWS = 8        # at most this many x rows per work item (as the CPU backend)
+ITEM_COST = 64       # target work per item, in (row x column-span) units
+SLOT_SHIFT = 36      # packed counter: big-triangle count << 36 | item count
+ITEM_MASK = (1 << SLOT_SHIFT) - 1
+MAX_FACES = 1 << (63 - SLOT_SHIFT)
+
+
+# ----------------------------------------------------------- strict floating point
+
+_strict = threading.local()
+
+
+@contextlib.contextmanager
+def strict_fp():
+    """Compile every kernel first launched in this block without FMA
+    contraction (kernels built from hivox code always are, see
+    :func:`install_strict_fp`)."""
+    old = getattr(_strict, "on", False)
+    _strict.on = True
+    try:
+        yield
+    finally:
+        _strict.on = old
+
+
+def install_strict_fp():
+    """Make NVVM compile hivox's kernels with ``-fma=0`` (idempotent).
+
+    numba-cuda passes no ``fma`` option unless ``fastmath=True``, and NVVM's
+    default (``-fma=1``) contracts ``a*b + c`` into one fused, singly-rounded
+    operation: the GPU would then not reproduce the CPU's IEEE results, and
+    voxels on boundaries would flip.  The option is added for modules whose
+    LLVM IR names a hivox function (numba mangles the defining module into
+    every symbol: ``_ZN5hivox...``), so every kernel that runs hivox's shared
+    maths -- this backend's and any other hivox CUDA module's -- gets it, and
+    nobody else's kernels are touched.  Checked in the PTX by
+    ``tests/cuda_ptx_check.py`` (no ``fma.rn.f64``)."""
+    from numba.cuda.cudadrv import nvvm
+    if getattr(nvvm.compile_ir, "_hivox_strict", False):
+        return
+    original = nvvm.compile_ir
+
+    def compile_ir(llvmir, **options):
+        if not options.get("fastmath") and "fma" not in options:
+            modules = [llvmir] if isinstance(llvmir, (str, bytes)) else llvmir
+            if getattr(_strict, "on", False) or any(
+                    (b"5hivox" if isinstance(m, bytes) else "5hivox") in m for m in modules):
+                options["fma"] = False
+        return original(llvmir, **options)
+
+    compile_ir._hivox_strict = True
+    compile_ir.__wrapped__ = original
+    nvvm.compile_ir = compile_ir
+
+
+# ------------------------------------------------------------------- atomic_or
+
+def _register_atomic_or():
+    from numba.extending import overload
+
+    @overload(atomic_or, target="cuda")
+    def _atomic_or_cuda(words, i, j, w, mask):
+        def impl(words, i, j, w, mask):
+            return cuda.atomic.or_(words, (i, j, w), uint32(mask))
+        return impl
+
+
+if not SIMULATOR:
+    # the simulator runs plain Python: atomic_or's own body (under a lock)
+    install_strict_fp()
+    _register_atomic_or()
+
+
+# ------------------------------------------------------------ triangle kernels
+
+@cuda.jit(device=True)
+def rows_per_item(verts, faces, f):
+    """Rows per work item of triangle f: ITEM_COST / (per-row cost), at least
+    1 and at most ITEM_ROWS.  A row's cost grows with the triangle's y and z
+    extents (its columns and, for the sampling methods, its -y / -x pixels)."""
+    a = faces[f, 0]
+    b = faces[f, 1]
+    c = faces[f, 2]
+    ys = max(verts[a, 1], max(verts[b, 1], verts[c, 1])) - min(verts[a, 1], min(verts[b, 1], verts[c, 1]))
+    zs = max(verts[a, 2], max(verts[b, 2], verts[c, 2])) - min(verts[a, 2], min(verts[b, 2], verts[c, 2]))
+    cost = min(ys, float64(ITEM_COST)) + min(zs, float64(ITEM_COST)) + 2.0
+    return max(1, min(ITEM_ROWS, int(ITEM_COST / cost)))
+
+
+_TRIANGLE_KERNELS = {}
+
+
+def triangle_kernels(method, use_alpha, balanced):
+    """The (per-triangle, per-item) kernel pair for one method, with the
+    method and the alpha test fixed at compile time (dead branches removed:
+    fewer registers, more threads in flight)."""
+    key = (method, use_alpha, balanced)
+    if key in _TRIANGLE_KERNELS:
+        return _TRIANGLE_KERNELS[key]
+    METHOD = int(method)
+    USE_ALPHA = bool(use_alpha)
+    BALANCED = bool(balanced)
+
+    @cuda.jit
+    def triangles(verts, faces, words, nz, uv, alpha, threshold, counter, slot,
+                  big_face, big_start):
+        f = cuda.grid(1)
+        if f >= faces.shape[0]:
+            return
+        nx = words.shape[0]
+        r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
+                                     verts[faces[f, 2], 0], nx)
+        if r0 > r1:
+            return
+        n = 1
+        if BALANCED:
+            n = R.work_item_count(verts, faces, f, nx, rows_per_item(verts, faces, f))
+        if n == 1:
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, METHOD, uv, alpha,
+                                threshold, USE_ALPHA)
+        else:
+            # reserve n items and one slot at once: slots come in the order of
+            # their item ranges, so big_start is sorted
+            old = int64(cuda.atomic.add(counter, slot, uint64((1 << SLOT_SHIFT) | n)))
+            s = old >> SLOT_SHIFT
+            big_face[s] = f
+            big_start[s] = old & ITEM_MASK
+
+    @cuda.jit
+    def items(verts, faces, words, nz, uv, alpha, threshold, counter, slot, big_face, big_start):
+        packed = int64(counter[slot])
+        nbig = packed >> SLOT_SHIFT
+        total = packed & ITEM_MASK
+        first = cuda.grid(1)
+        if first == 0:
+            # the other counter was last used by the previous call, whose
+            # kernels have finished: ready it for the next call
+            counter[1 - slot] = 0
+        nx = words.shape[0]
+        for t in range(first, total, cuda.gridsize(1)):
+            lo = 0
+            hi = nbig - 1
+            while lo < hi:
+                mid = (lo + hi + 1) >> 1
+                if big_start[mid] <= t:
+                    lo = mid
+                else:
+                    hi = mid - 1
+            f = int64(big_face[lo])
+            piece = t - big_start[lo]
+            r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
+                                         verts[faces[f, 2], 0], nx)
+            rows = rows_per_item(verts, faces, f)
+            r0 += piece * rows
+            r1 = min(r1, r0 + rows - 1)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, METHOD, uv, alpha,
+                                threshold, USE_ALPHA)
+
+    _TRIANGLE_KERNELS[key] = (triangles, items)
+    return triangles, items
+
+
+# --------------------------------------------------------- input preparation
+
+NPART = 9   # partial results per block: lo xyz, hi xyz, first bad row, face min, face max
+
+
+@cuda.jit
+def prepare(verts, faces, ox, oy, oz, px, py, pz, convert, out, partials):
+    """One pass over GPU inputs: per-block min/max of the vertices, first
+    non-finite vertex row, min/max face index (``partials``, reduced on the
+    host), and, with ``convert``, the vertices in grid units ``(v - o) / p``
+    (the CPU's formula, so the same doubles) into ``out``."""
+    tid = cuda.threadIdx.x
+    start = cuda.grid(1)
+    stride = cuda.gridsize(1)
+    inf = math.inf
+    lx = inf
+    ly = inf
+    lz = inf
+    hx = -inf
+    hy = -inf
+    hz = -inf
+    bad = inf
+    fmin = inf
+    fmax = -inf
+    for p in range(start, verts.shape[0], stride):
+        x = float64(verts[p, 0])
+        y = float64(verts[p, 1])
+        z = float64(verts[p, 2])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            bad = min(bad, float64(p))
+        lx = min(lx, x)
+        ly = min(ly, y)
+        lz = min(lz, z)
+        hx = max(hx, x)
+        hy = max(hy, y)
+        hz = max(hz, z)
+        if convert:
+            out[p, 0] = (x - ox) / px
+            out[p, 1] = (y - oy) / py
+            out[p, 2] = (z - oz) / pz
+    for f in range(start, faces.shape[0], stride):
+        for c in range(3):
+            v = float64(faces[f, c])
+            fmin = min(fmin, v)
+            fmax = max(fmax, v)
+    sh = cuda.shared.array((NPART, BLOCK), float64)
+    sh[0, tid] = lx
+    sh[1, tid] = ly
+    sh[2, tid] = lz
+    sh[3, tid] = hx
+    sh[4, tid] = hy
+    sh[5, tid] = hz
+    sh[6, tid] = bad
+    sh[7, tid] = fmin
+    sh[8, tid] = fmax
+    cuda.syncthreads()
+    half = BLOCK // 2
+    while half > 0:
+        if tid < half:
+            # rows 0-2, 6, 7 are minima; rows 3-5, 8 maxima
+            for q in range(NPART):
+                if q >= 3 and q <= 5 or q == 8:
+                    sh[q, tid] = max(sh[q, tid], sh[q, tid + half])
+                else:
+                    sh[q, tid] = min(sh[q, tid], sh[q, tid + half])
+        cuda.syncthreads()
+        half //= 2
+    if tid == 0:
+        for q in range(NPART):
+            partials[cuda.blockIdx.x, q] = sh[q, 0]
+
+
+@cuda.jit
+def to_grid_units(verts, ox, oy, oz, px, py, pz, out):
+    for p in range(cuda.grid(1), verts.shape[0], cuda.gridsize(1)):
+        out[p, 0] = (float64(verts[p, 0]) - ox) / px
+        out[p, 1] = (float64(verts[p, 1]) - oy) / py
+        out[p, 2] = (float64(verts[p, 2]) - oz) / pz
+
+
+@cuda.jit
+def gather_uv(uv, faces, out):
+    """Per-vertex (V, 2) texture coordinates to per-corner (F, 3, 2)."""
+    for f in range(cuda.grid(1), faces.shape[0], cuda.gridsize(1)):
+        for c in range(3):
+            v = faces[f, c]
+            out[f, c, 0] = float64(uv[v, 0])
+            out[f, c, 1] = float64(uv[v, 1])
+
+
+@cuda.jit
+def first_nonfinite(flat, partials):
+    """Per-block smallest index of a non-finite value (inf when none)."""
+    tid = cuda.threadIdx.x
+    bad = math.inf
+    for t in range(cuda.grid(1), flat.shape[0], cuda.gridsize(1)):
+        if not math.isfinite(float64(flat[t])):
+            bad = min(bad, float64(t))
+    sh = cuda.shared.array(BLOCK, float64)
+    sh[tid] = bad
+    cuda.syncthreads()
+    half = BLOCK // 2
+    while half > 0:
+        if tid < half:
+            sh[tid] = min(sh[tid], sh[tid + half])
+        cuda.syncthreads()
+        half //= 2
+    if tid == 0:
+        partials[cuda.blockIdx.x] = sh[0]
+
+
+@cuda.jit
+def copy3(src, dst):
+    """A strided 3D array into a C-contiguous one of the same shape."""
+    for i in range(cuda.grid(1), src.shape[0], cuda.gridsize(1)):
+        for j in range(src.shape[1]):
+            for k in range(src.shape[2]):
+                dst[i, j, k] = src[i, j, k]
+
+
+# ----------------------------------------------------------------- points
+
+@cuda.jit
+def points(pts, words, nx, ny, nz):
+    """Set the voxel holding each point (grid units; floor rule, closed max
+    face, outside dropped: ``raster.depth_index`` per axis)."""
+    for p in range(cuda.grid(1), pts.shape[0], cuda.gridsize(1)):
+        i = R.depth_index(pts[p, 0], nx)
+        j = R.depth_index(pts[p, 1], ny)
+        k = R.depth_index(pts[p, 2], nz)
+        if i >= 0 and j >= 0 and k >= 0:
+            atomic_or(words, i, j, k >> 5, 1 << (k & 31))
+
+
+# --------------------------------------------------------------- hierarchy
+# 3D launches, one thread per destination word: x over the words of a column
+# (coalesced), y over columns J, z over rows I, from offsets (i0, j0) for the
+# rare grids larger than one launch's limits.  No loops, no integer division:
+# 32 registers instead of 86 with grid-stride loops, so more loads in flight.
+
+@cuda.jit(device=True)
+def _word_thread(i0, j0):
+    return (i0 + cuda.blockIdx.z, j0 + cuda.blockIdx.y * cuda.blockDim.y + cuda.threadIdx.y,
+            cuda.blockIdx.x * cuda.blockDim.x + cuda.threadIdx.x)
+
+
+@cuda.jit
+def mip_xy(src, dst, i0, j0):
+    I, J, w = _word_thread(i0, j0)
+    if I < dst.shape[0] and J < dst.shape[1] and w < dst.shape[2]:
+        dst[I, J, w] = column_or_2x2(src, I, J, w)
+
+
+@cuda.jit
+def mip_xyz(src, dst, i0, j0):
+    I, J, W = _word_thread(i0, j0)
+    if I < dst.shape[0] and J < dst.shape[1] and W < dst.shape[2]:
+        dst[I, J, W] = octree_word(src, I, J, W)
+
+
+@cuda.jit
+def first_levels(src, dst_xy, dst_xyz, i0, j0):
+    """levels[1] and octree[1] from one read of the grid's words: thread
+    (I, J, W) ORs words 2W, 2W+1 of the 2x2 columns once for both."""
+    I, J, W = _word_thread(i0, j0)
+    if I < dst_xyz.shape[0] and J < dst_xyz.shape[1] and W < dst_xyz.shape[2]:
+        lo = column_or_2x2(src, I, J, 2 * W)
+        dst_xy[I, J, 2 * W] = lo
+        if 2 * W + 1 < src.shape[2]:
+            hi = column_or_2x2(src, I, J, 2 * W + 1)
+            dst_xy[I, J, 2 * W + 1] = hi
+            dst_xyz[I, J, W] = compress_pair(lo, hi)
+        else:
+            dst_xyz[I, J, W] = pair_or_compress(lo)
+
+
+@cuda.jit
+def next_levels(src_xy, dst_xy, src_xyz, dst_xyz, i0, j0):
+    """levels[k] and octree[k] (k >= 2, same xy shape) in one launch: x
+    indices below dst_xy's word count do the xy-mip, the rest the octree."""
+    I, J, w = _word_thread(i0, j0)
+    wa = dst_xy.shape[2]
+    if I < dst_xyz.shape[0] and J < dst_xyz.shape[1]:
+        if w < wa:
+            dst_xy[I, J, w] = column_or_2x2(src_xy, I, J, w)
+        elif w < wa + dst_xyz.shape[2]:
+            dst_xyz[I, J, w - wa] = octree_word(src_xyz, I, J, w - wa)
+
+
+# ------------------------------------------------------------------ queries
+
+@cuda.jit
+def popcount_partials(flat, partials):
+    tid = cuda.threadIdx.x
+    s = 0
+    for t in range(cuda.grid(1), flat.shape[0], cuda.gridsize(1)):
+        s += popcount32(int64(flat[t]))
+    sh = cuda.shared.array(BLOCK, int64)
+    sh[tid] = s
+    cuda.syncthreads()
+    half = BLOCK // 2
+    while half > 0:
+        if tid < half:
+            sh[tid] += sh[tid + half]
+        cuda.syncthreads()
+        half //= 2
+    if tid == 0:
+        partials[cuda.blockIdx.x] = sh[0]
+
+
+@cuda.jit
+def empty_kernel(x):
+    """Does nothing: its launch time is the launch overhead (benchmarks)."""
+    if cuda.grid(1) < 0:
+        x[0] = 0

@@ -1,0 +1,184 @@
+"""OpenGL backend (``device="gl"``): the paper's own hardware-rasterizer
+pipeline, headless through moderngl's EGL backend (OpenGL 4.5 core).
+
+The pipeline (paper section 2.2)
+--------------------------------
+Vertex buffer in (float64, grid units); a geometry shader emits each
+triangle once per projection direction (-z always, -y and -x for
+``method="paper"``: the geometry is submitted once); the rasterizer makes the
+fragments; a small fragment shader turns each fragment's depth into one bit
+and ORs it into an r32ui 3D image laid out as BitGrid's words
+(``imageAtomicOr``).  Face culling, depth test and blending are off; the
+framebuffer has no attachment.  See ``_pipeline.py`` for tiling (any grid the
+CPU backend takes) and the ``.glsl`` files for the shaders.
+
+Voxel sets (equal to the CPU backend's)
+---------------------------------------
+``"paper"`` / ``"single-axis"``
+    By default (``sampling="exact"``) each projected triangle is grown by
+    1/16 pixel and the fragment shader applies the CPU's fragment rule in
+    double precision (closed triangle at the pixel centre, the same
+    barycentric depth, floor with the max face closed): the CPU's voxels,
+    up to floating-point ties (GLSL does not promise correctly rounded
+    division).  ``sampling="raster"`` is the paper's pipeline unchanged: the
+    rasterizer's fill rule decides pixel centres exactly on an edge, which
+    the CPU (closed triangles) always keeps, and the depth is a float.
+``"conservative"``
+    Each triangle is rasterized conservatively along the dominant axis of its
+    normal: ``GL_NV_conservative_raster`` when the driver offers it (NVIDIA),
+    else the geometry-shader dilation of Hasselgren et al.; the fragment
+    shader computes the exact depth range of the closed triangle over the
+    pixel's closed square prism (``raster.triangle_range``) and sets every
+    voxel of the column whose closed box meets it.  So: every voxel whose
+    closed box meets the closed triangle, the CPU's set.
+Points (``GL_POINTS``)
+    The voxel of each point by the floor rule (max face closed), computed in
+    double precision in the vertex shader: the CPU's set exactly.
+Lines (``GL_LINES``)
+    Conservative, like triangles: every voxel whose closed box meets the
+    closed segment (the CPU voxelizes the degenerate triangle (a, b, b)).
+Alpha-tested triangles
+    Per-corner texture coordinates in a storage buffer, the alpha image as an
+    r32f texture fetched by ``texelFetch`` (nearest, repeat, v up, image row 0
+    at the top: ``raster.texel_alpha``); fragments below the threshold are
+    discarded.
+
+GPU-resident results
+--------------------
+:func:`voxelize_to_texture` (and :func:`voxelize_points_to_texture`,
+:func:`voxelize_lines_to_texture`) keep the words in a GL texture
+(:class:`GLGrid`); ``GLGrid.glo`` is the OpenGL texture name to bind in a
+renderer's own shaders (``GLGrid.texture`` the moderngl object), and
+:meth:`GLGrid.hierarchy` builds both OR pyramids with one compute pass per
+level, never leaving the GPU (:class:`GLHierarchy`).  Texture layout: an
+r32ui 3D texture of size (width, height, depth) = ``(ceil(nz/32), ny, nx)``;
+``texelFetch(words, ivec3(w, j, i), 0).r`` is word w of column (i, j), bit b
+of it voxel (i, j, 32 w + b).  To share textures with a renderer, give hivox
+the renderer's context first: :func:`use_context`.
+
+Backend interface (used by :mod:`hivox.voxelize`): ``voxelize_triangles_into``,
+``voxelize_points_into``, ``voxelize_lines_into``, ``mip_xy``, ``mip_xyz``
+(host arrays: the CPU's reducers), ``voxelize_device_arrays``.
+"""
+
+import numpy as np
+
+from . import _context, _pipeline
+from ._context import (GLUnavailableError, available, get_context, info, unavailable_reason,
+                       use_context)
+from ._pipeline import Options
+from ._textures import (GLGrid, GLHierarchy, GLMesh, hierarchy_textures, voxelize_lines_to_texture,
+                        voxelize_points_to_texture, voxelize_to_texture)
+
+_IDENTITY = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+
+# Options used by hivox.voxelize(..., device="gl"); see set_options.
+_defaults = Options()
+
+
+def set_options(*, sampling=None, conservative_raster=None, tile=None):
+    """Defaults for ``hivox.voxelize(..., device="gl")`` and the functions
+    here.
+
+    sampling : {"exact", "raster"}
+        Sampling methods: the CPU's exact fragment rule (default) or the
+        paper's raw rasterizer pipeline (see the module docstring).
+    conservative_raster : {"auto", "nv", "dilate"}
+        Conservative method and lines: NV_conservative_raster when available
+        ("auto"), required ("nv"), or the geometry-shader dilation.
+    tile : (tx, ty, tz) or False
+        Cap the tile size below the GL limits (False: no cap).
+    Returns the previous settings as a dict (pass it back to restore).
+    """
+    global _defaults
+    prev = {"sampling": _defaults.sampling, "conservative_raster": _defaults.conservative_raster,
+            "tile": _defaults.tile if _defaults.tile is not None else False}
+    kw = {}
+    if sampling is not None:
+        kw["sampling"] = sampling
+    if conservative_raster is not None:
+        kw["conservative_raster"] = conservative_raster
+    if tile is not None:
+        kw["tile"] = None if tile is False else tile
+    _defaults = _defaults.replace(**kw)
+    return prev
+
+
+def _options(**kw):
+    kw = {k: v for k, v in kw.items() if v is not None}
+    return _defaults.replace(**kw) if kw else _defaults
+
+
+# ------------------------------------------------------- backend interface
+
+def voxelize_triangles_into(grid, verts, faces, method, uv, alpha, threshold, *, options=None):
+    """Backend entry point: ``verts`` (V, 3) float64 in grid units, ``faces``
+    (F, 3) int64, ``grid.words`` (host, cleared) receives the result."""
+    if faces.shape[0] == 0:
+        return
+    opts = options or _defaults
+    st = _context.state()
+    geom = _pipeline.Geometry(st, verts, faces.reshape(-1), uv if alpha is not None else None, alpha)
+    try:
+        def draw(tile, tex):
+            _pipeline.draw_triangles(st, geom, tile, tex, grid.shape, method, opts, _IDENTITY, threshold)
+        _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
+    finally:
+        geom.release()
+
+
+def voxelize_points_into(grid, points, *, options=None):
+    """Set the voxel of each point (grid units), floor rule, max face closed."""
+    if points.shape[0] == 0:
+        return
+    opts = options or _defaults
+    st = _context.state()
+    geom = _pipeline.Geometry(st, points)
+    try:
+        def draw(tile, tex):
+            _pipeline.draw_points(st, geom, tile, tex, grid.shape, opts, _IDENTITY)
+        _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
+    finally:
+        geom.release()
+
+
+def voxelize_lines_into(grid, segments, *, options=None):
+    """Set every voxel whose closed box meets a closed segment; ``segments``
+    (S, 2, 3) in grid units."""
+    if segments.shape[0] == 0:
+        return
+    opts = options or _defaults
+    st = _context.state()
+    geom = _pipeline.Geometry(st, np.ascontiguousarray(segments, np.float64).reshape(-1, 3))
+    try:
+        def draw(tile, tex):
+            _pipeline.draw_lines(st, geom, tile, tex, grid.shape, opts, _IDENTITY)
+        _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
+    finally:
+        geom.release()
+
+
+def mip_xy(src, dst):
+    """Host arrays: the CPU backend's reducer (GPU-resident pyramids:
+    :meth:`GLGrid.hierarchy`)."""
+    from .. import cpu
+    return cpu.mip_xy(src, dst)
+
+
+def mip_xyz(src, dst):
+    from .. import cpu
+    return cpu.mip_xyz(src, dst)
+
+
+def voxelize_device_arrays(*args, **kwargs):
+    raise TypeError("device='gl' takes host (NumPy) arrays: CUDA device arrays were given; "
+                    "copy them to the host first or use device='cuda'")
+
+
+__all__ = [
+    "GLGrid", "GLHierarchy", "GLMesh", "hierarchy_textures", "voxelize_to_texture",
+    "voxelize_points_to_texture", "voxelize_lines_to_texture",
+    "GLUnavailableError", "Options", "available", "get_context", "info", "set_options",
+    "unavailable_reason", "use_context", "voxelize_triangles_into", "voxelize_points_into",
+    "voxelize_lines_into", "mip_xy", "mip_xyz", "voxelize_device_arrays",
+]

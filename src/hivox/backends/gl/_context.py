@@ -1,0 +1,257 @@
+"""The OpenGL context of the GL backend, its limits, and the shader programs.
+
+By default every thread that voxelizes gets its own headless context:
+OpenGL 4.5 core through EGL (``moderngl.create_standalone_context(
+backend="egl", require=450)``), no window and no display server.  Which EGL
+device is used follows glcontext's ``GLCONTEXT_DEVICE_INDEX`` variable.  A
+renderer that already has a context (so that the voxel textures live beside
+its own resources) hands it over with :func:`use_context`.
+
+Programs are built from the ``.glsl`` files next to this module: ``#include
+"name"`` pulls in a shared file (once per program), and variants are
+``#define`` lines inserted after ``#version``.
+"""
+
+import ctypes
+import os
+import pathlib
+import re
+import threading
+
+REQUIRED_VERSION = 450
+INSTALL_HINT = "pip install 'hivox[gl]' (moderngl and glcontext), with an EGL driver (Mesa or NVIDIA)"
+
+# GL enums moderngl does not name
+GL_CLIP_DISTANCE0 = 0x3000
+GL_CONSERVATIVE_RASTERIZATION_NV = 0x9346
+GL_COLOR_LOGIC_OP = 0x0BF2
+GL_OR = 0x1507
+GL_COPY = 0x1503
+
+_HERE = pathlib.Path(__file__).resolve().parent
+_INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$', re.M)
+
+
+class GLUnavailableError(RuntimeError):
+    """No OpenGL 4.5 context could be created (no moderngl, no EGL driver, or
+    a driver below 4.5)."""
+
+
+def _moderngl():
+    try:
+        import moderngl
+    except ImportError as exc:
+        raise ImportError(f"device='gl' needs moderngl: {INSTALL_HINT}") from exc
+    return moderngl
+
+
+# ------------------------------------------------------------ shader sources
+
+def _read(name):
+    path = _HERE / name
+    try:
+        return path.read_text()
+    except OSError as exc:
+        raise RuntimeError(f"hivox GL shader {name!r} is missing from {_HERE} (broken install?)") from exc
+
+
+def shader_source(name, defines=()):
+    """GLSL text of ``name`` with includes expanded and ``#define`` lines
+    added after its ``#version`` line."""
+    seen = set()
+
+    def expand(text):
+        def sub(m):
+            inc = m.group(1)
+            if inc in seen:
+                return ""
+            seen.add(inc)
+            return expand(_read(inc))
+        return _INCLUDE.sub(sub, text)
+
+    text = expand(_read(name))
+    head, sep, rest = text.partition("\n")
+    if not head.startswith("#version"):
+        raise RuntimeError(f"hivox GL shader {name!r} must start with #version")
+    extra = "".join(f"#define {d}\n" for d in defines)
+    return head + sep + extra + rest
+
+
+# ------------------------------------------------------------ the context
+
+class Capabilities:
+    """What the context can do (read once from the driver)."""
+
+    def __init__(self, ctx):
+        info = ctx.info
+        self.renderer = str(info.get("GL_RENDERER", "?"))
+        self.vendor = str(info.get("GL_VENDOR", "?"))
+        self.version = str(info.get("GL_VERSION", "?"))
+        self.version_code = int(ctx.version_code)
+        self.max_3d_texture = int(info["GL_MAX_3D_TEXTURE_SIZE"])
+        self.max_texture = int(info["GL_MAX_TEXTURE_SIZE"])
+        vp = info["GL_MAX_VIEWPORT_DIMS"]
+        fw = int(info.get("GL_MAX_FRAMEBUFFER_WIDTH", vp[0]))
+        fh = int(info.get("GL_MAX_FRAMEBUFFER_HEIGHT", vp[1]))
+        self.max_viewport = (min(int(vp[0]), fw), min(int(vp[1]), fh))
+        self.max_color_attachments = int(info.get("GL_MAX_COLOR_ATTACHMENTS", 8))
+        self.max_draw_buffers = int(info.get("GL_MAX_DRAW_BUFFERS", 8))
+        self.max_ssbo_bytes = int(info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 1 << 27))
+        ext = set(ctx.extensions)
+        self.nv_conservative_raster = "GL_NV_conservative_raster" in ext
+
+    def as_dict(self):
+        return dict(self.__dict__)
+
+
+class State:
+    """A context with its capabilities, compiled programs and framebuffers."""
+
+    def __init__(self, ctx, owned):
+        self.ctx = ctx
+        self.owned = owned
+        self.caps = Capabilities(ctx)
+        self._programs = {}
+        self._framebuffers = {}
+        self._functions = {}
+
+    def program(self, vertex, geometry=None, fragment=None, defines=()):
+        key = ("draw", vertex, geometry, fragment, tuple(defines))
+        prog = self._programs.get(key)
+        if prog is None:
+            src = {"vertex_shader": shader_source(vertex, defines)}
+            if geometry:
+                src["geometry_shader"] = shader_source(geometry, defines)
+            if fragment:
+                src["fragment_shader"] = shader_source(fragment, defines)
+            try:
+                prog = self.ctx.program(**src)
+            except Exception as exc:  # noqa: BLE001 - a driver's compile log
+                raise RuntimeError(f"hivox GL: building {vertex}/{geometry}/{fragment} {defines} failed "
+                                   f"on {self.caps.renderer}: {exc}") from exc
+            self._programs[key] = prog
+        return prog
+
+    def compute(self, name, defines=()):
+        key = ("compute", name, tuple(defines))
+        prog = self._programs.get(key)
+        if prog is None:
+            try:
+                prog = self.ctx.compute_shader(shader_source(name, defines))
+            except Exception as exc:  # noqa: BLE001
+                raise RuntimeError(f"hivox GL: building {name} failed on {self.caps.renderer}: {exc}") from exc
+            self._programs[key] = prog
+        return prog
+
+    def framebuffer(self, size):
+        """An attachment-less framebuffer of ``size`` pixels (the fragments
+        write images, not colours)."""
+        size = (int(size[0]), int(size[1]))
+        fbo = self._framebuffers.get(size)
+        if fbo is None:
+            fbo = self._framebuffers[size] = self.ctx.empty_framebuffer(size)
+        return fbo
+
+    def gl_function(self, name, restype, *argtypes):
+        """A raw GL entry point of this context (for the few calls moderngl
+        does not wrap), or None when the loader cannot find it."""
+        key = name
+        fn = self._functions.get(key)
+        if fn is None:
+            loader = getattr(self.ctx.mglo, "_context", None)
+            addr = 0
+            for attr in ("load_opengl_function", "load"):
+                if loader is not None and hasattr(loader, attr):
+                    try:
+                        addr = int(getattr(loader, attr)(name) or 0)
+                    except Exception:  # noqa: BLE001 - try the next loader
+                        addr = 0
+                    if addr:
+                        break
+            if not addr:
+                return None
+            fn = ctypes.CFUNCTYPE(restype, *argtypes)(addr)
+            self._functions[key] = fn
+        return fn
+
+
+_local = threading.local()
+_user_state = None
+_user_lock = threading.Lock()
+
+
+def _create():
+    moderngl = _moderngl()
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=REQUIRED_VERSION)
+    except Exception as exc:  # noqa: BLE001 - the driver's own message
+        raise GLUnavailableError(
+            f"could not create a headless OpenGL {REQUIRED_VERSION // 100}.{REQUIRED_VERSION % 100 // 10} "
+            f"context through EGL ({exc}); {INSTALL_HINT}") from exc
+    ctx.gc_mode = "auto"
+    return ctx
+
+
+def state():
+    """The :class:`State` of this thread's context (created on first use)."""
+    if _user_state is not None:
+        return _user_state
+    st = getattr(_local, "state", None)
+    if st is None:
+        err = getattr(_local, "error", None)
+        if err is not None:
+            raise GLUnavailableError(err)
+        try:
+            st = State(_create(), owned=True)
+        except GLUnavailableError as exc:
+            _local.error = str(exc)
+            raise
+        _local.state = st
+    return st
+
+
+def get_context():
+    """The moderngl context hivox renders with (created on first use)."""
+    return state().ctx
+
+
+def use_context(ctx):
+    """Voxelize with ``ctx`` (a moderngl context of OpenGL >= 4.5, current on
+    the calling threads) from now on, e.g. a renderer's own, so that the
+    voxel textures can be sampled by its shaders; ``None`` goes back to
+    hivox's own headless contexts."""
+    global _user_state
+    with _user_lock:
+        if ctx is None:
+            _user_state = None
+            return
+        if not hasattr(ctx, "version_code") or not hasattr(ctx, "program"):
+            raise TypeError(f"`ctx` must be a moderngl.Context, got {type(ctx).__name__}")
+        if int(ctx.version_code) < REQUIRED_VERSION:
+            raise ValueError(f"`ctx` must be OpenGL >= 4.5 (compute shaders, image atomics, "
+                             f"double precision), got version code {ctx.version_code}")
+        _user_state = State(ctx, owned=False)
+
+
+def available():
+    """Whether an OpenGL 4.5 context can be had (creates it if needed)."""
+    return unavailable_reason() is None
+
+
+def unavailable_reason():
+    """None when the GL backend can run here, else why not (a sentence)."""
+    try:
+        state()
+    except (GLUnavailableError, ImportError) as exc:
+        return str(exc)
+    return None
+
+
+def info():
+    """The renderer, version and limits of the context (a dict)."""
+    return state().caps.as_dict()
+
+
+def env_flag(name, default):
+    v = os.environ.get(name)
+    return default if v is None or v == "" else v.strip().lower()

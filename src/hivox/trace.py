@@ -1,0 +1,184 @@
+"""Ray queries against a voxel grid: ``occluded`` (shadow segments) and
+``first_hit`` (first set voxel along rays), on the CPU and on CUDA.
+
+Both walk the grid's xy-mip pyramid (``grid.hierarchy().levels``, paper
+section 3.1.1) top-down with the adaptive column mask; the algorithm and its
+robustness rules are documented in :mod:`hivox._kernels.traverse`.  The
+answers are exact for the closed geometry of :mod:`hivox.grid`: a set voxel
+is its closed box, a segment is closed, so touching a face, an edge or a
+corner counts.  Rounding can only matter for rays passing within about
+1e-12 voxel of a voxel edge or corner.
+
+``traversal="flat"`` runs the baseline the benchmark compares against: the
+same walk at the finest level only (a column DDA over level 0, with the same
+column mask), no hierarchy.
+
+The pyramid is packed into one flat word array per call (the levels are
+separate arrays); the copy is about 1.33x the grid's words, small next to a
+real batch of rays.  Results come back as NumPy arrays on the host.
+"""
+
+import numpy as np
+
+from . import _devices
+from .grid import BitGrid
+from .hierarchy import Hierarchy
+
+TRAVERSALS = ("hierarchical", "flat")
+
+
+class Pyramid:
+    """The packed pyramid a kernel reads (see :mod:`hivox._kernels.traverse`):
+    ``pyr`` flat uint32 words of levels ``0..top``, ``meta`` (L, 3) int64
+    ``(offset, X_L, Y_L)``, ``top`` the level walks start at, ``nz``, ``nw``,
+    ``origin`` and ``pitch`` (3,) float64 of the grid; arrays on ``device``."""
+
+    __slots__ = ("pyr", "meta", "top", "nz", "nw", "origin", "pitch", "device", "shape")
+
+    def __init__(self, pyr, meta, top, shape, origin, pitch, device):
+        self.pyr = pyr
+        self.meta = meta
+        self.top = int(top)
+        self.shape = tuple(shape)
+        self.nz = int(shape[2])
+        self.nw = -(-int(shape[2]) // 32)
+        self.origin = origin
+        self.pitch = pitch
+        self.device = device
+
+
+def as_hierarchy(h, name="h"):
+    if isinstance(h, Hierarchy):
+        return h
+    if isinstance(h, BitGrid):
+        return h.hierarchy()
+    raise TypeError(f"`{name}` must be a hivox.Hierarchy or hivox.BitGrid, got {type(h).__name__}")
+
+
+def _levels_meta(levels):
+    meta = np.zeros((len(levels), 3), np.int64)
+    off = 0
+    for k, lv in enumerate(levels):
+        meta[k] = off, lv.shape[0], lv.shape[1]
+        off += lv.shape[0] * lv.shape[1] * (-(-lv.shape[2] // 32))
+    return meta, off
+
+
+def pack(h, traversal="hierarchical", device=None):
+    """Pack hierarchy ``h`` (or a BitGrid's) for the kernels, on ``device``
+    (default the hierarchy's)."""
+    h = as_hierarchy(h)
+    if traversal not in TRAVERSALS:
+        raise ValueError(f"`traversal` must be one of {', '.join(map(repr, TRAVERSALS))}, "
+                         f"got {traversal!r}")
+    device = h.device if device is None else _devices.normalize(device)
+    if device == "gl":
+        raise ValueError("ray queries run on 'cpu' or 'cuda[:N]', not 'gl'")
+    levels = h.levels if traversal == "hierarchical" else h.levels[:1]
+    meta, total = _levels_meta(levels)
+    grid = h.grid
+    origin = np.ascontiguousarray(grid.origin, np.float64)
+    pitch = np.ascontiguousarray(grid.pitch, np.float64)
+    top = len(levels) - 1
+    if device == "cpu":
+        if h.device == "cpu":
+            if len(levels) == 1:
+                pyr = np.ascontiguousarray(levels[0].words).reshape(-1)
+            else:
+                pyr = np.concatenate([np.ascontiguousarray(lv.words).reshape(-1) for lv in levels])
+        else:
+            pyr = np.concatenate([np.asarray(lv.to("cpu").words).reshape(-1) for lv in levels])
+        return Pyramid(pyr, meta, top, grid.shape, origin, pitch, "cpu")
+    from .backends import trace_cuda
+    return trace_cuda.pack(levels, meta, total, top, grid.shape, origin, pitch, device,
+                           on_device=h.device != "cpu")
+
+
+def _as_rays(a, name):
+    from .voxelize import as_points
+    return as_points(a, name)
+
+
+def _backend(device):
+    if device == "cpu":
+        from .backends import trace_cpu
+        return trace_cpu
+    from .backends import trace_cuda
+    return trace_cuda
+
+
+def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
+    """Whether each closed segment meets a set voxel.
+
+    Parameters
+    ----------
+    h : Hierarchy or BitGrid
+        The occupancy; a BitGrid's cached ``hierarchy()`` is used.
+    origins, ends : (R, 3) float arrays
+        Segment end points in world coordinates (anywhere: inside, outside or
+        on the grid; ``origins[i] == ends[i]`` is a point query).
+    device : {None, "cpu", "cuda", "cuda:N"}
+        Where the rays are traced; default the hierarchy's device (a
+        hierarchy on another device is copied there for the call).
+    traversal : {"hierarchical", "flat"}
+        The xy-mip pyramid walk (default) or the finest-level baseline; both
+        give the same answers.
+
+    Returns
+    -------
+    (R,) bool ndarray
+        True where some set voxel's closed box meets the closed segment.
+    """
+    h = as_hierarchy(h)
+    o = _as_rays(origins, "origins")
+    e = _as_rays(ends, "ends")
+    if o.shape != e.shape:
+        raise ValueError(f"`origins` and `ends` must have the same shape, got {o.shape} and {e.shape}")
+    p = pack(h, traversal, device)
+    return _backend(p.device).occluded(p, o, e)
+
+
+def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="hierarchical"):
+    """The first set voxel along each ray ``origins + t * directions``,
+    ``0 <= t <= t_max``.
+
+    Parameters
+    ----------
+    h : Hierarchy or BitGrid
+    origins, directions : (R, 3) float arrays
+        World coordinates.  Directions are used AS GIVEN, not normalized:
+        ``t`` is the ray parameter, a world distance only for unit
+        directions.  A zero direction asks whether the origin lies in a set
+        voxel (``t = 0``).
+    t_max : float or (R,) floats, optional
+        Largest parameter searched (``>= 0``, may be ``inf``, the default).
+    device, traversal : as in :func:`occluded`
+
+    Returns
+    -------
+    t : (R,) float64 ndarray
+        Parameter where the ray enters the first set voxel's closed box
+        (0 when the origin is inside one); ``inf`` where none is met.
+    voxel : (R, 3) int64 ndarray
+        Index of that voxel (one of them when several are entered at the same
+        ``t``); -1 where none.
+    """
+    h = as_hierarchy(h)
+    o = _as_rays(origins, "origins")
+    d = _as_rays(directions, "directions")
+    if o.shape != d.shape:
+        raise ValueError(f"`origins` and `directions` must have the same shape, "
+                         f"got {o.shape} and {d.shape}")
+    tm = np.asarray(t_max, dtype=np.float64)
+    if tm.ndim == 0:
+        tm = np.full(o.shape[0], float(tm))
+    if tm.shape != (o.shape[0],):
+        raise ValueError(f"`t_max` must be a number or have shape ({o.shape[0]},), got {tm.shape}")
+    if np.any(np.isnan(tm)) or np.any(tm < 0):
+        raise ValueError("`t_max` must be >= 0 (inf allowed), got a negative or NaN value")
+    tm = np.ascontiguousarray(tm)
+    p = pack(h, traversal, device)
+    return _backend(p.device).first_hit(p, o, d, tm)
+
+
+__all__ = ["occluded", "first_hit", "pack", "Pyramid", "TRAVERSALS"]

@@ -1,0 +1,169 @@
+"""The application kernels on CUDA against the CPU, on tiny inputs.
+
+Run by tests/test_apps_cuda_sim.py in a separate process under the numba-cuda
+simulator (``NUMBA_ENABLE_CUDASIM=1 NUMBA_DISABLE_JIT=1 HIVOX_CUDA_BLOCK=4``)
+and by the ``cuda``-marked test on a real GPU (same script, no simulator)::
+
+    python tests/apps_cuda_check.py            # prints one line per check, exit 1 on a failure
+
+Every CUDA answer must equal the CPU's exactly (distances: within float32
+rounding, as both run the same float64 maths on float32 storage).
+"""
+
+import os
+import sys
+import traceback
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+sys.path.insert(0, os.path.dirname(__file__))
+
+import hivox  # noqa: E402
+from hivox import fill as F  # noqa: E402
+from hivox.collide import collide  # noqa: E402
+from hivox.distance import distance_field  # noqa: E402
+from hivox.grid import BitGrid  # noqa: E402
+from hivox.ops import resample  # noqa: E402
+
+from ref_apps import rigid, uv_sphere  # noqa: E402
+
+SIM = os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
+N = 12 if SIM else 40         # grid size (the simulator runs Python per thread)
+DEV = "cuda:0"
+failures = []
+
+
+def check(name):
+    def deco(fn):
+        try:
+            fn()
+            print(f"ok   {name}", flush=True)
+        except Exception:  # noqa: BLE001 - report every failing check, then fail
+            failures.append(name)
+            print(f"FAIL {name}\n{traceback.format_exc()}", flush=True)
+        return fn
+    return deco
+
+
+def host(a):
+    if isinstance(a, BitGrid):
+        return a.to_dense()
+    return a if isinstance(a, np.ndarray) else a.copy_to_host()
+
+
+def mesh():
+    """A sphere (fat: a real interior at 8^3) and a small knot beside it."""
+    sv, sf = uv_sphere(1.0, 10, 6) if SIM else uv_sphere(1.0, 32, 20)
+    kv, kf = hivox.scenes.knot(segments=24 if SIM else 96, sides=6 if SIM else 16)
+    return np.concatenate([sv, kv + (1.9, 0.0, 0.0)]), np.concatenate([sf, kf + len(sv)])
+
+
+def like(device):
+    v, _ = mesh()
+    lo, hi = v.min(0), v.max(0)
+    h = (hi - lo).max() / (N - 2)
+    return BitGrid.empty((N, N - 1, N + 35), lo - h * 0.77, (h, h * 1.1, h * 0.9), device=device)
+
+
+@check("fill parity / vote / winding / flood (interior)")
+def _fill():
+    v, f = mesh()
+    f_open = f[1:]
+    for fill in ("parity", "vote", "winding", "flood"):
+        if fill == "winding" and SIM:
+            f_use = f[:100]               # the sphere alone: O(voxels x faces) in Python
+        else:
+            f_use = f
+        cpu = F.interior(v, f_use, like=like("cpu"), fill=fill)
+        gpu = F.interior(v, f_use, like=like(DEV), fill=fill)
+        assert gpu.device == DEV
+        assert cpu.count() >= (2 if fill in ("winding", "flood") else 10), (fill, cpu.count())
+        np.testing.assert_array_equal(host(gpu), host(cpu), err_msg=fill)
+    import warnings
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        F.interior(v, f_open, like=like(DEV))
+    assert any(issubclass(x.category, F.NotWatertightWarning) for x in w)
+
+
+@check("voxelize(fill=...) on cuda")
+def _voxelize_fill():
+    v, f = mesh()
+    cpu = hivox.voxelize(v, f, out=like("cpu"), fill="parity")
+    gpu = hivox.voxelize(v, f, out=like(DEV), device=DEV, fill="parity")
+    np.testing.assert_array_equal(host(gpu), host(cpu))
+    enclosed = F.fill_enclosed(hivox.voxelize(v, f, out=like(DEV), device=DEV))
+    np.testing.assert_array_equal(host(enclosed), host(F.fill_enclosed(
+        hivox.voxelize(v, f, out=like("cpu")))))
+
+
+@check("operators and resample")
+def _ops():
+    rng = np.random.default_rng(0)
+    A = rng.random((5, 4, 37)) < 0.4
+    B = rng.random((5, 4, 37)) < 0.4
+    a, b = BitGrid.from_dense(A, (0, 1, 2), 0.5), BitGrid.from_dense(B, (0, 1, 2), 0.5)
+    ga, gb = a.to(DEV), b.to(DEV)
+    for got, want in ((ga | gb, A | B), (ga & gb, A & B), (ga - gb, A & ~B), (ga ^ gb, A ^ B),
+                      (~ga, ~A)):
+        assert got.device == DEV
+        np.testing.assert_array_equal(host(got), want)
+    assert (~ga).count() == int((~A).sum())
+    try:
+        ga | b
+    except ValueError as exc:
+        assert "device" in str(exc)
+    else:
+        raise AssertionError("mixing devices must fail")
+    target = BitGrid.empty((7, 3, 20), (0.1, 0.9, 1.7), (0.4, 0.7, 0.55))
+    for rule in ("centre", "overlap"):
+        want = resample(a, like=target, rule=rule)
+        got = resample(ga, like=target.to(DEV), rule=rule)
+        np.testing.assert_array_equal(host(got), host(want), err_msg=rule)
+        got = resample(a, like=target.to(DEV), rule=rule)          # host grid, device target
+        np.testing.assert_array_equal(host(got), host(want), err_msg=rule)
+
+
+@check("distance_field unsigned / signed / uint8")
+def _distance():
+    rng = np.random.default_rng(1)
+    A = rng.random((6, 5, 40) if SIM else (40, 33, 70)) < 0.05
+    g = BitGrid.from_dense(A, (0.0, 0.0, 0.0), (0.5, 1.5, 0.7))
+    gg = g.to(DEV)
+    for kw in (dict(), dict(signed=True), dict(max_distance=2.0), dict(dtype="uint8"),
+               dict(max_distance=3.0, dtype="uint8")):
+        want = distance_field(g, **kw)
+        got = host(distance_field(gg, **kw))
+        assert got.dtype == want.dtype, kw
+        if want.dtype == np.uint8:
+            assert np.abs(got.astype(int) - want.astype(int)).max() <= 0, kw
+        else:
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=0, err_msg=str(kw))
+
+
+@check("collide same placement and rigid")
+def _collide():
+    rng = np.random.default_rng(2)
+    shape = (6, 7, 40) if SIM else (30, 31, 70)
+    A = rng.random(shape) < 0.03
+    B = rng.random(shape) < 0.03
+    a, b = BitGrid.from_dense(A), BitGrid.from_dense(B)
+    ga, gb = a.to(DEV), b.to(DEV)
+    r = collide(ga, gb, contacts=True)
+    assert bool(r) == (A & B).any() and r.pairs == (A & B).sum()
+    np.testing.assert_array_equal(host(r.a), A & B)
+    assert bool(collide(ga, gb)) == (A & B).any()
+    for seed in range(3 if SIM else 20):
+        T = rigid(seed, 3.0)
+        want = collide(a, b, transform=T, contacts=True)
+        got = collide(ga, gb, transform=T, contacts=True)
+        assert bool(got) == bool(want) and got.pairs == want.pairs, seed
+        np.testing.assert_array_equal(host(got.a), host(want.a))
+        np.testing.assert_array_equal(host(got.b), host(want.b))
+        assert bool(collide(ga, gb, transform=T)) == bool(want)
+
+
+if __name__ == "__main__":
+    print(f"{len(failures)} failure(s)" if failures else "all ok", flush=True)
+    sys.exit(1 if failures else 0)

@@ -1,0 +1,77 @@
+"""Compile the CUDA kernels to sm_90 PTX without a GPU and check the code:
+no fused multiply-add in float64 (the CPU's IEEE rounding is kept), the
+atomics are ``atom.global.or.b32``, no local-memory stack.
+
+Needs numba-cuda with NVVM and NVRTC (``pip install 'hivox[cuda]'``), no
+GPU.  Run as a script (``tests/test_cuda.py`` does, in its own process,
+because it fakes the current device's compute capability):
+
+    python tests/cuda_ptx_check.py [--all]
+
+Prints one line per kernel and exits non-zero on a failed check.
+"""
+
+import sys
+
+import numba.cuda.dispatcher as _dispatcher
+from numba import cuda
+from numba import types as T
+
+
+class _FakeDevice:
+    compute_capability = (9, 0)
+
+
+# device functions are compiled for the current device's compute capability
+_dispatcher.get_current_device = lambda: _FakeDevice()
+
+from hivox.backends import cuda_kernels as K  # noqa: E402
+
+
+def signatures(everything):
+    f64_2, i64_2, i32_2, u32_3 = T.float64[:, ::1], T.int64[:, ::1], T.int32[:, ::1], T.uint32[:, :, ::1]
+    tri_args = (f64_2, i64_2, u32_3, T.int64, T.float64[:, :, ::1], T.float32[:, ::1], T.float32,
+                T.uint64[::1], T.int64, T.int32[::1], T.int64[::1])
+    variants = [(0, False), (1, True), (2, False)] if not everything else \
+        [(0, False), (1, False), (1, True), (2, False), (2, True)]
+    out = []
+    for method, alpha in variants:
+        tri, items = K.triangle_kernels(method, alpha, True)
+        out.append((f"triangles[method={method}, alpha={alpha}]", tri, tri_args, True))
+        out.append((f"items[method={method}, alpha={alpha}]", items, tri_args, True))
+    out += [
+        ("prepare", K.prepare, (T.float32[:, ::1], i32_2) + (T.float64,) * 6 +
+         (T.boolean, f64_2, f64_2), False),
+        ("to_grid_units", K.to_grid_units, (T.float32[:, ::1],) + (T.float64,) * 6 + (f64_2,), False),
+        ("gather_uv", K.gather_uv, (f64_2, i32_2, T.float64[:, :, ::1]), False),
+        ("points", K.points, (f64_2, u32_3, T.int64, T.int64, T.int64), True),
+        ("mip_xy", K.mip_xy, (u32_3, u32_3, T.int64, T.int64), False),
+        ("mip_xyz", K.mip_xyz, (u32_3, u32_3, T.int64, T.int64), False),
+        ("first_levels", K.first_levels, (u32_3, u32_3, u32_3, T.int64, T.int64), False),
+        ("next_levels", K.next_levels, (u32_3,) * 4 + (T.int64, T.int64), False),
+        ("popcount_partials", K.popcount_partials, (T.uint32[::1], T.int64[::1]), False),
+    ]
+    return out
+
+
+def main(argv):
+    failed = 0
+    for name, kernel, sig, atomics in signatures("--all" in argv):
+        ptx, _ = cuda.compile_ptx(kernel.py_func, sig, cc=(9, 0))
+        fma = ptx.count("fma.rn.f64")
+        ors = ptx.count("atom.global.or.b32")
+        problems = []
+        if fma:
+            problems.append(f"{fma} fma.rn.f64 (FMA contraction is on)")
+        if atomics and not ors:
+            problems.append("no atom.global.or.b32")
+        if ".local" in ptx:
+            problems.append("uses local memory")
+        print(f"{name:34s} {len(ptx):7d} chars  fma.f64={fma}  atom.or={ors}  "
+              f"{'FAIL: ' + '; '.join(problems) if problems else 'ok'}", flush=True)
+        failed += bool(problems)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

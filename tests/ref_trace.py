@@ -1,0 +1,141 @@
+"""Slow, obviously-correct float64 oracles for the ray queries (grid units:
+voxel (i, j, k) is the closed box [i, i+1] x [j, j+1] x [k, k+1]).
+
+- ``box_hits``: brute force over every set voxel, a closed slab test of each
+  ray against each voxel box (vectorized NumPy).  The definition of the
+  answer.
+- ``amanatides_woo``: the classic 3D DDA (Amanatides & Woo 1987) over the
+  dense grid, one voxel at a time, open-cell stepping.  It agrees with
+  ``box_hits`` on rays that touch no voxel edge or face tangentially; the
+  tests check that, so each oracle vouches for the other.
+- ``robust``: whether a ray's answer is stable when every box grows or
+  shrinks by ``eps`` (rays that graze an edge or corner are not).
+"""
+
+import math
+
+import numpy as np
+
+
+def _slab_interval(o, d, lo, hi, t0, t1):
+    """Per (ray, box) parameter interval inside the closed boxes [lo, hi]
+    (broadcast arrays of shape (R, 1, 3) and (1, V, 3))."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = (lo - o) / d
+        tb = (hi - o) / d
+    near = np.minimum(ta, tb)
+    far = np.maximum(ta, tb)
+    par = d == 0.0
+    inside = (o >= lo) & (o <= hi)
+    near = np.where(par, np.where(inside, -np.inf, np.inf), near)
+    far = np.where(par, np.where(inside, np.inf, -np.inf), far)
+    enter = np.maximum(near.max(axis=2), t0)
+    leave = np.minimum(far.min(axis=2), t1)
+    return enter, leave
+
+
+def box_hits(dense, o, d, t1, eps=0.0, chunk=256):
+    """First-hit parameter per ray (inf: none) and the (R, V) boolean matrix
+    of which set voxels are met, for rays ``o + t d``, ``t`` in ``[0, t1]``;
+    boxes grown by ``eps`` (shrunk when negative)."""
+    vox = np.argwhere(dense).astype(np.float64)
+    o = np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    t1 = np.broadcast_to(np.asarray(t1, np.float64), (o.shape[0],))
+    t = np.full(o.shape[0], np.inf)
+    met = np.zeros((o.shape[0], vox.shape[0]), np.bool_)
+    if vox.shape[0] == 0:
+        return t, met
+    lo = (vox - eps)[None]
+    hi = (vox + 1.0 + eps)[None]
+    for a in range(0, o.shape[0], chunk):
+        b = min(a + chunk, o.shape[0])
+        enter, leave = _slab_interval(o[a:b, None], d[a:b, None], lo, hi, 0.0, t1[a:b, None])
+        ok = enter <= leave
+        met[a:b] = ok
+        tt = np.where(ok, enter, np.inf)
+        t[a:b] = tt.min(axis=1)
+    return t, met
+
+
+def voxels_of(dense):
+    return np.argwhere(dense).astype(np.int64)
+
+
+def segment_occluded(dense, o, e, eps=0.0):
+    t, _ = box_hits(dense, o, np.asarray(e, np.float64) - np.asarray(o, np.float64), 1.0, eps)
+    return np.isfinite(t)
+
+
+def robust(dense, o, d, t1, eps=1e-9):
+    """Rays whose hit/miss and first voxel do not change when every box
+    grows or shrinks by eps (the rays that graze no edge, corner or face)."""
+    eg = _enter_all(dense, o, d, t1, eps)
+    es = _enter_all(dense, o, d, t1, -eps)
+    if eg.shape[1] == 0:
+        return np.ones(len(o), np.bool_)
+    hg = np.isfinite(eg.min(axis=1))
+    hs = np.isfinite(es.min(axis=1))
+    return (hg == hs) & (~hg | (np.argmin(eg, axis=1) == np.argmin(es, axis=1)))
+
+
+def _enter_all(dense, o, d, t1, eps):
+    """(R, V) entry parameter of each ray into each set voxel (inf: missed)."""
+    vox = np.argwhere(dense).astype(np.float64)
+    t1 = np.broadcast_to(np.asarray(t1, np.float64), (len(o),))
+    enter, leave = _slab_interval(np.asarray(o, np.float64)[:, None],
+                                  np.asarray(d, np.float64)[:, None],
+                                  (vox - eps)[None], (vox + 1 + eps)[None], 0.0, t1[:, None])
+    return np.where(enter <= leave, enter, np.inf)
+
+
+def amanatides_woo(dense, o, d, t1):
+    """(t, voxel) of the first set voxel along one ray by the classic
+    one-voxel-at-a-time 3D DDA over the dense grid (open-cell stepping;
+    exact for rays that touch no edge)."""
+    shape = np.asarray(dense.shape)
+    o = np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    # clip to the grid box
+    t_lo, t_hi = 0.0, float(t1)
+    for a in range(3):
+        if d[a] == 0.0:
+            if o[a] < 0 or o[a] > shape[a]:
+                return math.inf, (-1, -1, -1)
+        else:
+            ta, tb = (0 - o[a]) / d[a], (shape[a] - o[a]) / d[a]
+            t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
+    if t_lo > t_hi:
+        return math.inf, (-1, -1, -1)
+    p = o + t_lo * np.where(d == 0.0, 0.0, d)
+    cell = np.empty(3, np.int64)
+    step = np.zeros(3, np.int64)
+    t_next = np.full(3, math.inf)
+    t_delta = np.full(3, math.inf)
+    for a in range(3):
+        c = int(math.floor(p[a]))
+        # a start on a face: the cell the ray moves into
+        if d[a] < 0.0 and c == p[a]:
+            c -= 1
+        c = min(max(c, 0), shape[a] - 1)
+        cell[a] = c
+        if d[a] > 0.0:
+            step[a] = 1
+            t_next[a] = (c + 1 - o[a]) / d[a]
+            t_delta[a] = 1.0 / d[a]
+        elif d[a] < 0.0:
+            step[a] = -1
+            t_next[a] = (c - o[a]) / d[a]
+            t_delta[a] = -1.0 / d[a]
+    t = t_lo
+    while True:
+        if dense[cell[0], cell[1], cell[2]]:
+            return t, tuple(int(c) for c in cell)
+        a = int(np.argmin(t_next))
+        if t_next[a] > t_hi or not math.isfinite(t_next[a]):
+            return math.inf, (-1, -1, -1)
+        t = t_next[a]
+        cell[a] += step[a]
+        if cell[a] < 0 or cell[a] >= shape[a]:
+            return math.inf, (-1, -1, -1)
+        t_next[a] = (cell[a] + (1 if step[a] > 0 else 0) - o[a]) / d[a]
