@@ -6,12 +6,34 @@ Needs numba-cuda with NVVM and NVRTC (``pip install 'hivox[cuda]'``), no
 GPU.  Run as a script (``tests/test_cuda.py`` does, in its own process,
 because it fakes the current device's compute capability):
 
-    python tests/cuda_ptx_check.py [--all]
+    python tests/cuda_ptx_check.py [--all] [--dump DIR]
+    python tests/cuda_ptx_check.py --regs DIR     # registers/spills of dumped PTX (nvJitLink)
 
 Prints one line per kernel and exits non-zero on a failed check.
 """
 
+import os
+import re
 import sys
+
+if "--regs" in sys.argv:
+    # a separate process from the compiles (nvJitLink after NVVM in one
+    # process has crashed): link each dumped PTX for sm_90, print ptxas info
+    from cuda.bindings import nvjitlink as nj
+    folder = sys.argv[sys.argv.index("--regs") + 1]
+    for name in sorted(os.listdir(folder)):
+        data = open(os.path.join(folder, name), "rb").read()
+        h = nj.create(2, ["-arch=sm_90", "-verbose"])
+        nj.add_data(h, nj.InputType.PTX, data, len(data), name)
+        nj.complete(h)
+        log = bytearray(nj.get_info_log_size(h))
+        nj.get_info_log(h, log)
+        nj.destroy(h)
+        text = log.decode(errors="replace")
+        regs = re.findall(r"Used (\d+) registers", text)
+        spill = re.findall(r"(\d+) bytes spill stores", text)
+        print(f"{name:40s} registers {','.join(regs)}  spill stores {','.join(spill) or '0'} B")
+    sys.exit(0)
 
 import numba.cuda.dispatcher as _dispatcher
 from numba import cuda
@@ -50,14 +72,22 @@ def signatures(everything):
         ("first_levels", K.first_levels, (u32_3, u32_3, u32_3, T.int64, T.int64), False),
         ("next_levels", K.next_levels, (u32_3,) * 4 + (T.int64, T.int64), False),
         ("popcount_partials", K.popcount_partials, (T.uint32[::1], T.int64[::1]), False),
+        ("first_nonfinite", K.first_nonfinite, (T.float32[::1], T.float64[::1]), False),
     ]
     return out
 
 
 def main(argv):
     failed = 0
+    dump = argv[argv.index("--dump") + 1] if "--dump" in argv else None
+    if dump:
+        os.makedirs(dump, exist_ok=True)
     for name, kernel, sig, atomics in signatures("--all" in argv):
         ptx, _ = cuda.compile_ptx(kernel.py_func, sig, cc=(9, 0))
+        if dump:
+            fname = re.sub(r"[^A-Za-z0-9_=]+", "_", name).strip("_") + ".ptx"
+            with open(os.path.join(dump, fname), "w") as fh:
+                fh.write(ptx)
         fma = ptx.count("fma.rn.f64")
         ors = ptx.count("atom.global.or.b32")
         problems = []

@@ -138,6 +138,22 @@ def test_alpha_tested_tree_leaves_match_cpu(method):
     assert_same(a, d)
 
 
+def test_alpha_input_errors():
+    v, f, uv, tex = _tree_sample()
+    dv, df = cuda.to_device(v), cuda.to_device(f)
+    bad = uv.copy()
+    bad[3, 0] = np.nan
+    for given in (bad, cuda.to_device(bad), cuda.to_device(bad[f])):
+        with pytest.raises(ValueError, match="`uv` must be finite"):
+            hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=given, texture=tex)
+    with pytest.raises(ValueError, match=r"`uv` must be per-vertex"):
+        hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=uv[:5], texture=tex)
+    with pytest.raises(ValueError, match="needs both"):
+        hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=uv)
+    with pytest.raises(ValueError, match="`texture` must be"):
+        hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=uv, texture=np.ones(3))
+
+
 # -------------------------------------------------------- points, lines
 
 def test_points_match_cpu():
@@ -340,3 +356,71 @@ def test_adversarial_meshes_match_cpu(seed, method, snap):
     a = hivox.voxelize(v, f, bounds=box, resolution=16, method=method)
     b = hivox.voxelize(v, f, bounds=box, resolution=16, method=method, device="cuda")
     assert_same(a, b)
+
+
+# ------------------------------------------------- prepared-launch cache
+
+class _FakeKernel:
+    """Stands in for a numba dispatcher: counts plain launches."""
+
+    def __init__(self):
+        self.plain = []
+
+    def __getitem__(self, config):
+        return lambda *args: self.plain.append(config)
+
+
+def test_prepared_launch_cache_hits_misses_and_never_keeps_arrays_alive(monkeypatch):
+    import gc
+    monkeypatch.setattr(RT, "FAST_LAUNCH", True)
+    fast = []
+
+    def prepare(self, griddim, blockdim, args):
+        e = RT._Prepared()
+        e.refs = tuple(None if isinstance(a, (bool, int, float, np.number)) else RT.weakref.ref(a)
+                       for a in args)
+        e.launch = lambda *a: fast.append(a)
+        # like numba's marshalled arguments: numbers only, no array references
+        e.stream, e.config, e.function, e.args = "s", (griddim, blockdim), "f", [len(args)]
+        return e
+
+    monkeypatch.setattr(RT._Launcher, "_prepare", prepare)
+    k = _FakeKernel()
+    launcher = RT._Launcher(k)
+    launcher.broken = False
+    a, b = np.zeros(3), np.zeros(3)
+    launcher(0, 4, 8, (a, 1, np.float32(0.5)))
+    launcher(0, 4, 8, (a, 1, np.float32(0.5)))          # same objects and values: cached
+    assert len(k.plain) == 1 and len(fast) == 1
+    launcher(0, 4, 8, (a, 2, np.float32(0.5)))          # another scalar value: a miss
+    launcher(0, 4, 8, (b, 1, np.float32(0.5)))          # another array: a miss
+    launcher(1, 4, 8, (a, 1, np.float32(0.5)))          # another device: a miss
+    launcher(0, 5, 8, (a, 1, np.float32(0.5)))          # another grid: a miss
+    assert len(k.plain) == 5 and len(fast) == 1
+    launcher(0, 4, 8, (a, 1, np.float32(0.5)))
+    assert len(fast) == 2
+    ref = RT.weakref.ref(b)
+    del b
+    gc.collect()
+    assert ref() is None                                 # the cache held no reference
+    c = np.zeros(3)
+    launcher(0, 4, 8, (c, 1, np.float32(0.5)))          # maybe the same id(): still a miss
+    assert len(k.plain) == 6
+    monkeypatch.setattr(RT, "FAST_LAUNCH", False)
+    launcher(0, 4, 8, (a, 1, np.float32(0.5)))          # switched off: plain launches
+    assert len(k.plain) == 7 and len(fast) == 2
+
+
+def test_prepared_launch_cache_turns_itself_off_on_surprises(monkeypatch):
+    monkeypatch.setattr(RT, "FAST_LAUNCH", True)
+
+    def prepare(self, *args):
+        raise AttributeError("numba-cuda internals changed")
+
+    monkeypatch.setattr(RT._Launcher, "_prepare", prepare)
+    k = _FakeKernel()
+    launcher = RT._Launcher(k)
+    launcher.broken = False
+    for _ in range(3):
+        launcher(0, 1, 1, (np.zeros(1),))
+    assert launcher.broken and len(k.plain) == 3

@@ -139,3 +139,31 @@ def amanatides_woo(dense, o, d, t1):
         if cell[a] < 0 or cell[a] >= shape[a]:
             return math.inf, (-1, -1, -1)
         t_next[a] = (cell[a] + (1 if step[a] > 0 else 0) - o[a]) / d[a]
+
+
+def visibility_buffer(cam, width, height, verts, faces):
+    """Nearest face and depth per pixel centre by brute force (float64 NumPy
+    Moller-Trumbore of every pixel ray against every triangle, closed), for
+    the camera array layout of hivox._kernels.vbuffer.  (face or -1, t)."""
+    c, r, u, f = cam[0:3], cam[3:6], cam[6:9], cam[9:12]
+    px, py = np.meshgrid(np.arange(width), np.arange(height))
+    a = (2.0 * (px + 0.5) / width - 1.0) * cam[12]
+    b = (1.0 - 2.0 * (py + 0.5) / height) * cam[13]
+    d = (f[None, None] + a[..., None] * r + b[..., None] * u).reshape(-1, 1, 3)
+    v0, v1, v2 = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    e1, e2 = (v1 - v0)[None], (v2 - v0)[None]
+    p = np.cross(d, e2)
+    det = np.sum(e1 * p, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        s = c[None, None] - v0[None]
+        uu = np.sum(s * p, axis=-1) * inv
+        q = np.cross(s, e1)
+        vv = np.sum(d * q, axis=-1) * inv
+        t = np.sum(e2 * q, axis=-1) * inv
+    ok = (det != 0) & (uu >= 0) & (uu <= 1) & (vv >= 0) & (uu + vv <= 1) & (t > cam[14])
+    t = np.where(ok, t, np.inf)
+    face = np.argmin(t, axis=1)
+    depth = t[np.arange(t.shape[0]), face]
+    face = np.where(np.isfinite(depth), face, -1)
+    return face, depth

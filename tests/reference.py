@@ -248,6 +248,13 @@ def _fragments(tri, shape, proj, tol):
     grad = float(np.hypot(n[0], n[1]) / abs(n[2])) if n[2] != 0 else math.inf
     zmin, zmax = min(za, zb, zc), max(za, zb, zc)
     slack = tol * (1.0 + grad)
+    # an ill-conditioned plane (a sliver): float64 cannot interpolate its depth
+    # to within tol, so any depth of the triangle is possible there
+    t3 = np.array([[xa, ya, za], [xb, yb, zb], [xc, yc, zc]])
+    kappa = np.linalg.norm(t3[1] - t3[0]) * np.linalg.norm(t3[2] - t3[0]) / abs(area)
+    ill = kappa * 1e-13 > tol
+    if ill:
+        slack = math.inf
     d_lo = np.clip(np.minimum(depth, zmax) - slack, zmin, zmax)
     d_hi = np.clip(np.maximum(depth, zmin) + slack, zmin, zmax)
     k_lo, k_hi = floor_index(d_lo, nc), floor_index(d_hi, nc)
@@ -258,7 +265,7 @@ def _fragments(tri, shape, proj, tol):
     both_out = (k_lo < 0) & (k_hi < 0) & (d_lo < 0) & (d_hi > nc)
     k_lo, k_hi = np.where(both_out, 0, k_lo), np.where(both_out, nc - 1, k_hi)
     possible = margin >= -tol
-    certain = (margin > tol) & one_voxel & np.isfinite(depth)
+    certain = (margin > tol) & one_voxel & np.isfinite(depth) & (not ill)
     sel = possible | inside
     k_lo = np.where(inside & ~possible, kc, k_lo)[sel]
     k_hi = np.where(inside & ~possible, kc, k_hi)[sel]

@@ -66,7 +66,7 @@ def meshes(tmp_path_factory):
 @pytest.fixture(scope="module")
 def worker_env(tmp_path_factory):
     # a Numba cache made fresh for this session: compiled once, loaded by the rest
-    return {"HIVOX_JIT_CACHE": "1", "NUMBA_CACHE_DIR": str(tmp_path_factory.mktemp("numba-cache"))}
+    return {"HIVOX_JIT_CACHE": "1", "HIVOX_CACHE_DIR": str(tmp_path_factory.mktemp("jit-cache"))}
 
 
 def _warm(client, meshes):

@@ -56,6 +56,57 @@ def test_missing_gpu_fails_at_the_call_with_the_install_hint():
         hivox.BitGrid.empty((4, 4, 4), device="cuda:0")
 
 
+class _HostExport:
+    """Host memory exported through hivox's DLPack writer (device type CPU):
+    the same code path as the GPU words, checkable with NumPy alone."""
+
+    def __init__(self, a):
+        self.a = a
+
+    def __dlpack__(self, stream=None, **kw):
+        from hivox.backends import cuda_dlpack as D
+        return D.export_capsule(self.a.ctypes.data, self.a.shape,
+                                self.a.strides if not self.a.flags.c_contiguous else None,
+                                self.a.dtype, D.KDL_CPU, 0, self)
+
+    def __dlpack_device__(self):
+        return (1, 0)
+
+
+def test_dlpack_export_is_zero_copy_and_keeps_its_owner_alive():
+    import gc
+    import weakref
+    from hivox.backends import cuda_dlpack as D
+    a = np.arange(2 * 3 * 5, dtype=np.uint32).reshape(2, 3, 5)
+    for source in (a, a[:, ::2, 1:]):
+        owner = _HostExport(source)
+        b = np.from_dlpack(owner)
+        assert b.ctypes.data == source.ctypes.data and b.strides == source.strides
+        np.testing.assert_array_equal(b, source)
+        alive = weakref.ref(owner)
+        del owner
+        gc.collect()
+        assert alive() is not None          # the consumer still holds it
+        del b
+        gc.collect()
+        assert alive() is None
+    c = _HostExport(a).__dlpack__()          # never consumed: freed with the capsule
+    del c
+    gc.collect()
+    assert not D._ALIVE
+
+
+def test_dlpack_import_reads_a_producer_capsule():
+    from hivox.backends import cuda_dlpack as D
+    a = np.arange(12, dtype=np.float32).reshape(3, 4)[:, 1:]
+    imp = D.Imported(a.__dlpack__())
+    assert imp.shape == (3, 3) and imp.dtype == np.float32 and imp.device == (1, 0)
+    assert imp.ptr == a.ctypes.data and imp.strides_bytes == a.strides
+    imp.release()
+    with pytest.raises(TypeError, match="dltensor"):
+        D.Imported(a.__dlpack__(max_version=(1, 0)))    # versioned capsules are not read
+
+
 def _ptx_toolchain():
     if importlib.util.find_spec("numba_cuda") is None:
         return False

@@ -305,3 +305,16 @@ def test_builtin_png_writer_matches_pillow(tmp_path, rng, channels):
 def test_png_rejects_bad_shapes(tmp_path):
     with pytest.raises(ValueError, match="`image`"):
         write_png(tmp_path / "x.png", np.zeros((4, 4, 2)))
+
+
+def test_saved_files_get_ordinary_permissions(tmp_path):
+    """mkstemp makes 0600 files; a saved grid must be readable like any file."""
+    old = os.umask(0o022)
+    try:
+        hivox.save(hivox.BitGrid.empty((2, 2, 2)), tmp_path / "g.npz")
+        assert (tmp_path / "g.npz").stat().st_mode & 0o777 == 0o644
+        os.chmod(tmp_path / "g.npz", 0o640)
+        hivox.save(hivox.BitGrid.empty((2, 2, 2)), tmp_path / "g.npz")
+        assert (tmp_path / "g.npz").stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(old)

@@ -122,7 +122,7 @@ def test_every_truncation_is_an_error_or_a_complete_grid(tmp_path, ext):
     step = max(1, len(data) // 97)
     for n in range(0, len(data), step):
         g = _read(ext, data[:n], tmp_path)
-        if g is not None and ext not in ("ply",):
+        if g is not None:
             assert g == whole, f"prefix of {n} bytes read as a different grid"
 
 

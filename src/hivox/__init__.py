@@ -12,10 +12,20 @@ from .io.formats import load, save
 from .convert import from_trimesh_voxels, to_torch
 from .trace import first_hit, occluded
 from .shadows import render_shadows
+from .tiled import TiledGrid, voxelize_tiled, open_tiled as open  # noqa: A001 - hivox.open is public
+from .fill import NotWatertightWarning, fill_enclosed, interior
+from .ops import resample
+from .collide import Collision, collide
+from .distance import distance_field
+from .repair import repair
+from .ao import ambient_occlusion
 
 __version__ = "0.1.0"
 
 __all__ = ["BitGrid", "Hierarchy", "voxelize", "voxelize_points", "voxelize_lines", "place",
            "scenes", "__version__",
            "save", "load", "from_trimesh_voxels", "to_torch",
-           "occluded", "first_hit", "render_shadows"]
+           "occluded", "first_hit", "render_shadows",
+           "voxelize_tiled", "open", "TiledGrid",
+           "interior", "fill_enclosed", "NotWatertightWarning", "resample", "collide", "Collision",
+           "distance_field", "repair", "ambient_occlusion"]

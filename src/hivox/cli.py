@@ -30,8 +30,15 @@ EXAMPLES = {
     "convert": "examples:\n  hivox convert knot.npz knot.binvox\n  hivox convert chair.binvox chair.obj",
     "render": """examples:
   hivox render knot.npz -o knot.png
-  hivox render knot.npz -o knot_level3.png --level 3 --azimuth 30 --elevation 40 --size 800 600""",
+  hivox render knot.npz -o knot_level3.png --level 3 --azimuth 30 --elevation 40 --size 800 600
+  hivox render knot.npz -o knot_ao.png --ao --ao-rays 32""",
+    "repair": """examples:
+  hivox repair broken.obj fixed.obj -r 128
+  hivox repair scan.ply closed.stl -r 256 --close 2 --offset mid --surface marching_cubes""",
     "slices": "example:\n  hivox slices knot.npz -o knot_slices.png --count 16",
+    "shadows": """examples:
+  hivox shadows --scene tree --spp 16 -o tree.png
+  hivox shadows chair.obj -r 256 --spp 64 --device cuda --size 1920 1080 -o chair.png""",
 }
 
 
@@ -334,6 +341,11 @@ def _add_render(sub):
                         "auto: trace when available")
     r.add_argument("--color", type=float, nargs=3, default=None, metavar=("R", "G", "B"),
                    help="voxel colour, 0..1 each")
+    r.add_argument("--ao", action="store_true",  # hivox/ao.py
+                   help="darken by ambient occlusion (hemisphere rays through hivox.occluded)")
+    r.add_argument("--ao-rays", type=int, default=16, help="AO rays per pixel (default 16)")
+    r.add_argument("--ao-distance", type=float, default=None,
+                   help="AO ray length, world units (default 8 voxels)")
     r.set_defaults(func=_cmd_render)
 
 
@@ -345,6 +357,10 @@ def _cmd_render(args):
         raise UsageError("--size takes 1 or 2 integers")
     g = hivox.load(args.file)
     t0 = time.perf_counter()
+    if getattr(args, "ao", False):  # hivox/ao.py: the traced picture, darkened by AO
+        from hivox.ao import render_grid_ao
+        render = lambda g, method, **kw: render_grid_ao(  # noqa: E731
+            g, rays=args.ao_rays, max_distance=args.ao_distance, **kw)
     img = render(g, azimuth=args.azimuth, elevation=args.elevation,
                  size=args.size[0] if len(args.size) == 1 else tuple(args.size), up=args.up,
                  level=args.level, pyramid=args.pyramid, method=args.method,
@@ -362,6 +378,8 @@ def _add_slices(sub):
     s.add_argument("--axis", default="z", choices=["x", "y", "z"], help="slice across this axis")
     s.add_argument("--columns", type=int, default=None, help="tiles per row (default: square)")
     s.add_argument("--width", type=int, default=1024, help="maximum montage width in pixels")
+    s.add_argument("--all", action="store_true",
+                   help="spread the slices over the whole grid, not just the occupied slices")
     s.set_defaults(func=_cmd_slices)
 
 
@@ -371,15 +389,100 @@ def _cmd_slices(args):
     from hivox.render import slices
     g = hivox.load(args.file)
     img = slices(g, count=args.count, axis=args.axis, columns=args.columns,
-                 max_width=args.width, level=args.level, pyramid=args.pyramid)
+                 max_width=args.width, level=args.level, pyramid=args.pyramid,
+                 occupied=not args.all)
     write_png(args.output, img)
     print(f"{args.file} -> {args.output} ({img.shape[1]}x{img.shape[0]})")
     return 0
 
 
+# ------------------------------------------------------------------- shadows
+
+def _add_shadows(sub):
+    s = _sub(sub, "shadows", "ray-traced soft shadows of a mesh through its voxel hierarchy (PNG)")
+    src = s.add_mutually_exclusive_group(required=True)
+    src.add_argument("input", nargs="?", metavar="INPUT", help="a mesh file (anything trimesh reads)")
+    src.add_argument("--scene", choices=SCENE_NAMES, help="a built-in paper scene")
+    s.add_argument("-o", "--output", required=True, help="PNG file to write")
+    s.add_argument("--spp", type=int, default=16, help="shadow rays per pixel (default 16)")
+    s.add_argument("-r", "--resolution", type=int, default=128, metavar="N",
+                   help="voxel grid N^3 (default 128)")
+    s.add_argument("-m", "--method", default="conservative", choices=METHOD_NAMES)
+    s.add_argument("--bias", type=float, default=2.0,
+                   help="shadow-ray start offset along the normal, in voxels (default 2)")
+    s.add_argument("--size", type=int, nargs=2, default=[1024, 768], metavar=("W", "H"))
+    s.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--traversal", default="hierarchical", choices=["hierarchical", "flat"])
+    s.add_argument("--no-ground", action="store_true", help="no receiver quad under the object")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_shadows)
+
+
+def _cmd_shadows(args):
+    import hivox
+    source = args.scene or args.input
+    try:
+        img, info = hivox.render_shadows(source, spp=args.spp, resolution=args.resolution,
+                                         method=args.method, bias=args.bias, device=args.device,
+                                         image_size=tuple(args.size), seed=args.seed,
+                                         ground=not args.no_ground, traversal=args.traversal,
+                                         output=args.output, return_info=True,
+                                         progress=not args.no_progress)
+    except RuntimeError as exc:          # no usable GPU
+        print(f"hivox shadows: error: {exc}", file=sys.stderr)
+        return 1
+    sec = info["seconds"]
+    rate = info["rays"] / sec["shadows"] / 1e6 if sec["shadows"] > 0 else float("inf")
+    print(f"{source}: {img.shape[1]}x{img.shape[0]}, {args.spp} spp, {args.resolution}^3 "
+          f"{args.method}: {info['rays']} shadow rays in {sec['shadows']:.2f} s "
+          f"({rate:.1f} M rays/s, JIT compile included on a first run) -> {args.output}")
+    return 0
+
+
 # ---------------------------------------------------------------------- main
 
-COMMANDS = [_add_voxelize, _add_info, _add_convert, _add_render, _add_slices]
+# -------------------------------------------------------------------- repair
+
+def _add_repair(sub):  # hivox/repair.py
+    r = _sub(sub, "repair", "rebuild a watertight, manifold mesh from a broken one, through voxels")
+    r.add_argument("input", metavar="IN", help="mesh file (anything trimesh reads)")
+    r.add_argument("output", metavar="OUT", help="mesh file to write (.obj, .ply, .stl, .glb, ...)")
+    r.add_argument("-r", "--resolution", type=int, default=128, metavar="N",
+                   help="voxels along the longest side (default 128)")
+    r.add_argument("--fill", default="flood", choices=["flood", "parity", "vote", "winding"])
+    r.add_argument("--close", type=int, default=0, metavar="K",
+                   help="also close holes up to about 2K voxels wide (default 0)")
+    r.add_argument("--offset", default="outer", choices=["outer", "mid"],
+                   help="outer: contain the input; mid: surface through the voxel shell's middle")
+    r.add_argument("--surface", default="faces", choices=["faces", "marching_cubes"])
+    r.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    r.set_defaults(func=_cmd_repair)
+
+
+def _cmd_repair(args):
+    import os
+    import hivox
+    from hivox.io.atomic import atomic_open
+    from hivox.io.mesh import require_trimesh
+    trimesh = require_trimesh("hivox repair")
+    ext = os.path.splitext(args.output)[1].lower().lstrip(".")
+    if not ext:
+        raise UsageError("OUT needs an extension naming the mesh format (.obj, .ply, .stl, ...)")
+    t0 = time.perf_counter()
+    v, f = hivox.repair(args.input, resolution=args.resolution, fill=args.fill, close=args.close,
+                        offset=args.offset, surface=args.surface, device=args.device)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    data = mesh.export(file_type=ext)
+    with atomic_open(args.output, "wb") as fh:
+        fh.write(data if isinstance(data, bytes) else data.encode("utf-8"))
+    print(f"{args.input} -> {args.output}: {len(f)} triangles, watertight={mesh.is_watertight}, "
+          f"volume {mesh.volume:.6g} ({time.perf_counter() - t0:.2f} s)")
+    return 0
+
+
+COMMANDS = [_add_voxelize, _add_info, _add_convert, _add_render, _add_slices, _add_shadows,
+            _add_repair]
 
 
 def _parser():

@@ -136,7 +136,9 @@ def _cuda_index(device):
 
 def _words_int32(words):
     """The words reinterpreted as int32 (bit patterns unchanged), on their
-    device: tensor libraries shift int32 everywhere, uint32 not always."""
+    device: tensor libraries shift int32 everywhere, uint32 not always.
+    CUDA words (``DeviceWords`` or numba arrays) give a numba device array,
+    which torch reads in place through ``__cuda_array_interface__``."""
     if isinstance(words, np.ndarray):
         return np.ascontiguousarray(words).view(np.int32)
     return words.view(np.int32)
@@ -214,5 +216,11 @@ def from_torch(tensor, *, origin=(0.0, 0.0, 0.0), pitch=1.0):
     v = (bits.reshape(nx, ny, nw, 32) << shifts).sum(-1)
     v = torch.where(v >= 2 ** 31, v - 2 ** 32, v).to(torch.int32).contiguous()
     from numba import cuda
-    words = cuda.as_cuda_array(v).view(np.uint32)
-    return BitGrid(words, shape, origin, pitch, device=f"cuda:{tensor.device.index or 0}")
+    index = tensor.device.index or 0
+    words = cuda.as_cuda_array(v).view(np.uint32)      # keeps the tensor alive as its owner
+    try:
+        from .backends.cuda import DeviceWords
+        words = DeviceWords(words, index)
+    except ImportError:
+        pass
+    return BitGrid(words, shape, origin, pitch, device=f"cuda:{index}")

@@ -350,8 +350,9 @@ def render(grid, *, azimuth=None, elevation=None, size=512, up="z", level=None,
 
 
 def slices(grid, *, count=16, axis="z", columns=None, max_width=1024, level=None,
-           pyramid="octree", labels=True):
-    """A montage of ``count`` evenly spaced slices across ``axis``.
+           pyramid="octree", labels=True, occupied=True):
+    """A montage of ``count`` evenly spaced slices across ``axis`` (across the
+    slices that hold set voxels when ``occupied``, else the whole grid).
 
     Each tile shows one slice with the other two axes in right-handed order
     (for z: x to the right, y up; for x: y right, z up; for y: z right, x up),
@@ -373,8 +374,11 @@ def slices(grid, *, count=16, axis="z", columns=None, max_width=1024, level=None
     g = _level_grid(grid, level, pyramid).to("cpu")
     words = host_words(g)
     a = _AXES[axis]
-    n = g.shape[a]
-    ks = np.unique(np.round(np.linspace(0, n - 1, min(int(count), n))).astype(np.int64))
+    lo, hi = 0, g.shape[a]
+    box = occupied_bounds(words, g.shape) if occupied else None
+    if box is not None:
+        lo, hi = int(box[0][a]), int(box[1][a])
+    ks = np.unique(np.round(np.linspace(lo, hi - 1, min(int(count), hi - lo))).astype(np.int64))
     tiles = []
     for k in ks:
         if a == 2:

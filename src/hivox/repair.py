@@ -8,8 +8,9 @@ manifold, consistently outward-oriented mesh:
    smaller than a voxel are closed by their neighbours' voxels);
 2. solid fill (default ``"flood"``: what the shell encloses, blind to
    orientation; or any mode of :mod:`hivox.fill`);
-3. surface extraction, either the voxel faces (default, no dependency) or
-   marching cubes (scikit-image, ``pip install 'hivox[repair]'``).
+3. surface extraction, either the voxel faces (default, no dependency:
+   :func:`hivox.io.meshes.voxel_faces`) or marching cubes (scikit-image,
+   ``pip install 'hivox[repair]'``).
 
 Guarantees of ``surface="faces"``: before extraction the solid is made
 WELL-COMPOSED (Latecki 1997) by adding voxels until no two voxels touch only
@@ -33,16 +34,16 @@ SURFACES = ("faces", "marching_cubes")
 
 class RepairWarning(UserWarning):
     """The repaired solid is probably not what was meant (nothing enclosed)."""
-PAD = 2           # empty voxels around the mesh, so the outside is connected
+PAD = 2           # empty voxels around the mesh (plus ``close``), so the outside is connected
 
 
-def _placement(vertices, resolution):
+def _placement(vertices, resolution, pad):
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     extent = float((hi - lo).max())
     if extent == 0.0:
         raise ValueError("the mesh has no extent (all its vertices coincide): nothing to repair")
     h = extent / resolution
-    shape = np.maximum(np.ceil((hi - lo) / h - 1e-9).astype(int), 1) + 2 * PAD
+    shape = np.maximum(np.ceil((hi - lo) / h - 1e-9).astype(int), 1) + 2 * pad
     centre = 0.5 * (lo + hi)
     origin = centre - 0.5 * shape * h
     return tuple(int(s) for s in shape), origin, h
@@ -97,49 +98,6 @@ def well_composed(solid):
         if not changed:
             return s, added
         added += changed
-
-
-def voxel_faces(solid, origin, pitch):
-    """(vertices, faces) of the boundary of the union of the set voxels'
-    cubes, outward oriented, vertices shared (world units, float64)."""
-    s = np.pad(solid, 1)
-    corner = np.asarray(s.shape) + 1
-    quads = []
-    for axis in range(3):
-        a, b = [d for d in range(3) if d != axis]
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis] = slice(0, -1)
-        hi[axis] = slice(1, None)
-        here, there = s[tuple(lo)], s[tuple(hi)]
-        for sign, mask in ((1, here & ~there), (-1, there & ~here)):
-            idx = np.argwhere(mask)
-            if len(idx) == 0:
-                continue
-            base = idx.copy()
-            base[:, axis] += 1                   # the face between i and i + 1
-            ea = np.zeros(3, np.int64)
-            eb = np.zeros(3, np.int64)
-            ea[a] = 1
-            eb[b] = 1
-            # axis x: (y, z) counter-clockwise seen from +x; y: (z, x); z: (x, y)
-            if axis == 1:
-                ea, eb = eb, ea
-            ring = [base, base + ea, base + ea + eb, base + eb]
-            if sign < 0:
-                ring = ring[::-1]
-            quads.append(np.stack(ring, axis=1))
-    if not quads:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    q = np.concatenate(quads)                                  # (Q, 4, 3)
-    key = (q[..., 0] * corner[1] + q[..., 1]) * corner[2] + q[..., 2]
-    uniq, inv = np.unique(key.reshape(-1), return_inverse=True)
-    inv = inv.reshape(-1, 4)
-    faces = np.concatenate([inv[:, [0, 1, 2]], inv[:, [0, 2, 3]]]).astype(np.int64)
-    ijk = np.stack([uniq // (corner[1] * corner[2]), (uniq // corner[2]) % corner[1],
-                    uniq % corner[2]], axis=1)
-    vertices = np.asarray(origin) + (ijk - 1) * np.asarray(pitch)
-    return vertices, faces
 
 
 def marching_cubes_surface(solid, origin, pitch):
@@ -245,7 +203,8 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
     faces = as_faces(faces, vertices.shape[0])
     if faces.shape[0] == 0:
         raise ValueError("the mesh has no faces: nothing to repair")
-    shape, origin, h = _placement(vertices[np.unique(faces)], int(resolution) + 2 * int(close))
+    # the closing's dilation must not reach the grid's faces, or it walls off the outside
+    shape, origin, h = _placement(vertices[np.unique(faces)], int(resolution), PAD + int(close))
     grid = BitGrid.empty(shape, origin, h, device=device)
     shell = voxelize(vertices, faces, out=grid, device=device).to_dense()
     if fill == "flood":
@@ -273,7 +232,8 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         solid = inner | (solid & shell & (d_out >= d_in))
     if surface == "faces":
         solid, _ = well_composed(solid)
-        out_v, out_f = voxel_faces(solid, origin, np.full(3, h))
+        from .io.meshes import voxel_faces
+        out_v, out_f = voxel_faces(BitGrid.from_dense(solid, origin, h))
     else:
         out_v, out_f = marching_cubes_surface(solid, origin, np.full(3, h))
     if return_grid:
@@ -281,4 +241,4 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
     return out_v, out_f
 
 
-__all__ = ["repair", "RepairWarning", "well_composed", "voxel_faces", "dilate"]
+__all__ = ["repair", "RepairWarning", "well_composed", "dilate"]

@@ -50,8 +50,6 @@ penumbrae: see :meth:`Camera.auto` and :meth:`AreaLight.auto`.
 import dataclasses
 import math
 import time
-import zlib
-import struct
 
 import numpy as np
 
@@ -220,7 +218,7 @@ class ShadowScene:
         from .voxelize import SAMPLING_METHODS, as_faces, as_points, voxelize
         self.device = _devices.normalize(device)
         if self.device == "gl":
-            raise ValueError("render_shadows runs on 'cpu' or 'cuda[:N]', not 'gl'")
+            raise ValueError("`device` must be 'cpu', 'cuda' or 'cuda:N' for render_shadows, got 'gl'")
         self.width, self.height = _check_size(image_size)
         bias = float(bias)
         if not (math.isfinite(bias) and bias >= 0):
@@ -621,23 +619,13 @@ def to_srgb8(image):
 
 
 def write_png(path, image):
-    """Write an (H, W, 3) linear float image (or uint8) as an RGB PNG, with
-    zlib only (no Pillow needed), atomically."""
-    from .io.atomic import atomic_open
+    """Write an (H, W, 3) linear float image as an 8-bit sRGB PNG (the shared
+    writer of :mod:`hivox.io.png`: atomic, Pillow optional)."""
+    from .io.png import write_png as _write
     a = np.asarray(image)
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"`image` must have shape (H, W, 3), got {a.shape}")
-    px = a if a.dtype == np.uint8 else to_srgb8(a)
-    h, w = px.shape[:2]
-    raw = np.concatenate([np.zeros((h, 1), np.uint8), px.reshape(h, w * 3)], axis=1).tobytes()
-
-    def chunk(tag, data):
-        return (struct.pack(">I", len(data)) + tag + data
-                + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF))
-    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
-    with atomic_open(path, "wb") as fh:
-        fh.write(png)
+    _write(path, a if a.dtype == np.uint8 else to_srgb8(a))
     return path
 
 

@@ -33,11 +33,12 @@ Store layout (a Zarr v3 group)
 ``words``
     ``(nx, ny, ceil(nz/32))`` uint32, chunks ``(tx, ty, tz/32)``: the grid's
     words (the convention of :mod:`hivox.grid`).
-``levels/<k>``, ``octree/<k>`` (k >= 1)
-    Per-tile pyramids: level k of the tile's own :class:`hivox.Hierarchy`
-    (xy-mip and octree), tile t's level in chunk t (padded with zeros to the
-    full tile's level shape).  Tiles whose pyramid is shorter repeat their
-    1 x 1 top level.  Traversals read these instead of rebuilding them.
+``pyramids``
+    ``(tiles..., P)`` uint32, one chunk per tile: the tile's own
+    :class:`hivox.Hierarchy` (xy-mip ``levels`` 1.. then ``octree`` 1.., each
+    level's words in C order, packed one after the other as the traversal
+    packs them: :func:`pack_pyramid`), so a tile's whole pyramid is one read.
+    Traversals use it instead of rebuilding it.
 ``tiles/words``, ``tiles/levels/<k>``, ``tiles/octree/<k>``, ``tiles/voxels``
     The top pyramid: a :class:`hivox.BitGrid` over the tiles (bit set =
     tile non-empty; pitch = tile size * pitch), its hierarchy, and the voxel
@@ -50,7 +51,6 @@ Store layout (a Zarr v3 group)
 
 from __future__ import annotations
 
-import math
 import os
 from collections import OrderedDict
 
@@ -337,7 +337,43 @@ def tile_window(index, shape, tile):
     return start, size
 
 
-def bin_triangles(verts, faces, shape, tile, pad=BIN_PAD, block=1 << 20):
+@pjit
+def _bin_ranges(verts, faces, shape, tile, nt, pad, t0, t1, counts):
+    """Per face: the range of tiles its padded closed bounding box meets
+    (t0..t1 per axis) and how many tiles that is (0: outside the grid)."""
+    for f in prange(faces.shape[0]):
+        n = 1
+        for a in range(3):
+            x0 = verts[faces[f, 0], a]
+            x1 = verts[faces[f, 1], a]
+            x2 = verts[faces[f, 2], a]
+            lo = min(x0, min(x1, x2)) - pad
+            hi = max(x0, max(x1, x2)) + pad
+            if hi < 0.0 or lo > shape[a]:
+                n = 0
+            a0 = min(max(int(np.floor(lo / tile[a])), 0), nt[a] - 1)
+            a1 = min(max(int(np.floor(hi / tile[a])), 0), nt[a] - 1)
+            t0[f, a] = a0
+            t1[f, a] = a1
+            n *= a1 - a0 + 1
+        counts[f] = n
+
+
+@pjit
+def _bin_fill(t0, t1, nt, offsets, pair_tile, pair_face):
+    for f in prange(t0.shape[0]):
+        p = offsets[f]
+        if offsets[f + 1] == p:
+            continue
+        for a in range(t0[f, 0], t1[f, 0] + 1):
+            for b in range(t0[f, 1], t1[f, 1] + 1):
+                for c in range(t0[f, 2], t1[f, 2] + 1):
+                    pair_tile[p] = (a * nt[1] + b) * nt[2] + c
+                    pair_face[p] = f
+                    p += 1
+
+
+def bin_triangles(verts, faces, shape, tile, pad=BIN_PAD):
     """Which tiles each triangle may touch: its closed bounding box (grid
     units), padded by ``pad`` voxel, against the closed tile boxes.
 
@@ -348,80 +384,75 @@ def bin_triangles(verts, faces, shape, tile, pad=BIN_PAD, block=1 << 20):
     dropped.
     """
     nt = np.asarray(tiles_shape(shape, tile), np.int64)
-    tsz = np.asarray(tile, np.float64)
-    n = np.asarray(shape, np.float64)
-    pair_tiles, pair_faces = [], []
-    for s in range(0, faces.shape[0], block):
-        f = faces[s:s + block]
-        tri = verts[f]                                   # (F, 3 corners, 3 axes)
-        lo = tri.min(axis=1) - pad
-        hi = tri.max(axis=1) + pad
-        inside = np.all(hi >= 0.0, axis=1) & np.all(lo <= n, axis=1)
-        ids = np.nonzero(inside)[0]
-        t0 = np.clip(np.floor(lo[ids] / tsz), 0, nt - 1).astype(np.int64)
-        t1 = np.clip(np.floor(hi[ids] / tsz), 0, nt - 1).astype(np.int64)
-        ext = t1 - t0 + 1                                # tiles per axis, >= 1
-        count = ext.prod(axis=1)
-        rep = np.repeat(np.arange(ids.shape[0]), count)
-        local = np.arange(rep.shape[0], dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
-        ez = ext[rep, 2]
-        eyz = ext[rep, 1] * ez
-        a = t0[rep, 0] + local // eyz
-        b = t0[rep, 1] + (local % eyz) // ez
-        c = t0[rep, 2] + local % ez
-        pair_tiles.append((a * nt[1] + b) * nt[2] + c)
-        pair_faces.append(ids[rep] + s)
-    if not pair_tiles:
-        return np.zeros(0, np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64)
-    pt = np.concatenate(pair_tiles)
-    pf = np.concatenate(pair_faces)
+    F = faces.shape[0]
+    t0 = np.empty((F, 3), np.int64)
+    t1 = np.empty((F, 3), np.int64)
+    counts = np.empty(F, np.int64)
+    if F:
+        _bin_ranges(verts, faces, np.asarray(shape, np.float64), np.asarray(tile, np.float64),
+                    nt, float(pad), t0, t1, counts)
+    offsets = np.zeros(F + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    pt = np.empty(offsets[-1], np.int64)
+    pf = np.empty(offsets[-1], np.int64)
+    if F:
+        _bin_fill(t0, t1, nt, offsets, pt, pf)
     order = np.argsort(pt, kind="stable")               # faces stay in increasing order
     pt, pf = pt[order], pf[order]
     tiles, first = np.unique(pt, return_index=True)
     starts = np.append(first, pt.shape[0]).astype(np.int64)
-    return tiles.astype(np.int64), starts, pf.astype(np.int64)
+    return tiles.astype(np.int64), starts, pf
 
 
 # ----------------------------------------------------------- pyramids layout
 
-def _halve(n, k):
-    return -(-int(n) // (1 << k))
-
-
-def pyramid_layout(tile):
-    """Chunk shapes (words) of the stored per-tile pyramids of a full tile:
-    ``(levels, octree)``, lists over k = 1.. of word-array chunk shapes."""
+def pyramid_shapes(size):
+    """Shapes of levels 1.. of the two pyramids of a tile of ``size`` voxels
+    (the xy-mip ``levels`` first, then the ``octree``), as stored."""
     from .hierarchy import _levels_shapes, _octree_shapes
-    levels = [words_shape(s) for s in _levels_shapes(tile)[1:]]
-    octree = [words_shape(s) for s in _octree_shapes(tile)[1:]]
-    return levels, octree
+    return _levels_shapes(size)[1:], _octree_shapes(size)[1:]
 
 
-def _pad_levels(grids, n):
-    """Level words 1..n of a tile's pyramid, the top repeated when its own
-    pyramid is shorter."""
-    out = [g.words for g in grids[1:]]
-    while len(out) < n:
-        out.append(out[-1] if out else grids[0].words)
-    return out[:n]
+def pyramid_words(size):
+    """Words of a tile's packed pyramid: its levels 1.. then octree 1..,
+    each level's words in C order, one after the other."""
+    levels, octree = pyramid_shapes(size)
+    return sum(int(np.prod(words_shape(s))) for s in levels + octree)
+
+
+def pack_pyramid(h):
+    """A tile hierarchy's levels 1.. and octree 1.. as one flat word array."""
+    parts = [np.ascontiguousarray(g.words).ravel() for g in h.levels[1:] + h.octree[1:]]
+    return np.concatenate(parts) if parts else np.zeros(0, np.uint32)
+
+
+def unpack_pyramid(flat, grid):
+    """The :class:`hivox.Hierarchy` of tile ``grid`` from its packed pyramid."""
+    from .hierarchy import Hierarchy
+    levels_s, octree_s = pyramid_shapes(grid.shape)
+    levels, octree = [grid], [grid]
+    off = 0
+    for shapes, out, scale in ((levels_s, levels, (1, 1, 0)), (octree_s, octree, (1, 1, 1))):
+        for k, s in enumerate(shapes, start=1):
+            ws = words_shape(s)
+            n = int(np.prod(ws))
+            w = np.ascontiguousarray(flat[off:off + n]).reshape(ws)
+            off += n
+            p = grid.pitch * np.array([2.0 ** (k * f) for f in scale])
+            out.append(BitGrid(w, s, grid.origin, p))
+    return Hierarchy(grid, levels, octree)
 
 
 # ================================================================ the task
 
-def _open_group(store, mode):
-    zarr = require_zarr()
-    if isinstance(store, zarr.Group):
-        return store
-    return zarr.open_group(store=store, mode=mode)
-
-
 def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=None, threshold=0.5,
-              pyramids=True, device="cpu"):
+              pyramids=True, device="cpu", run=""):
     """Voxelize tile ``index`` (3 ints) from ``faces`` (the ones binned to
     it; ``verts`` in the whole grid's units) and write its chunks into the
     Zarr group ``store``; nothing is written for an empty tile.  Returns
     ``(index, voxels)``.  A plain function of picklable arguments: a Dask
-    task."""
+    task.  ``run`` names the voxelization (arrays opened for one run are
+    never reused by another that overwrote the store)."""
     start, size = tile_window(index, shape, tile)
     if str(device).startswith("cuda"):
         words = _voxelize_window_cuda(verts, faces, shape, start, size, method, uv, alpha,
@@ -432,27 +463,116 @@ def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=No
     voxels = cpu.count(words)
     if voxels == 0:
         return tuple(index), 0
-    root = _open_group(store, "r+")
+    arrays = _arrays(store, run)
     w0 = start[2] // WORD_BITS
-    root["words"][start[0]:start[0] + size[0], start[1]:start[1] + size[1],
-                  w0:w0 + words.shape[2]] = words
+    arrays["words"][start[0]:start[0] + size[0], start[1]:start[1] + size[1],
+                    w0:w0 + words.shape[2]] = words
     if pyramids:
         from .hierarchy import Hierarchy
-        h = Hierarchy.build(BitGrid(words, size))
-        lay_levels, lay_octree = pyramid_layout(tile)
-        for name, grids, layout in (("levels", h.levels, lay_levels), ("octree", h.octree, lay_octree)):
-            for k, lw in enumerate(_pad_levels(grids, len(layout)), start=1):
-                c = layout[k - 1]
-                o = (index[0] * c[0], index[1] * c[1], index[2] * c[2])
-                root[f"{name}/{k}"][o[0]:o[0] + lw.shape[0], o[1]:o[1] + lw.shape[1],
-                                    o[2]:o[2] + lw.shape[2]] = lw
+        flat = pack_pyramid(Hierarchy.build(BitGrid(words, size)))
+        if flat.size:
+            arrays["pyramids"][index[0], index[1], index[2], :flat.size] = flat
     return tuple(index), int(voxels)
 
 
+_ARRAYS = OrderedDict()
+
+
+def _arrays(store, run):
+    """The store's ``words`` and ``pyramids`` arrays, opened once per run and
+    process (a Dask worker runs many tiles of one store)."""
+    zarr = require_zarr()
+    group = store if isinstance(store, zarr.Group) else None
+    key = (run, str(group.store_path) if group is not None else os.fspath(store)
+           if isinstance(store, (str, os.PathLike)) else id(store))
+    got = _ARRAYS.get(key)
+    if got is None:
+        if group is None:
+            group = zarr.open_group(store=store, mode="r+")
+        got = {name: group[name] for name in ("words", "pyramids") if name in group}
+        _ARRAYS[key] = got
+        while len(_ARRAYS) > 8:
+            _ARRAYS.popitem(last=False)
+    return got
+
+
+_CUDA = {"kernel": None, "verts": None}
+cuda = None   # numba.cuda once a CUDA tile runs (see _cuda_window_kernel)
+
+
+def _cuda_window_kernel():
+    """The CUDA driver of the tile kernel: one thread per work item, the same
+    ``window_triangle`` body as the CPU (compiled without FMA contraction by
+    the CUDA backend, so the GPU's words equal the CPU's bit for bit)."""
+    if _CUDA["kernel"] is None:
+        from .backends import cuda as hcuda
+        hcuda._runtime()    # numba-cuda and a GPU (or the simulator), atomic_or, strict FP
+        import numba.cuda as numba_cuda
+        # a module global, not a closure cell: the simulator swaps ``cuda`` in
+        # the kernel's globals for its own while the kernel runs
+        globals()["cuda"] = numba_cuda
+
+        @numba_cuda.jit
+        def window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                         method, uv, alpha, threshold, use_alpha):
+            t = cuda.grid(1)
+            if t >= item_face.shape[0]:
+                return
+            f = item_face[t]
+            r0, r1 = window_rows(verts, faces, f, nx, i0, i0 + words.shape[0] - 1)
+            r0 += item_piece[t] * ROWS_PER_ITEM
+            r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
+            window_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
+                            uv, alpha, threshold, use_alpha)
+
+        _CUDA["kernel"] = window_items
+    return _CUDA["kernel"]
+
+
+def _device_verts(nc, verts, index):
+    """``verts`` on GPU ``index``, uploaded once per array (a worker's tiles
+    share one broadcast vertex array)."""
+    key = (index, id(verts), verts.shape, verts.__array_interface__["data"][0])
+    cached = _CUDA["verts"]
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    d = nc.to_device(np.ascontiguousarray(verts))
+    _CUDA["verts"] = (key, d, verts)     # keep verts alive: its id stays unique
+    return d
+
+
 def _voxelize_window_cuda(verts, faces, shape, start, size, method, uv, alpha, threshold, device):
-    raise NotImplementedError(
-        "voxelize_tiled(device='cuda') is not available yet: tiles are voxelized on the CPU "
-        "(device='cpu'); spread them over GPU hosts' CPUs with a Dask client")
+    """:func:`voxelize_window` on a GPU (``device`` "cuda" or "cuda:N")."""
+    from numba import cuda
+
+    from . import _devices
+    kernel = _cuda_window_kernel()
+    index = int(_devices.normalize(device).split(":")[1])
+    nx, ny, nz = (int(s) for s in shape)
+    i0, j0, k0 = (int(s) for s in start)
+    words = np.zeros(words_shape(size), np.uint32)
+    if faces.shape[0] == 0:
+        return words
+    counts = np.empty(faces.shape[0], np.int64)
+    _window_item_counts(verts, faces, nx, i0, i0 + int(size[0]) - 1, counts)
+    item_face = np.repeat(np.arange(faces.shape[0], dtype=np.int64), counts)
+    if item_face.shape[0] == 0:
+        return words
+    starts = np.cumsum(counts) - counts
+    item_piece = np.arange(item_face.shape[0], dtype=np.int64) - np.repeat(starts, counts)
+    use_alpha = alpha is not None
+    if not use_alpha:
+        uv = np.zeros((1, 3, 2), np.float64)
+        alpha = np.ones((1, 1), np.float32)
+    with cuda.gpus[index]:
+        d_words = cuda.to_device(words)
+        threads = 128
+        blocks = -(-item_face.shape[0] // threads)
+        kernel[blocks, threads](_device_verts(cuda, verts, index), cuda.to_device(faces),
+                                cuda.to_device(item_face), cuda.to_device(item_piece), d_words,
+                                nx, ny, nz, i0, j0, k0, int(method), cuda.to_device(uv),
+                                cuda.to_device(alpha), np.float32(threshold), use_alpha)
+        return d_words.copy_to_host()
 
 
 # ============================================================ voxelize_tiled
@@ -474,19 +594,13 @@ def _create_store(store, overwrite, shape, tile, pyramids):
         except (FileExistsError, zarr.errors.ContainsGroupError, zarr.errors.ContainsArrayError):
             raise FileExistsError(f"`store` {store!r} already holds data; pass overwrite=True "
                                   "to replace it") from None
-    nw = words_shape(shape)[2]
     tw = -(-tile[2] // WORD_BITS)
     nt = tiles_shape(shape, tile)
     kw = dict(dtype="uint32", fill_value=0)
     root.create_array("words", shape=words_shape(shape), chunks=(tile[0], tile[1], tw), **kw)
     if pyramids:
-        lay_levels, lay_octree = pyramid_layout(tile)
-        for k, c in enumerate(lay_levels, start=1):
-            root.create_array(f"levels/{k}", shape=(nt[0] * c[0], nt[1] * c[1], nw),
-                              chunks=c, **kw)
-        for k, c in enumerate(lay_octree, start=1):
-            root.create_array(f"octree/{k}", shape=(nt[0] * c[0], nt[1] * c[1], nt[2] * c[2]),
-                              chunks=c, **kw)
+        n = max(1, pyramid_words(tile))
+        root.create_array("pyramids", shape=tuple(nt) + (n,), chunks=(1, 1, 1, n), **kw)
     return root
 
 
@@ -522,8 +636,11 @@ def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitc
         Tile shape in voxels (default 256^3); z a multiple of 32 unless it
         covers the grid's nz.  A tile's words (tx*ty*tz/8 bytes) and pyramid
         are what a worker holds at once.
-    device : {"cpu"}
-        Where tiles are voxelized.
+    device : {"cpu", "cuda", "cuda:N"}
+        Where tiles are voxelized (the words come back to the host to be
+        written).  With a ``client`` and a CUDA device every tile task asks
+        for the resource ``GPU=1`` and runs on its worker's own card (see
+        :func:`hivox.batch.local_gpu_cluster`).
     client : dask.distributed.Client, optional
         Run the tiles as tasks on this cluster (the triangles are broadcast
         once; each task writes its own chunks).
@@ -559,12 +676,20 @@ def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitc
     code = METHODS[method]
     threshold = float(alpha_threshold)
 
+    if client is not None:
+        from .batch import _check_resources, task_resources
+        _check_resources(client, task_resources(device))
+    elif device.startswith("cuda"):
+        _cuda_window_kernel()   # numba-cuda and a GPU are there, or a clear error now
+
     tiles, starts, face_ids = bin_triangles(verts, faces, shape, tile)
     nt = tiles_shape(shape, tile)
     root = _create_store(store, overwrite, shape, tile, pyramids)
+    import uuid
+    run = uuid.uuid4().hex
     meta = dict(format=FORMAT, version=VERSION, shape=list(shape), origin=origin.tolist(),
                 pitch=pitch_v.tolist(), tile=list(tile), tiles=list(nt), method=method,
-                pyramids=bool(pyramids), complete=False)
+                pyramids=bool(pyramids), run=run, complete=False)
     root.attrs["hivox"] = meta
 
     tile_voxels = np.zeros(nt, np.int64)
@@ -577,13 +702,13 @@ def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitc
                 sub = faces[face_ids[s:e]]
                 _, v = tile_task(root, index, verts, sub, shape, tile, code,
                                  None if uv_c is None else uv_c[face_ids[s:e]], alpha, threshold,
-                                 pyramids, device)
+                                 pyramids, device, run)
                 tile_voxels[index] = v
                 if bar is not None:
                     bar.update(1)
         else:
             _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, threshold,
-                          shape, tile, code, pyramids, device, tile_voxels, bar)
+                          shape, tile, code, pyramids, device, run, tile_voxels, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -606,7 +731,7 @@ def _progress(progress, total):
 
 
 def _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, threshold, shape, tile,
-                  code, pyramids, device, tile_voxels, bar):
+                  code, pyramids, device, run, tile_voxels, bar):
     from distributed import as_completed
     from .batch import task_resources
     import uuid
@@ -619,7 +744,7 @@ def _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, thres
         sel = face_ids[s:e]
         futures.append(client.submit(
             tile_task, root, index, verts_f, faces[sel], shape, tile, code,
-            None if uv_c is None else uv_c[sel], alpha_f, threshold, pyramids, device,
+            None if uv_c is None else uv_c[sel], alpha_f, threshold, pyramids, device, run,
             key=f"hivox-tile-{token}-{index[0]}-{index[1]}-{index[2]}", resources=resources,
             pure=False))
     for fut in as_completed(futures):
@@ -668,6 +793,7 @@ class TiledGrid:
         self.method = meta.get("method")
         self.has_pyramids = bool(meta.get("pyramids"))
         self._words = group["words"]
+        self._pyramids = group["pyramids"] if self.has_pyramids else None
         self.tile_voxels = np.asarray(group["tiles/voxels"][...], np.int64)
         occ_words = np.asarray(group["tiles/words"][...], np.uint32)
         self.occupancy = BitGrid(occ_words, self.tiles, self.origin,
@@ -749,26 +875,15 @@ class TiledGrid:
         return h
 
     def _read_tile(self, index):
-        from .hierarchy import Hierarchy, _levels_shapes, _octree_shapes
+        from .hierarchy import Hierarchy
         start, size = self.tile_window(index)
         origin = self.origin + np.asarray(start, np.float64) * self.pitch
         grid = BitGrid(self.tile_words(index), size, origin, self.pitch)
         if not self.has_pyramids or self.tile_voxels[index] == 0:
             return Hierarchy.build(grid)
-        lay_levels, lay_octree = pyramid_layout(self.tile)
-        levels, octree = [grid], [grid]
-        for name, shapes, layout, out, scale in (
-                ("levels", _levels_shapes(size), lay_levels, levels, (1, 1, 0)),
-                ("octree", _octree_shapes(size), lay_octree, octree, (1, 1, 1))):
-            for k, s in enumerate(shapes[1:], start=1):
-                c = layout[k - 1]
-                o = (index[0] * c[0], index[1] * c[1], index[2] * c[2])
-                ws = words_shape(s)
-                w = np.ascontiguousarray(self.group[f"{name}/{k}"][
-                    o[0]:o[0] + ws[0], o[1]:o[1] + ws[1], o[2]:o[2] + ws[2]], np.uint32)
-                p = self.pitch * np.array([2.0 ** (k * f) for f in scale])
-                out.append(BitGrid(w, s, origin, p))
-        return Hierarchy(grid, levels, octree)
+        n = pyramid_words(size)
+        flat = np.asarray(self._pyramids[index[0], index[1], index[2], :n], np.uint32)
+        return unpack_pyramid(flat, grid)
 
     def to_grid(self):
         """The whole grid in memory (when it fits)."""
@@ -965,7 +1080,7 @@ def _ray_tiles(q0, qd, tmax, flat, meta, pad):
         while sp > 0:
             sp -= 1
             k, I, J, K = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
-            off, s0, s1, s2 = meta[k, 0], meta[k, 1], meta[k, 2], meta[k, 3]
+            off, s1, s2 = meta[k, 0], meta[k, 2], meta[k, 3]
             if flat[off + (I * s1 + J) * s2 + K] == 0:
                 continue
             size = 1 << k

@@ -233,10 +233,14 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
     s = 1.0
     for _ in range(top):
         s *= 2.0
+    # the current level's layout, reloaded only when the level changes
+    off = meta[lvl, 0]
+    X = meta[lvl, 1]
+    Y = meta[lvl, 2]
     t_in = t_lo
     z_in = _at(oz, dz, ez, t_in, t1)
-    I = _pick(_at(ox, dx, ex, t_in, t1), s, 0, meta[lvl, 1] - 1, dx, side_x)
-    J = _pick(_at(oy, dy, ey, t_in, t1), s, 0, meta[lvl, 2] - 1, dy, side_y)
+    I = _pick(_at(ox, dx, ex, t_in, t1), s, 0, X - 1, dx, side_x)
+    J = _pick(_at(oy, dy, ey, t_in, t1), s, 0, Y - 1, dy, side_y)
     tx = _exit(I, s, ox, dx)
     ty = _exit(J, s, oy, dy)
     while True:
@@ -244,10 +248,10 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
         t_out = min(t_next, t_hi)
         z_out = _at(oz, dz, ez, t_out, t1)
         # cells past the last column of an odd level hold nothing
-        if I < meta[lvl, 1] and J < meta[lvl, 2]:
+        if I < X and J < Y:
             k0, k1 = _cells(min(z_in, z_out), max(z_in, z_out), nz)
             if k0 <= k1:
-                base = meta[lvl, 0] + (I * meta[lvl, 2] + J) * nw
+                base = off + (I * Y + J) * nw
                 if column_any(pyr, base, k0, k1):
                     if lvl == 0:
                         if not first:
@@ -257,6 +261,9 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
                     # DESCEND into the child holding p(t_in) (closed start)
                     lvl -= 1
                     s *= 0.5
+                    off = meta[lvl, 0]
+                    X = meta[lvl, 1]
+                    Y = meta[lvl, 2]
                     I = _pick(_at(ox, dx, ex, t_in, t1), s, 2 * I, 2 * I + 1, dx, side_x)
                     J = _pick(_at(oy, dy, ey, t_in, t1), s, 2 * J, 2 * J + 1, dy, side_y)
                     tx = _exit(I, s, ox, dx)
@@ -265,6 +272,7 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
         # a ray parallel to z has no next column, even when t_hi is infinite
         if t_next > t_hi or t_next == INF:
             return False, INF, -1, -1, -1
+        up = False
         if tx <= ty:
             if tx == ty:
                 # corner probe: the ray passes exactly through a column edge;
@@ -277,9 +285,8 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
             I += sx
             t_in = tx
             z_in = z_out
-            if I < 0 or I >= meta[lvl, 1]:
+            if I < 0 or I >= X:
                 return False, INF, -1, -1, -1
-            up = False
             # ASCEND while the step left the parent block
             while lvl < top and (I & 1) == (0 if sx > 0 else 1):
                 I >>= 1
@@ -294,9 +301,8 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
             J += sy
             t_in = ty
             z_in = z_out
-            if J < 0 or J >= meta[lvl, 2]:
+            if J < 0 or J >= Y:
                 return False, INF, -1, -1, -1
-            up = False
             while lvl < top and (J & 1) == (0 if sy > 0 else 1):
                 I >>= 1
                 J >>= 1
@@ -306,6 +312,10 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
             ty = _exit(J, s, oy, dy)
             if up:
                 tx = _exit(I, s, ox, dx)
+        if up:
+            off = meta[lvl, 0]
+            X = meta[lvl, 1]
+            Y = meta[lvl, 2]
 
 
 @jit(inline="always")

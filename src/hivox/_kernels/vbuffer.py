@@ -171,6 +171,7 @@ def pixel_rays(cam, light, verts, faces, keys, params, width, height, spp, seed,
     """Write the spp shadow segments of pixel q from row ``row`` on."""
     ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
     bias = params[0]
+    c = px * nx + py * ny + pz * nz
     for k in range(spp):
         lx, ly, lz = light_sample(light, params, spp, seed, q, k)
         r = row + k
@@ -186,27 +187,29 @@ def pixel_rays(cam, light, verts, faces, keys, params, width, height, spp, seed,
         ends[r, 0] = lx
         ends[r, 1] = ly
         ends[r, 2] = lz
-        lit[r] = ok and (lx - px) * nx + (ly - py) * ny + (lz - pz) * nz > 0.0
+        lit[r] = ok and above_horizon(lx, ly, lz, nx, ny, nz, c)
+
+
+@jit(inline="always")
+def above_horizon(lx, ly, lz, nx, ny, nz, c):
+    """Whether light point l is strictly above the plane n . x = c of a
+    surface point (c = n . p): only those samples are traced."""
+    return lx * nx + ly * ny + lz * nz > c
 
 
 @jit
 def visible_fraction(pyr, meta, top, nz, nw, origin, pitch, light, params, spp, seed, q,
-                     px, py, pz, nx, ny, nz_):
-    """Fraction of the spp light samples of pixel q seen from surface point p
-    (normal n): a sample counts if it is above the surface's horizon and the
-    shadow segment from ``p + bias n`` to it meets no set voxel."""
-    bias = params[0]
-    gx = (px + bias * nx - origin[0]) / pitch[0]
-    gy = (py + bias * ny - origin[1]) / pitch[1]
-    gz = (pz + bias * nz_ - origin[2]) / pitch[2]
+                     gx, gy, gz, nx, ny, nz_, c):
+    """Fraction of the spp light samples of pixel q seen from a surface
+    point: a sample counts if it is above the surface's horizon (plane
+    ``n . x = c``) and the shadow segment from the biased start ``g`` (grid
+    units) to it meets no set voxel.  Kept small: this loop is the hot one."""
     count = 0
     for k in range(spp):
         lx, ly, lz = light_sample(light, params, spp, seed, q, k)
-        if (lx - px) * nx + (ly - py) * ny + (lz - pz) * nz_ <= 0.0:
-            continue
-        if not segment_occluded(pyr, meta, top, nz, nw, gx, gy, gz,
-                                (lx - origin[0]) / pitch[0], (ly - origin[1]) / pitch[1],
-                                (lz - origin[2]) / pitch[2]):
+        if above_horizon(lx, ly, lz, nx, ny, nz_, c) and not segment_occluded(
+                pyr, meta, top, nz, nw, gx, gy, gz, (lx - origin[0]) / pitch[0],
+                (ly - origin[1]) / pitch[1], (lz - origin[2]) / pitch[2]):
             count += 1
     return count / spp
 
@@ -227,8 +230,10 @@ def _albedo(uv, texture, colours, params, f, u, v):
 
 
 @jit
-def _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz, vis):
-    """albedo x (ambient + (1 - ambient) x colour x max(0, n . l_centre) x vis)."""
+def _terms(light, params, r, g, b, px, py, pz, nx, ny, nz):
+    """(A, B) per channel with pixel = A + B x visible fraction:
+    A = albedo x ambient, B = albedo x (1 - ambient) x colour x max(0, n . l)
+    with l towards the light's centre."""
     cx = light[0] + 0.5 * (light[3] + light[6]) - px
     cy = light[1] + 0.5 * (light[4] + light[7]) - py
     cz = light[2] + 0.5 * (light[5] + light[8]) - pz
@@ -237,10 +242,9 @@ def _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz, vis):
     if cl > 0.0:
         diffuse = max(0.0, (cx * nx + cy * ny + cz * nz) / cl)
     ambient = params[1]
-    direct = (1.0 - ambient) * diffuse * vis
-    image[q, 0] = r * (ambient + direct * light[9])
-    image[q, 1] = g * (ambient + direct * light[10])
-    image[q, 2] = b * (ambient + direct * light[11])
+    k = (1.0 - ambient) * diffuse
+    return (r * ambient, g * ambient, b * ambient,
+            r * k * light[9], g * k * light[10], b * k * light[11])
 
 
 @jit
@@ -254,7 +258,7 @@ def _background(image, q, params):
 def shade_pixel(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv, texture,
                 colours, keys, params, width, height, spp, seed, q, image, visible):
     """Pixel q of the image: direct diffuse lighting times the visible
-    fraction of the light (see ``_write``); the background colour where no
+    fraction of the light (``_terms``); the background colour where no
     triangle covers it (visible = -1 there)."""
     ok, px, py, pz, nx, ny, nz_, f, u, v = surface(cam, verts, faces, keys, width, height, q)
     if not ok:
@@ -262,9 +266,16 @@ def shade_pixel(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces,
         visible[q] = -1.0
         return
     r, g, b = _albedo(uv, texture, colours, params, f, u, v)
+    ar, ag, ab, br, bg, bb = _terms(light, params, r, g, b, px, py, pz, nx, ny, nz_)
+    bias = params[0]
     vis = visible_fraction(pyr, meta, top, nz, nw, origin, pitch, light, params, spp, seed, q,
-                           px, py, pz, nx, ny, nz_)
-    _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz_, vis)
+                           (px + bias * nx - origin[0]) / pitch[0],
+                           (py + bias * ny - origin[1]) / pitch[1],
+                           (pz + bias * nz_ - origin[2]) / pitch[2],
+                           nx, ny, nz_, px * nx + py * ny + pz * nz_)
+    image[q, 0] = ar + br * vis
+    image[q, 1] = ag + bg * vis
+    image[q, 2] = ab + bb * vis
     visible[q] = vis
 
 
@@ -277,4 +288,7 @@ def compose_pixel(cam, light, verts, faces, uv, texture, colours, keys, params, 
         _background(image, q, params)
         return
     r, g, b = _albedo(uv, texture, colours, params, f, u, v)
-    _write(image, q, light, params, r, g, b, px, py, pz, nx, ny, nz, vis[q])
+    ar, ag, ab, br, bg, bb = _terms(light, params, r, g, b, px, py, pz, nx, ny, nz)
+    image[q, 0] = ar + br * vis[q]
+    image[q, 1] = ag + bg * vis[q]
+    image[q, 2] = ab + bb * vis[q]

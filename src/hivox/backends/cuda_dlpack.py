@@ -49,15 +49,22 @@ _DELETER = ctypes.CFUNCTYPE(None, ctypes.POINTER(DLManagedTensor))
 DLManagedTensor._fields_ = [("dl_tensor", DLTensor), ("manager_ctx", ctypes.c_void_p),
                             ("deleter", _DELETER)]
 
+# private prototypes (the shared ctypes.pythonapi entries are left alone)
 _api = ctypes.pythonapi
-_api.PyCapsule_New.restype = ctypes.py_object
-_api.PyCapsule_New.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p]
-_api.PyCapsule_IsValid.restype = ctypes.c_int
-_api.PyCapsule_IsValid.argtypes = [ctypes.py_object, ctypes.c_char_p]
-_api.PyCapsule_GetPointer.restype = ctypes.c_void_p
-_api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
-_api.PyCapsule_SetName.restype = ctypes.c_int
-_api.PyCapsule_SetName.argtypes = [ctypes.py_object, ctypes.c_char_p]
+_capsule_new = ctypes.PYFUNCTYPE(ctypes.py_object, ctypes.c_void_p, ctypes.c_char_p,
+                                 ctypes.c_void_p)(("PyCapsule_New", _api))
+_capsule_is_valid = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.py_object, ctypes.c_char_p)(
+    ("PyCapsule_IsValid", _api))
+_capsule_get = ctypes.PYFUNCTYPE(ctypes.c_void_p, ctypes.py_object, ctypes.c_char_p)(
+    ("PyCapsule_GetPointer", _api))
+_capsule_set_name = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.py_object, ctypes.c_char_p)(
+    ("PyCapsule_SetName", _api))
+# raw-pointer versions for the destructor, which must not make new references
+# to the capsule it is destroying
+_raw_is_valid = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_char_p)(
+    ("PyCapsule_IsValid", _api))
+_raw_get = ctypes.PYFUNCTYPE(ctypes.c_void_p, ctypes.c_void_p, ctypes.c_char_p)(
+    ("PyCapsule_GetPointer", _api))
 
 # every live export: address of its DLManagedTensor -> what it keeps alive
 _ALIVE = {}
@@ -76,9 +83,8 @@ _CAPSULE_DESTRUCTOR = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 @_CAPSULE_DESTRUCTOR
 def _capsule_destructor(capsule_ptr):
     # an unconsumed capsule still has the name "dltensor": free it ourselves
-    capsule = ctypes.cast(capsule_ptr, ctypes.py_object)
-    if _api.PyCapsule_IsValid(capsule, b"dltensor"):
-        ptr = _api.PyCapsule_GetPointer(capsule, b"dltensor")
+    if _raw_is_valid(capsule_ptr, b"dltensor"):
+        ptr = _raw_get(capsule_ptr, b"dltensor")
         _deleter(ctypes.cast(ptr, ctypes.POINTER(DLManagedTensor)))
 
 
@@ -125,8 +131,7 @@ def export_capsule(ptr, shape, strides_bytes, dtype, device_type, device_id, own
     address = ctypes.addressof(managed)
     with _LOCK:
         _ALIVE[address] = (managed, shape_arr, strides_arr, owner)
-    return _api.PyCapsule_New(address, b"dltensor",
-                              ctypes.cast(_capsule_destructor, ctypes.c_void_p))
+    return _capsule_new(address, b"dltensor", ctypes.cast(_capsule_destructor, ctypes.c_void_p))
 
 
 class Imported:
@@ -136,13 +141,13 @@ class Imported:
     which calls the producer's deleter."""
 
     def __init__(self, capsule):
-        if not _api.PyCapsule_IsValid(capsule, b"dltensor"):
+        if not _capsule_is_valid(capsule, b"dltensor"):
             raise TypeError("expected an unversioned DLPack capsule named 'dltensor'")
-        address = _api.PyCapsule_GetPointer(capsule, b"dltensor")
+        address = _capsule_get(capsule, b"dltensor")
         managed = ctypes.cast(address, ctypes.POINTER(DLManagedTensor))
         t = managed.contents.dl_tensor
         # a consumed capsule is renamed, so its destructor will not free it
-        _api.PyCapsule_SetName(capsule, b"used_dltensor")
+        _capsule_set_name(capsule, b"used_dltensor")
         self._managed = managed
         self._capsule = capsule
         dt = t.dtype

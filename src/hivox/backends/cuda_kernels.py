@@ -8,25 +8,26 @@ scheduling only.
 Design notes
 ------------
 Work balance (triangles)
-    ``_triangles`` runs one thread per triangle.  A triangle whose rows fit
-    one work item (the common case: a few voxels) is voxelized there and then.
-    A bigger one reserves a contiguous range of work items with ONE 64-bit
-    atomic add on a packed (triangle count, item count) counter, which is a
-    prefix sum computed on the fly: slot s (in triangle order of arrival)
-    starts at item ``big_start[s]``, and the starts increase with s.
-    ``_items`` (a grid-stride kernel of fixed size, so the host never reads
-    the item count) maps item t to its triangle by binary search over the
-    starts and voxelizes its rows.  An item is ``rows_per_item`` rows, fewer
-    the wider the triangle (down to one row), so a ground quad of thousands
-    of columns is spread over thousands of threads.  No host sync, two
-    launches, and the counter is reset for the next call by the second
+    ``triangles`` runs one thread per triangle.  A triangle whose rows fit
+    one work item (the common case at 128^3: a few voxels) is voxelized there
+    and then.  A bigger one reserves a contiguous range of work items: a
+    block-wide scan of the packed values ``1 << 36 | items`` and ONE 64-bit
+    atomic add per block on a packed (triangle count, item count) counter --
+    a prefix sum computed on the fly, in which slot s (big triangles in order
+    of arrival) starts at item ``big_start[s]`` and the starts increase with
+    s.  ``items`` (a grid-stride kernel of fixed size, so the host never
+    reads the item count) maps item t to its triangle by binary search over
+    the starts and voxelizes its rows.  An item is ``rows_per_item`` rows,
+    fewer the wider the triangle (down to one row), so a ground quad of
+    thousands of columns is spread over thousands of threads.  No host sync,
+    two launches; the counter is reset for the next call by the second
     kernel (two counters used alternately, so the reset never races a read).
 Bit-exact results
     Bits are set with ``atomic_or`` (``cuda.atomic.or_`` on uint32 here); OR is
     commutative, so the words do not depend on the schedule.  Floating point
     matches the CPU bit for bit because NVVM's FMA contraction is switched
-    off for these kernels (see ``strict_fp``; with contraction on, a*b + c is
-    rounded once instead of twice and voxels on boundaries flip).
+    off for hivox's kernels (see ``install_strict_fp``; with contraction on,
+    a*b + c is rounded once instead of twice and voxels on boundaries flip).
 Hierarchy
     One launch per level builds BOTH pyramids (``levels[k]`` and
     ``octree[k]``); level 1 reads the grid's words once for both.
@@ -38,7 +39,7 @@ import os
 import threading
 
 import numpy as np
-from numba import cuda, float64, int64, uint32, uint64
+from numba import cuda, float64, int32, int64, uint32, uint64
 
 from .._kernels import raster as R
 from .._kernels.atomics import atomic_or
@@ -64,8 +65,10 @@ if BLOCK < 1 or BLOCK & (BLOCK - 1) or BLOCK > 1024:
 # Blocks of the grid-stride kernels (0: 4 per multiprocessor).
 GRID_BLOCKS = _env_int("HIVOX_CUDA_GRID", 0)
 
-ITEM_ROWS = 8        # at most this many x rows per work item (as the CPU backend)
-ITEM_COST = 64       # target work per item, in (row x column-span) units
+# Work items (defaults; the benchmark sweeps them): at most ITEM_ROWS x rows,
+# and about ITEM_COST (rows x (y extent + z extent)) of work, per item.
+ITEM_ROWS = _env_int("HIVOX_CUDA_ITEM_ROWS", 8)
+ITEM_COST = _env_int("HIVOX_CUDA_ITEM_COST", 64)
 SLOT_SHIFT = 36      # packed counter: big-triangle count << 36 | item count
 ITEM_MASK = (1 << SLOT_SHIFT) - 1
 MAX_FACES = 1 << (63 - SLOT_SHIFT)
@@ -139,58 +142,90 @@ if not SIMULATOR:
 
 # ------------------------------------------------------------ triangle kernels
 
-@cuda.jit(device=True)
-def rows_per_item(verts, faces, f):
-    """Rows per work item of triangle f: ITEM_COST / (per-row cost), at least
-    1 and at most ITEM_ROWS.  A row's cost grows with the triangle's y and z
-    extents (its columns and, for the sampling methods, its -y / -x pixels)."""
-    a = faces[f, 0]
-    b = faces[f, 1]
-    c = faces[f, 2]
-    ys = max(verts[a, 1], max(verts[b, 1], verts[c, 1])) - min(verts[a, 1], min(verts[b, 1], verts[c, 1]))
-    zs = max(verts[a, 2], max(verts[b, 2], verts[c, 2])) - min(verts[a, 2], min(verts[b, 2], verts[c, 2]))
-    cost = min(ys, float64(ITEM_COST)) + min(zs, float64(ITEM_COST)) + 2.0
-    return max(1, min(ITEM_ROWS, int(ITEM_COST / cost)))
-
-
 _TRIANGLE_KERNELS = {}
 
 
-def triangle_kernels(method, use_alpha, balanced):
+def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None):
     """The (per-triangle, per-item) kernel pair for one method, with the
-    method and the alpha test fixed at compile time (dead branches removed:
-    fewer registers, more threads in flight)."""
-    key = (method, use_alpha, balanced)
+    method, the alpha test and the work-item size fixed at compile time
+    (dead branches removed: fewer registers, more threads in flight)."""
+    item_cost = int(ITEM_COST if item_cost is None else item_cost)
+    item_rows = int(ITEM_ROWS if item_rows is None else item_rows)
+    key = (int(method), bool(use_alpha), bool(balanced), item_cost, item_rows)
     if key in _TRIANGLE_KERNELS:
         return _TRIANGLE_KERNELS[key]
     METHOD = int(method)
     USE_ALPHA = bool(use_alpha)
     BALANCED = bool(balanced)
+    COST = float(item_cost)
+    ROWS = item_rows
+
+    @cuda.jit(device=True)
+    def rows_per_item(verts, faces, f):
+        """Rows per work item of triangle f: COST / (per-row cost), in
+        [1, ROWS].  A row's cost grows with the triangle's y and z extents
+        (its columns and, for the sampling methods, its -y / -x pixels)."""
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        ys = max(verts[a, 1], max(verts[b, 1], verts[c, 1])) - \
+            min(verts[a, 1], min(verts[b, 1], verts[c, 1]))
+        zs = max(verts[a, 2], max(verts[b, 2], verts[c, 2])) - \
+            min(verts[a, 2], min(verts[b, 2], verts[c, 2]))
+        cost = min(ys, COST) + min(zs, COST) + 2.0
+        return max(1, min(ROWS, int(COST / cost)))
 
     @cuda.jit
     def triangles(verts, faces, words, nz, uv, alpha, threshold, counter, slot,
                   big_face, big_start):
         f = cuda.grid(1)
-        if f >= faces.shape[0]:
-            return
+        tid = cuda.threadIdx.x
         nx = words.shape[0]
-        r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
-                                     verts[faces[f, 2], 0], nx)
-        if r0 > r1:
-            return
-        n = 1
-        if BALANCED:
-            n = R.work_item_count(verts, faces, f, nx, rows_per_item(verts, faces, f))
+        r0 = 0
+        r1 = -1
+        n = 0
+        if f < faces.shape[0]:
+            r0, r1 = R.triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
+                                         verts[faces[f, 2], 0], nx)
+            if r0 <= r1:
+                n = 1
+                if BALANCED:
+                    n = R.work_item_count(verts, faces, f, nx, rows_per_item(verts, faces, f))
+        if BALANCED and cuda.syncthreads_or(int32(n > 1)):
+            # Big triangles reserve their items: a block-wide scan of the
+            # packed (1 << SLOT_SHIFT | n) values, then ONE atomic add per
+            # block on the packed (slots, items) counter.  Slots and item
+            # ranges come out in the same order, so big_start is sorted.
+            scan = cuda.shared.array(BLOCK, int64)
+            base = cuda.shared.array(1, int64)
+            mine = int64(0)
+            if n > 1:
+                mine = (int64(1) << SLOT_SHIFT) | n
+            scan[tid] = mine
+            cuda.syncthreads()
+            step = 1
+            while step < BLOCK:          # inclusive Hillis-Steele scan
+                v = int64(0)
+                if tid >= step:
+                    v = scan[tid - step]
+                cuda.syncthreads()
+                scan[tid] += v
+                cuda.syncthreads()
+                step *= 2
+            if tid == 0:
+                base[0] = 0
+                total = scan[BLOCK - 1]
+                if total != 0:
+                    base[0] = int64(cuda.atomic.add(counter, slot, uint64(total)))
+            cuda.syncthreads()
+            if n > 1:
+                packed = base[0] + scan[tid] - mine
+                s = packed >> SLOT_SHIFT
+                big_face[s] = f
+                big_start[s] = packed & ITEM_MASK
         if n == 1:
             R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, METHOD, uv, alpha,
                                 threshold, USE_ALPHA)
-        else:
-            # reserve n items and one slot at once: slots come in the order of
-            # their item ranges, so big_start is sorted
-            old = int64(cuda.atomic.add(counter, slot, uint64((1 << SLOT_SHIFT) | n)))
-            s = old >> SLOT_SHIFT
-            big_face[s] = f
-            big_start[s] = old & ITEM_MASK
 
     @cuda.jit
     def items(verts, faces, words, nz, uv, alpha, threshold, counter, slot, big_face, big_start):
@@ -335,15 +370,6 @@ def first_nonfinite(flat, partials):
         half //= 2
     if tid == 0:
         partials[cuda.blockIdx.x] = sh[0]
-
-
-@cuda.jit
-def copy3(src, dst):
-    """A strided 3D array into a C-contiguous one of the same shape."""
-    for i in range(cuda.grid(1), src.shape[0], cuda.gridsize(1)):
-        for j in range(src.shape[1]):
-            for k in range(src.shape[2]):
-                dst[i, j, k] = src[i, j, k]
 
 
 # ----------------------------------------------------------------- points

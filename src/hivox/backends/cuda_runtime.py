@@ -8,8 +8,11 @@ and read nothing back to the host, except the one small copy that checks
 GPU inputs before any kernel writes a grid.
 """
 
+import collections
 import math
+import os
 import threading
+import weakref
 
 import numpy as np
 from numba import cuda
@@ -174,12 +177,113 @@ def _memset0(dev, arr):
     _driver.device_memset(arr, 0, arr.size * np.dtype(arr.dtype).itemsize, stream=dev.stream)
 
 
+# ---------------------------------------------------------------- launches
+
+FAST_LAUNCH = os.environ.get("HIVOX_CUDA_FAST_LAUNCH", "1") != "0" and not SIMULATOR
+
+
+class _Prepared:
+    __slots__ = ("refs", "launch", "stream", "config", "function", "args")
+
+
+class _Launcher:
+    """Launches of one kernel, re-issued without numba's per-call argument
+    marshalling when the arguments are the same objects as in an earlier
+    launch (the steady state of ``out=`` re-voxelization and of
+    ``Hierarchy.rebuild``: the same buffers every call).
+
+    The first launch with given arguments goes through numba (compiling the
+    kernel if needed); its marshalled argument list, built by numba's own
+    ``_prepare_args``, is kept and handed straight to ``cuda.core.launch``
+    next time: the same call numba makes.  Array arguments are held by weak
+    reference (a cached launch never keeps memory alive, and a dead or
+    replaced array is a miss); scalars are compared by type and value.  Any
+    surprise from numba-cuda's internals turns the cache off for that kernel
+    (``HIVOX_CUDA_FAST_LAUNCH=0`` turns it off everywhere)."""
+
+    MAX_ENTRIES = 64
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self.entries = collections.OrderedDict()
+        self.broken = not FAST_LAUNCH
+
+    def __call__(self, index, griddim, blockdim, args):
+        if self.broken or not FAST_LAUNCH:
+            self.kernel[griddim, blockdim](*args)
+            return
+        key = [index, griddim, blockdim]
+        for a in args:
+            if isinstance(a, (bool, int, float, np.number)):
+                key.append((type(a), a))
+            else:
+                key.append(id(a))
+        key = tuple(key)
+        entry = self.entries.get(key)
+        if entry is not None:
+            if all(r() is a for r, a in zip(entry.refs, args) if r is not None):
+                entry.launch(entry.stream, entry.config, entry.function, *entry.args)
+                return
+            del self.entries[key]
+        self.kernel[griddim, blockdim](*args)
+        try:
+            entry = self._prepare(griddim, blockdim, args)
+        except Exception:  # noqa: BLE001 - unexpected numba-cuda internals: plain launches
+            self.broken = True
+            return
+        self.entries[key] = entry
+        if len(self.entries) > self.MAX_ENTRIES:
+            self.entries.popitem(last=False)
+
+    def _prepare(self, griddim, blockdim, args):
+        from numba.cuda import dispatcher as D
+        from numba.cuda.errors import normalize_kernel_dimensions
+        griddim, blockdim = normalize_kernel_dimensions(griddim, blockdim)
+        argtypes = tuple(self.kernel.typeof_pyval(a) for a in args)
+        kernel = self.kernel.overloads[argtypes]
+        if kernel.cooperative or kernel.debug or getattr(kernel, "extensions", None):
+            raise RuntimeError("not a plain kernel")
+        stream = _driver._to_core_stream(0)
+        retr, kernelargs = [], []
+        for t, v in zip(kernel.argument_types, args):
+            kernel._prepare_args(t, v, stream, retr, kernelargs)
+        if retr:
+            raise RuntimeError("host arguments")
+        if getattr(D, "CUDA_CORE_GE_1_0", True):
+            config = D.LaunchConfig(grid=griddim, block=blockdim, shmem_size=0,
+                                    is_cooperative=False)
+        else:
+            config = D.LaunchConfig(grid=griddim, block=blockdim, shmem_size=0,
+                                    cooperative_launch=False)
+        e = _Prepared()
+        e.refs = tuple(None if isinstance(a, (bool, int, float, np.number)) else weakref.ref(a)
+                       for a in args)
+        e.launch = D.launch
+        e.stream = stream
+        e.config = config
+        e.function = kernel._codelibrary.get_cufunc().kernel
+        e.args = kernelargs
+        return e
+
+
+_LAUNCHERS = {}
+
+
+def launch(dev, kernel, griddim, blockdim, *args):
+    """``kernel[griddim, blockdim](*args)`` on ``dev`` (current context),
+    through the prepared-launch cache."""
+    launcher = _LAUNCHERS.get(id(kernel))
+    if launcher is None:
+        launcher = _LAUNCHERS[id(kernel)] = _Launcher(kernel)
+    launcher(dev.index, griddim, blockdim, args)
+
+
 def _blocks(n):
     """Blocks for n threads of a grid-stride kernel (at least 1)."""
     return max(1, min(-(-int(n) // BLOCK), 1 << 20))
 
 
-def _launch3(kernel, xy, nwords, *args):
+def _launch3(dev, kernel, xy, nwords, *args):
     """Launch a one-thread-per-word kernel over xy = (X, Y) columns of
     ``nwords`` words: blocks of (bx words) x (by columns), rows on grid z;
     several launches (offsets i0, j0) only past the 65535 grid limits."""
@@ -195,7 +299,7 @@ def _launch3(kernel, xy, nwords, *args):
     for i0 in range(0, X, 65535):
         for j0 in range(0, Y, rows_y):
             grid = (gx, -(-min(Y - j0, rows_y) // by), min(X - i0, 65535))
-            kernel[grid, (bx, by, 1)](*args, i0, j0)
+            launch(dev, kernel, grid, (bx, by, 1), *args, i0, j0)
 
 
 # ------------------------------------------------------------- device ops
@@ -234,11 +338,11 @@ def count(index, words):
     src = raw(words)
     if src.size == 0:
         return 0
-    with dev.gpu, K.strict_fp(), dev.lock:
+    with dev.gpu, dev.lock:
         flat = src.ravel()
         nb = min(dev.grid_blocks, _blocks(flat.size))
         partials = dev.buffer("count", (nb,), np.int64)
-        K.popcount_partials[nb, BLOCK](flat, partials)
+        launch(dev, K.popcount_partials, nb, BLOCK, flat, partials)
         return int(partials.copy_to_host().sum())
 
 
@@ -289,9 +393,12 @@ def order_for_consumer(index, stream):
 
 # -------------------------------------------------------------- triangles
 
-def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, balanced=True):
+def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, balanced=True,
+                  item_cost=None, item_rows=None):
     """OR triangles (device arrays, vertices in grid units) into ``words``
-    (a numba device array, already cleared).  Two launches, no host sync."""
+    (a numba device array, already cleared).  Two launches, no host sync.
+    ``item_cost`` / ``item_rows``: work-item size (default
+    ``cuda_kernels.ITEM_COST`` / ``ITEM_ROWS``)."""
     nf = faces.shape[0]
     if nf == 0:
         return
@@ -302,7 +409,7 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
     if not use_alpha:
         uv, alpha = dev.no_uv, dev.no_alpha
     thr = np.float32(threshold)
-    tri_kernel, item_kernel = K.triangle_kernels(method, use_alpha, balanced)
+    tri_kernel, item_kernel = K.triangle_kernels(method, use_alpha, balanced, item_cost, item_rows)
     big_face = dev.buffer("big_face", (nf,), np.int32)
     big_start = dev.buffer("big_start", (nf,), np.int64)
     if dev.counter_dirty:   # a previous call stopped between its two launches
@@ -311,9 +418,9 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
     slot = dev.slot
     args = (verts, faces, words, int(nz), uv, alpha, thr, dev.counter, slot, big_face, big_start)
     dev.counter_dirty = True
-    tri_kernel[-(-nf // BLOCK), BLOCK](*args)
+    launch(dev, tri_kernel, -(-nf // BLOCK), BLOCK, *args)
     if balanced:
-        item_kernel[dev.grid_blocks, BLOCK](*args)
+        launch(dev, item_kernel, dev.grid_blocks, BLOCK, *args)
         dev.slot = 1 - slot
     dev.counter_dirty = False
 
@@ -323,7 +430,7 @@ def voxelize_host_triangles(grid, verts, faces, method, uv, alpha, threshold, ba
     if faces.shape[0] == 0:
         return
     dev = get_device(_grid_index(grid))
-    with dev.gpu, K.strict_fp(), dev.lock:
+    with dev.gpu, dev.lock:
         v = dev.upload("host_vertices", np.asarray(verts, np.float64))
         f = dev.upload("host_faces", faces)
         u = a = None
@@ -334,20 +441,20 @@ def voxelize_host_triangles(grid, verts, faces, method, uv, alpha, threshold, ba
 
 
 def voxelize_grid_units(grid, verts, faces, method=0, uv=None, alpha=None, threshold=0.5, *,
-                        balanced=True, clear=True):
+                        balanced=True, clear=True, item_cost=None, item_rows=None):
     """Low-level entry (benchmarks, dynamic scenes): ``verts`` (V, 3) float64
     device array ALREADY in grid units, ``faces`` (F, 3) device int array,
     both trusted (not checked); ``uv`` per-corner (F, 3, 2) float64 and
     ``alpha`` (H, W) float32 device arrays or None.  Clears the words first
     unless ``clear=False``.  Asynchronous: nothing is read back."""
     dev = get_device(_grid_index(grid))
-    with dev.gpu, K.strict_fp(), dev.lock:
+    with dev.gpu, dev.lock:
         words = raw(grid.words)
         if clear:
             _memset0(dev, words)
         grid.invalidate()
         run_triangles(dev, words, grid.shape[2], verts, faces, method, uv, alpha, threshold,
-                      balanced)
+                      balanced, item_cost, item_rows)
     return grid
 
 
@@ -357,10 +464,10 @@ def voxelize_host_points(grid, pts):
     if pts.shape[0] == 0:
         return
     dev = get_device(_grid_index(grid))
-    with dev.gpu, K.strict_fp(), dev.lock:
+    with dev.gpu, dev.lock:
         p = dev.upload("host_points", np.asarray(pts, np.float64))
         nx, ny, nz = grid.shape
-        K.points[_blocks(p.shape[0]), BLOCK](p, raw(grid.words), nx, ny, nz)
+        launch(dev, K.points, _blocks(p.shape[0]), BLOCK, p, raw(grid.words), nx, ny, nz)
 
 
 # -------------------------------------------------------------- hierarchy
@@ -368,15 +475,15 @@ def voxelize_host_points(grid, pts):
 def mip_xy(src, dst):
     s, d = raw(src), raw(dst)
     dev = get_device(_words_index(dst))
-    with dev.gpu, K.strict_fp():
-        _launch3(K.mip_xy, d.shape[:2], d.shape[2], s, d)
+    with dev.gpu:
+        _launch3(dev, K.mip_xy, d.shape[:2], d.shape[2], s, d)
 
 
 def mip_xyz(src, dst):
     s, d = raw(src), raw(dst)
     dev = get_device(_words_index(dst))
-    with dev.gpu, K.strict_fp():
-        _launch3(K.mip_xyz, d.shape[:2], d.shape[2], s, d)
+    with dev.gpu:
+        _launch3(dev, K.mip_xyz, d.shape[:2], d.shape[2], s, d)
 
 
 def rebuild_hierarchy(levels, octree):
@@ -385,19 +492,19 @@ def rebuild_hierarchy(levels, octree):
     if len(octree) < 2:
         return
     dev = get_device(_words_index(octree[0]))
-    with dev.gpu, K.strict_fp():
+    with dev.gpu:
         lv = [raw(w) for w in levels]
         oc = [raw(w) for w in octree]
         if len(lv) > 1:
-            _launch3(K.first_levels, oc[1].shape[:2], oc[1].shape[2], lv[0], lv[1], oc[1])
+            _launch3(dev, K.first_levels, oc[1].shape[:2], oc[1].shape[2], lv[0], lv[1], oc[1])
         else:
-            _launch3(K.mip_xyz, oc[1].shape[:2], oc[1].shape[2], oc[0], oc[1])
+            _launch3(dev, K.mip_xyz, oc[1].shape[:2], oc[1].shape[2], oc[0], oc[1])
         for k in range(2, len(oc)):
             if k < len(lv):
-                _launch3(K.next_levels, oc[k].shape[:2], lv[k].shape[2] + oc[k].shape[2],
+                _launch3(dev, K.next_levels, oc[k].shape[:2], lv[k].shape[2] + oc[k].shape[2],
                          lv[k - 1], lv[k], oc[k - 1], oc[k])
             else:
-                _launch3(K.mip_xyz, oc[k].shape[:2], oc[k].shape[2], oc[k - 1], oc[k])
+                _launch3(dev, K.mip_xyz, oc[k].shape[:2], oc[k].shape[2], oc[k - 1], oc[k])
 
 
 # ------------------------------------------------------------ GPU inputs
@@ -512,25 +619,23 @@ def _alpha_inputs(dev, uv, texture, nv, nf, alpha_threshold, method):
         raise TypeError(f"`uv` must hold floating-point texture coordinates, got dtype "
                         f"{np.dtype(g.array.dtype)}")
     _wait_for_producer(g.stream, dev)
+    if not _contiguous(g.array):
+        raise ValueError("`uv` on the GPU must be C-contiguous (e.g. tensor.contiguous(), "
+                         "cupy.ascontiguousarray(uv))")
     if g.array.size:
-        flat = g.array.ravel() if _contiguous(g.array) else _contiguous_copy(dev, g.array)
+        flat = g.array.ravel()
         nb = min(dev.grid_blocks, _blocks(flat.size))
         partials = dev.buffer("finite", (nb,), np.float64)
-        K.first_nonfinite[nb, BLOCK](flat, partials)
+        launch(dev, K.first_nonfinite, nb, BLOCK, flat, partials)
         if math.isfinite(partials.copy_to_host().min()):
             raise ValueError("`uv` must be finite")
     return g.array, alpha
 
 
 def _contiguous(arr):
-    cai = arr.__cuda_array_interface__ if not SIMULATOR else {"strides": None}
-    return cai.get("strides") is None
-
-
-def _contiguous_copy(dev, arr):
-    out = dev.buffer("uv_contiguous", arr.shape, arr.dtype)
-    K.copy3[_blocks(arr.shape[0]), BLOCK](arr, out)
-    return out.ravel()
+    if SIMULATOR:
+        return True
+    return arr.__cuda_array_interface__.get("strides") is None
 
 
 def voxelize_device_arrays(vertices, faces, *, resolution=None, pitch=None, bounds=None,
@@ -566,7 +671,7 @@ def voxelize_device_arrays(vertices, faces, *, resolution=None, pitch=None, boun
         if g is not None and g.ordinal is not None and g.ordinal != index:
             raise ValueError(f"`{name}` live on cuda:{g.ordinal}, but the grid is on cuda:{index}")
     dev = get_device(index)
-    with dev.gpu, K.strict_fp(), dev.lock:
+    with dev.gpu, dev.lock:
         for g in (gv, gf):
             if g is not None:
                 _wait_for_producer(g.stream, dev)
@@ -600,14 +705,15 @@ def voxelize_device_arrays(vertices, faces, *, resolution=None, pitch=None, boun
             shape, origin, p = place(np.empty((0, 3)), resolution=resolution, pitch=pitch,
                                      bounds=None if nv == 0 else np.stack([lo, hi]))
             if nv:
-                K.to_grid_units[min(dev.grid_blocks, _blocks(nv)), BLOCK](
-                    verts, *map(float, origin), *map(float, p), gu)
+                launch(dev, K.to_grid_units, min(dev.grid_blocks, _blocks(nv)), BLOCK,
+                       verts, *map(float, origin), *map(float, p), gu)
         uv_d = alpha_d = None
         if alpha_h is not None:
             if len(uv_in.shape) == 2:   # per-vertex: gathered to per-corner on the GPU
                 uv_d = dev.buffer("uv_corner", (nf, 3, 2), np.float64)
                 if nf:
-                    K.gather_uv[min(dev.grid_blocks, _blocks(nf)), BLOCK](uv_in, tri, uv_d)
+                    launch(dev, K.gather_uv, min(dev.grid_blocks, _blocks(nf)), BLOCK, uv_in, tri,
+                           uv_d)
             else:
                 uv_d = uv_in
             alpha_d = dev.upload("alpha", alpha_h)
@@ -634,7 +740,8 @@ def _check_on_gpu(dev, verts, faces, origin, pitch, gu):
     convert = origin is not None
     o = [float(x) for x in origin] if convert else [0.0] * 3
     p = [float(x) for x in pitch] if convert else [1.0] * 3
-    K.prepare[nb, BLOCK](verts, faces, o[0], o[1], o[2], p[0], p[1], p[2], convert, gu, partials)
+    launch(dev, K.prepare, nb, BLOCK, verts, faces, o[0], o[1], o[2], p[0], p[1], p[2], convert,
+           gu, partials)
     part = partials.copy_to_host()
     lo = part[:, 0:3].min(axis=0)
     hi = part[:, 3:6].max(axis=0)
@@ -657,8 +764,12 @@ def _check_on_gpu(dev, verts, faces, origin, pitch, gu):
 
 # -------------------------------------------------------------- benchmarks
 
-def empty_launch(index=0):
-    """One launch of a kernel that does nothing (launch overhead)."""
+def empty_launch(index=0, fast=True):
+    """One launch of a kernel that does nothing (launch overhead), through
+    the prepared-launch cache or (``fast=False``) numba's own dispatch."""
     dev = get_device(index)
-    with dev.gpu, K.strict_fp():
-        K.empty_kernel[1, 1](dev.flag)
+    with dev.gpu:
+        if fast:
+            launch(dev, K.empty_kernel, 1, 1, dev.flag)
+        else:
+            K.empty_kernel[1, 1](dev.flag)

@@ -14,6 +14,9 @@ def atomic_open(path, mode="wb"):
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
     try:
+        # mkstemp makes the file 0600; give it the mode a plain open() would
+        # (the replaced file's mode, else 0666 less the umask)
+        os.chmod(tmp, _file_mode(path))
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
@@ -23,3 +26,12 @@ def atomic_open(path, mode="wb"):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def _file_mode(path):
+    try:
+        return os.stat(path).st_mode & 0o7777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask

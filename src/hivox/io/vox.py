@@ -187,7 +187,9 @@ def read_vox(path):
             node_id = r.i32()
             r.dict()
             if cid == b"nTRN":
-                child, _reserved, _layer, frames = r.i32(), r.i32(), r.i32(), r.i32()
+                child = r.i32()
+                r.i32(), r.i32()                  # reserved id, layer id
+                frames = r.i32()
                 t, rot = (0, 0, 0), _IDENTITY_ROTATION
                 if frames >= 1:
                     attrs = r.dict()

@@ -3,40 +3,49 @@ pipeline, headless through moderngl's EGL backend (OpenGL 4.5 core).
 
 The pipeline (paper section 2.2)
 --------------------------------
-Vertex buffer in (float64, grid units); a geometry shader emits each
-triangle once per projection direction (-z always, -y and -x for
-``method="paper"``: the geometry is submitted once); the rasterizer makes the
-fragments; a small fragment shader turns each fragment's depth into one bit
-and ORs it into an r32ui 3D image laid out as BitGrid's words
-(``imageAtomicOr``).  Face culling, depth test and blending are off; the
-framebuffer has no attachment.  See ``_pipeline.py`` for tiling (any grid the
-CPU backend takes) and the ``.glsl`` files for the shaders.
+Vertex buffer in (float64); a geometry shader emits each triangle once per
+projection direction (-z always, -y and -x for ``method="paper"``: the
+geometry is submitted once); the rasterizer makes the fragments; a small
+fragment shader turns each fragment into its voxel's bit and ORs it into an
+r32ui 3D image laid out as BitGrid's words (``imageAtomicOr``; face culling,
+depth test and blending off, no framebuffer attachment).  The paper's own
+writer is there too (``writer="logic-op"``): each bit as a mask in up to 8
+layered RGBA32UI render targets, layer = projection, merged by the OR logic
+op, and a compute pass ORing the three grids into the words.  Grids beyond
+the GL limits are tiled (any grid the CPU backend takes).  See
+``_pipeline.py`` and the ``.glsl`` files.
 
-Voxel sets (equal to the CPU backend's)
----------------------------------------
+Voxel sets: the CPU backend's
+-----------------------------
+The fragment tests are line-for-line ports of ``hivox._kernels.raster`` in
+double precision (``common.glsl``), and every footprint is grown so the
+rasterizer makes a superset of the fragments the CPU rule keeps; so the voxels
+are the CPU's bit for bit where GLSL division rounds correctly (Mesa), and up
+to floating-point ties elsewhere.
+
 ``"paper"`` / ``"single-axis"``
-    By default (``sampling="exact"``) each projected triangle is grown by
-    1/16 pixel and the fragment shader applies the CPU's fragment rule in
-    double precision (closed triangle at the pixel centre, the same
-    barycentric depth, floor with the max face closed): the CPU's voxels,
-    up to floating-point ties (GLSL does not promise correctly rounded
-    division).  ``sampling="raster"`` is the paper's pipeline unchanged: the
-    rasterizer's fill rule decides pixel centres exactly on an edge, which
-    the CPU (closed triangles) always keeps, and the depth is a float.
+    Default ``sampling="exact"``: each projected triangle grown by 1/16 pixel
+    (beyond any fill rule or vertex snapping), then the CPU's rule at the
+    pixel centre: inside the closed projected triangle, depth on its plane,
+    ``floor`` with the max face closed.  ``sampling="raster"`` is the paper's
+    pipeline unchanged: the rasterizer's fill rule decides pixel centres
+    exactly on an edge (which the CPU's closed triangles keep), and the depth
+    is a float.
 ``"conservative"``
-    Each triangle is rasterized conservatively along the dominant axis of its
-    normal: ``GL_NV_conservative_raster`` when the driver offers it (NVIDIA),
-    else the geometry-shader dilation of Hasselgren et al.; the fragment
-    shader computes the exact depth range of the closed triangle over the
-    pixel's closed square prism (``raster.triangle_range``) and sets every
-    voxel of the column whose closed box meets it.  So: every voxel whose
-    closed box meets the closed triangle, the CPU's set.
+    Each triangle is rasterized conservatively over the xy columns:
+    ``GL_NV_conservative_raster`` when the driver offers it (NVIDIA), else
+    the geometry-shader dilation of Hasselgren et al. (edges moved out by
+    half a pixel, corners cut by the bounding box); the fragment shader
+    computes its column's exact voxel range with the CPU's separating-axis
+    intervals and ORs whole word masks.  So: every voxel whose closed box
+    meets the closed triangle.
 Points (``GL_POINTS``)
     The voxel of each point by the floor rule (max face closed), computed in
-    double precision in the vertex shader: the CPU's set exactly.
+    double precision in the vertex shader.
 Lines (``GL_LINES``)
-    Conservative, like triangles: every voxel whose closed box meets the
-    closed segment (the CPU voxelizes the degenerate triangle (a, b, b)).
+    Conservative: every voxel whose closed box meets the closed segment (the
+    segment's rectangle rasterized, each column's range for the degenerate
+    triangle (a, b, b), as the CPU does).
 Alpha-tested triangles
     Per-corner texture coordinates in a storage buffer, the alpha image as an
     r32f texture fetched by ``texelFetch`` (nearest, repeat, v up, image row 0
@@ -54,7 +63,10 @@ level, never leaving the GPU (:class:`GLHierarchy`).  Texture layout: an
 r32ui 3D texture of size (width, height, depth) = ``(ceil(nz/32), ny, nx)``;
 ``texelFetch(words, ivec3(w, j, i), 0).r`` is word w of column (i, j), bit b
 of it voxel (i, j, 32 w + b).  To share textures with a renderer, give hivox
-the renderer's context first: :func:`use_context`.
+the renderer's context first: :func:`use_context` (contexts are per thread:
+use a GLGrid or GLMesh on the thread that made it).  For dynamic scenes keep
+the geometry on the GPU (:class:`GLMesh`) and re-voxelize into the same
+texture (``out=``).  ``GLCONTEXT_DEVICE_INDEX`` picks the EGL device.
 
 Backend interface (used by :mod:`hivox.voxelize`): ``voxelize_triangles_into``,
 ``voxelize_points_into``, ``voxelize_lines_into``, ``mip_xy``, ``mip_xyz``
@@ -64,8 +76,8 @@ Backend interface (used by :mod:`hivox.voxelize`): ``voxelize_triangles_into``,
 import numpy as np
 
 from . import _context, _pipeline
-from ._context import (GLUnavailableError, available, get_context, info, unavailable_reason,
-                       use_context)
+from ._context import (GLUnavailableError, available, get_context, info, release_resources,
+                       unavailable_reason, use_context)
 from ._pipeline import Options
 from ._textures import (GLGrid, GLHierarchy, GLMesh, hierarchy_textures, voxelize_lines_to_texture,
                         voxelize_points_to_texture, voxelize_to_texture)
@@ -76,7 +88,7 @@ _IDENTITY = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 _defaults = Options()
 
 
-def set_options(*, sampling=None, conservative_raster=None, tile=None):
+def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=None):
     """Defaults for ``hivox.voxelize(..., device="gl")`` and the functions
     here.
 
@@ -86,18 +98,24 @@ def set_options(*, sampling=None, conservative_raster=None, tile=None):
     conservative_raster : {"auto", "nv", "dilate"}
         Conservative method and lines: NV_conservative_raster when available
         ("auto"), required ("nv"), or the geometry-shader dilation.
+    writer : {"atomic", "logic-op"}
+        Triangles' fragment writes: imageAtomicOr into the words (default),
+        or the paper's logic-op OR into RGBA32UI render targets plus a union
+        pass (``_pipeline.Options``).
     tile : (tx, ty, tz) or False
         Cap the tile size below the GL limits (False: no cap).
     Returns the previous settings as a dict (pass it back to restore).
     """
     global _defaults
     prev = {"sampling": _defaults.sampling, "conservative_raster": _defaults.conservative_raster,
-            "tile": _defaults.tile if _defaults.tile is not None else False}
+            "writer": _defaults.writer, "tile": _defaults.tile if _defaults.tile is not None else False}
     kw = {}
     if sampling is not None:
         kw["sampling"] = sampling
     if conservative_raster is not None:
         kw["conservative_raster"] = conservative_raster
+    if writer is not None:
+        kw["writer"] = writer
     if tile is not None:
         kw["tile"] = None if tile is False else tile
     _defaults = _defaults.replace(**kw)
@@ -178,7 +196,8 @@ def voxelize_device_arrays(*args, **kwargs):
 __all__ = [
     "GLGrid", "GLHierarchy", "GLMesh", "hierarchy_textures", "voxelize_to_texture",
     "voxelize_points_to_texture", "voxelize_lines_to_texture",
-    "GLUnavailableError", "Options", "available", "get_context", "info", "set_options",
+    "GLUnavailableError", "Options", "available", "get_context", "info", "release_resources",
+    "set_options",
     "unavailable_reason", "use_context", "voxelize_triangles_into", "voxelize_points_into",
     "voxelize_lines_into", "mip_xy", "mip_xyz", "voxelize_device_arrays",
 ]

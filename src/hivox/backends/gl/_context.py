@@ -2,7 +2,9 @@
 
 By default every thread that voxelizes gets its own headless context:
 OpenGL 4.5 core through EGL (``moderngl.create_standalone_context(
-backend="egl", require=450)``), no window and no display server.  Which EGL
+backend="egl", require=450)``), no window and no display server, made
+current at every hivox call (so other moderngl contexts of the thread must
+be made current again after one: ``with ctx:``).  Which EGL
 device is used follows glcontext's ``GLCONTEXT_DEVICE_INDEX`` variable.  A
 renderer that already has a context (so that the voxel textures live beside
 its own resources) hands it over with :func:`use_context`.
@@ -13,7 +15,6 @@ Programs are built from the ``.glsl`` files next to this module: ``#include
 """
 
 import ctypes
-import os
 import pathlib
 import re
 import threading
@@ -98,10 +99,22 @@ class Capabilities:
         self.max_draw_buffers = int(info.get("GL_MAX_DRAW_BUFFERS", 8))
         self.max_ssbo_bytes = int(info.get("GL_MAX_SHADER_STORAGE_BLOCK_SIZE", 1 << 27))
         ext = set(ctx.extensions)
-        self.nv_conservative_raster = "GL_NV_conservative_raster" in ext
+        self.nv_conservative_raster = "GL_NV_conservative_raster" in ext and _enable_ok(
+            ctx, GL_CONSERVATIVE_RASTERIZATION_NV)
 
     def as_dict(self):
         return dict(self.__dict__)
+
+
+def _enable_ok(ctx, cap):
+    """Whether glEnable(cap) is accepted (the driver lists an extension it
+    then rejects, or the reverse)."""
+    ctx.error  # noqa: B018 - reading clears any pending error
+    ctx.enable_direct(cap)
+    ok = ctx.error == "GL_NO_ERROR"
+    ctx.disable_direct(cap)
+    ctx.error  # noqa: B018
+    return ok
 
 
 class State:
@@ -114,6 +127,15 @@ class State:
         self._programs = {}
         self._framebuffers = {}
         self._functions = {}
+        self._targets = {}
+
+    def activate(self):
+        """Make hivox's own context current on this thread (another moderngl
+        context made since would otherwise receive its calls); a context
+        given with use_context is the caller's to keep current."""
+        if self.owned:
+            self.ctx.mglo.__enter__()
+        return self
 
     def program(self, vertex, geometry=None, fragment=None, defines=()):
         key = ("draw", vertex, geometry, fragment, tuple(defines))
@@ -151,6 +173,39 @@ class State:
         if fbo is None:
             fbo = self._framebuffers[size] = self.ctx.empty_framebuffer(size)
         return fbo
+
+    def logic_op_targets(self, size, layers, count):
+        """The logic-op writer's render targets for this size (kept for reuse)."""
+        from ._pipeline import LogicOpTargets
+        key = (int(size[0]), int(size[1]), int(layers), int(count))
+        t = self._targets.get(key)
+        if t is None:
+            for old in self._targets.values():   # one set at a time: they are large
+                old.release()
+            self._targets = {key: LogicOpTargets(self, key[:2], layers, count)}
+            t = self._targets[key]
+        return t
+
+    def release_cache(self):
+        """Free the cached render targets and framebuffers (programs stay)."""
+        for t in self._targets.values():
+            t.release()
+        self._targets = {}
+        for f in self._framebuffers.values():
+            f.release()
+        self._framebuffers = {}
+
+    def logic_op(self, on):
+        """Enable the OR logic op on colour writes (off: back to COPY)."""
+        fn = self.gl_function("glLogicOp", None, ctypes.c_uint)
+        if fn is None:
+            raise RuntimeError("writer='logic-op' needs glLogicOp, which this context does not expose")
+        if on:
+            self.ctx.enable_direct(GL_COLOR_LOGIC_OP)
+            fn(GL_OR)
+        else:
+            fn(GL_COPY)
+            self.ctx.disable_direct(GL_COLOR_LOGIC_OP)
 
     def gl_function(self, name, restype, *argtypes):
         """A raw GL entry point of this context (for the few calls moderngl
@@ -193,7 +248,8 @@ def _create():
 
 
 def state():
-    """The :class:`State` of this thread's context (created on first use)."""
+    """The :class:`State` of this thread's context (created on first use),
+    made current."""
     if _user_state is not None:
         return _user_state
     st = getattr(_local, "state", None)
@@ -207,7 +263,7 @@ def state():
             _local.error = str(exc)
             raise
         _local.state = st
-    return st
+    return st.activate()
 
 
 def get_context():
@@ -252,6 +308,9 @@ def info():
     return state().caps.as_dict()
 
 
-def env_flag(name, default):
-    v = os.environ.get(name)
-    return default if v is None or v == "" else v.strip().lower()
+def release_resources():
+    """Free what hivox keeps between calls on this thread's context (the
+    logic-op writer's render targets, framebuffers); programs stay."""
+    st = _user_state if _user_state is not None else getattr(_local, "state", None)
+    if st is not None:
+        st.release_cache()

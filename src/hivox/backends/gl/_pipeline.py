@@ -4,13 +4,18 @@ the hierarchy passes.
 A pass renders one TILE of the grid (all of it when it fits the GL limits)
 into an r32ui 3D image of the tile's words, texel (w, j, i) = word w of
 column (i, j), so that ``glGetTexImage`` returns BitGrid's ``words[i, j, w]``
-order.  The viewport is an attachment-less framebuffer: fragments write the
-image with ``imageAtomicOr``, never a colour.  Depth test, face culling and
-blending are off.  A grid larger than the limits (3D texture size, viewport
+order.  By default the viewport is an attachment-less framebuffer and
+fragments write the image with ``imageAtomicOr``, never a colour; the
+paper's writer (``writer="logic-op"``) renders colour masks into layered
+RGBA32UI targets with the OR logic op and a compute pass ORs them into the
+image (:class:`LogicOpTargets`).  Depth test, face culling and blending are
+off.  A grid larger than the limits (3D texture size, viewport
 size, ``TILE_BYTES``) is cut into tiles, each rendered from the whole
 geometry with the projection shifted; the fragment rules use global grid
 coordinates, so the tiles' words are exactly those of one big pass.
 """
+
+import ctypes
 
 import numpy as np
 
@@ -25,7 +30,12 @@ EPS = 1.0 / 16.0
 
 SAMPLINGS = ("exact", "raster")
 CONSERVATIVE_RASTERS = ("auto", "nv", "dilate")
-WRITERS = ("atomic",)
+WRITERS = ("atomic", "logic-op")
+#: depth bits per render target of the logic-op writer (RGBA32UI)
+TARGET_BITS = 128
+#: most render targets the logic-op writer binds (the driver may allow fewer);
+#: deeper grids are rendered in chunks of TARGET_BITS * targets
+MAX_TARGETS = 8
 
 
 class Options:
@@ -44,6 +54,14 @@ class Options:
         For the conservative method and lines: GL_NV_conservative_raster
         ("auto" when the driver offers it) or the geometry-shader dilation of
         Hasselgren et al.
+    writer : "atomic" | "logic-op"
+        How fragments write their bits: ``imageAtomicOr`` into the words
+        image, or the paper's writer: masks in up to 8 RGBA32UI render
+        targets (layer = projection) merged by the OR logic op, then a
+        compute pass ORs the three projections' grids into the words
+        (triangles only; points and lines always use atomics).
+    rasterizer_discard : bool
+        Stop after the geometry shader (timing experiments).
     tile : None or (tx, ty, tz)
         Largest tile, below the GL limits (tests use it to exercise tiling).
     timer : None or list
@@ -51,15 +69,18 @@ class Options:
         (clear + draw) is appended to it.
     """
 
-    __slots__ = ("sampling", "empty_fragment", "conservative_raster", "tile", "timer")
+    __slots__ = ("sampling", "empty_fragment", "conservative_raster", "writer",
+                 "rasterizer_discard", "tile", "timer")
 
     def __init__(self, sampling="exact", empty_fragment=False, conservative_raster="auto",
-                 tile=None, timer=None):
+                 writer="atomic", rasterizer_discard=False, tile=None, timer=None):
         if sampling not in SAMPLINGS:
             raise ValueError(f"`sampling` must be one of {SAMPLINGS}, got {sampling!r}")
         if conservative_raster not in CONSERVATIVE_RASTERS:
             raise ValueError(f"`conservative_raster` must be one of {CONSERVATIVE_RASTERS}, "
                              f"got {conservative_raster!r}")
+        if writer not in WRITERS:
+            raise ValueError(f"`writer` must be one of {WRITERS}, got {writer!r}")
         if tile is not None:
             tile = tuple(int(t) for t in tile)
             if len(tile) != 3 or min(tile) < 1:
@@ -67,6 +88,8 @@ class Options:
         self.sampling = sampling
         self.empty_fragment = bool(empty_fragment)
         self.conservative_raster = conservative_raster
+        self.writer = writer
+        self.rasterizer_discard = bool(rasterizer_discard)
         self.tile = tile
         self.timer = timer
 
@@ -260,14 +283,14 @@ def _use_nv(st, opts):
     return st.caps.nv_conservative_raster
 
 
-def triangle_program(st, method, opts, use_alpha):
+def triangle_program(st, method, opts, use_alpha, extra=()):
     """(program, writes clip distances, uses NV conservative raster) for a method code."""
     frag_empty = "empty.frag.glsl"
     if method == 0:
         nv = _use_nv(st, opts)
         frag = frag_empty if opts.empty_fragment else "conservative.frag.glsl"
-        return st.program("voxelize.vert.glsl", "conservative.geom.glsl", frag), True, nv
-    defines = []
+        return st.program("voxelize.vert.glsl", "conservative.geom.glsl", frag, list(extra)), True, nv
+    defines = list(extra)
     if method == 1:
         defines.append("THREE_AXES")
     if use_alpha:
@@ -280,7 +303,7 @@ def triangle_program(st, method, opts, use_alpha):
 
 
 def _draw(st, prog, vao, mode, tile, tex, shape, viewport, placement, clip, nv,
-          uniforms=(), textures=()):
+          uniforms=(), textures=(), fbo=None, logic_op=False, discard=False):
     import moderngl
     ctx = st.ctx
     _set(prog, "u_shape", tuple(int(s) for s in shape))
@@ -291,8 +314,10 @@ def _draw(st, prog, vao, mode, tile, tex, shape, viewport, placement, clip, nv,
     _set(prog, "u_pitch", tuple(float(v) for v in placement[1]))
     for name, value in uniforms:
         _set(prog, name, value)
-    fbo = st.framebuffer(viewport)
-    with ctx.scope(fbo, enable_only=moderngl.NOTHING):
+    if fbo is None:
+        fbo = st.framebuffer(viewport)
+    flags = moderngl.RASTERIZER_DISCARD if discard else moderngl.NOTHING
+    with ctx.scope(fbo, enable_only=flags):
         ctx.viewport = (0, 0, int(viewport[0]), int(viewport[1]))
         tex.bind_to_image(0, read=True, write=True)
         for unit, t in textures:
@@ -302,9 +327,13 @@ def _draw(st, prog, vao, mode, tile, tex, shape, viewport, placement, clip, nv,
                 ctx.enable_direct(C.GL_CLIP_DISTANCE0 + i)
         if nv:
             ctx.enable_direct(C.GL_CONSERVATIVE_RASTERIZATION_NV)
+        if logic_op:
+            st.logic_op(True)
         try:
             vao.render(mode)
         finally:
+            if logic_op:
+                st.logic_op(False)
             if nv:
                 ctx.disable_direct(C.GL_CONSERVATIVE_RASTERIZATION_NV)
             if clip:
@@ -316,16 +345,82 @@ def _draw(st, prog, vao, mode, tile, tex, shape, viewport, placement, clip, nv,
 def draw_triangles(st, geom, tile, tex, shape, method, opts, placement, threshold=0.5):
     import moderngl
     use_alpha = geom.alpha is not None and method != 0
-    prog, clip, nv = triangle_program(st, method, opts, use_alpha)
+    viewport = _viewport(tile, method == 1)
+    targets = None
+    extra = ()
+    if opts.writer == "logic-op" and not opts.empty_fragment:   # an empty shader writes no colour
+        targets = st.logic_op_targets(viewport, 3 if method == 1 else 1,
+                                      _target_count(st, tile, method))
+        extra = ("LOGIC_OP", f"NATT {targets.count}", "LAYERED")
+    prog, clip, nv = triangle_program(st, method, opts, use_alpha, extra)
     uniforms = [("u_eps", EPS), ("u_grow", 0.0 if nv else 1.0), ("u_threshold", float(np.float32(threshold)))]
     textures = ()
     if use_alpha:
         geom.uv.bind_to_storage_buffer(0)
         _set(prog, "u_alpha", 1)
         textures = ((1, geom.alpha),)
-    viewport = _viewport(tile, method == 1)
-    _draw(st, prog, geom.vao(prog), moderngl.TRIANGLES, tile, tex, shape, viewport, placement,
-          clip, nv, uniforms, textures)
+    vao = geom.vao(prog)
+    if targets is None:
+        _draw(st, prog, vao, moderngl.TRIANGLES, tile, tex, shape, viewport, placement,
+              clip, nv, uniforms, textures, discard=opts.rasterizer_discard)
+        return
+    # the paper's writer: depth in chunks of the targets' bits, each rendered
+    # into the layered targets by logic-op OR, then ORed into the words
+    depth = max(tile.size) if method == 1 else tile.size[2]
+    chunk = TARGET_BITS * targets.count
+    for lo in range(0, depth, chunk):
+        targets.clear(st)
+        _draw(st, prog, vao, moderngl.TRIANGLES, tile, tex, shape, viewport, placement, clip, nv,
+              uniforms + [("u_chunk_lo", lo)], textures, fbo=targets.fbo, logic_op=True,
+              discard=opts.rasterizer_discard)
+        targets.union(st, tex, tile, lo)
+
+
+def _target_count(st, tile, method):
+    depth = max(tile.size) if method == 1 else tile.size[2]
+    most = max(1, min(MAX_TARGETS, st.caps.max_draw_buffers, st.caps.max_color_attachments))
+    return max(1, min(most, -(-depth // TARGET_BITS)))
+
+
+class LogicOpTargets:
+    """The logic-op writer's layered RGBA32UI render targets and their union pass."""
+
+    def __init__(self, st, size, layers, count):
+        ctx = st.ctx
+        self.size = size
+        self.layers = layers
+        self.count = count
+        self.textures = [ctx.texture_array((size[0], size[1], layers), 4, dtype="u4") for _ in range(count)]
+        for t in self.textures:
+            t.filter = (0x2600, 0x2600)
+        self.fbo = ctx.framebuffer(color_attachments=self.textures)
+        self._clear = st.gl_function("glClearTexImage", None, ctypes.c_uint, ctypes.c_int,
+                                     ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p)
+        if self._clear is None:
+            raise RuntimeError("writer='logic-op' needs glClearTexImage, which this context does not expose")
+
+    def clear(self, st):
+        for t in self.textures:
+            self._clear(t.glo, 0, 0x8D99, 0x1405, None)   # GL_RGBA_INTEGER, GL_UNSIGNED_INT: zeros
+
+    def union(self, st, tex, tile, chunk_lo):
+        ctx = st.ctx
+        cs = st.compute("union.comp.glsl")
+        ctx.memory_barrier()
+        tex.bind_to_image(0, read=True, write=True)
+        cs["u_tile_size"].value = tile.size
+        cs["u_fb"].value = (self.size[0], self.size[1], self.layers)
+        _set(cs, "u_att", 2)
+        for a, t in enumerate(self.textures):
+            t.use(location=2)
+            cs["u_depth0"].value = chunk_lo + TARGET_BITS * a
+            dispatch(cs, self.size[0] * self.size[1] * self.layers)
+        ctx.memory_barrier()
+
+    def release(self):
+        self.fbo.release()
+        for t in self.textures:
+            t.release()
 
 
 def draw_lines(st, geom, tile, tex, shape, opts, placement):
@@ -347,6 +442,15 @@ def draw_points(st, geom, tile, tex, shape, opts, placement):
           placement, False, False)
 
 
+def elapsed_ns(query):
+    """A timer query's result in ns, None when the driver gave no valid one
+    (moderngl reads 32 bits: 2^32 - 1 means saturated or unavailable; Mesa's
+    llvmpipe gives such values, and 0 for compute work, since it times CPU
+    submission rather than execution; no real pass takes 0 ns)."""
+    ns = int(query.elapsed)
+    return None if ns == 0 or ns >= 0xFFFFFFFF else ns
+
+
 def render_tile(st, tile, tex, draw, opts):
     """Clear the tile's words and draw into them (timed when opts.timer)."""
     if opts.timer is None:
@@ -357,7 +461,7 @@ def render_tile(st, tile, tex, draw, opts):
     with q:
         clear_texture(st, tex)
         draw(tile, tex)
-    opts.timer.append(int(q.elapsed))
+    opts.timer.append(elapsed_ns(q))
 
 
 

@@ -37,7 +37,8 @@ class GLGrid:
         Placement, as :class:`hivox.BitGrid`.
     gpu_time_ns : int or None
         GPU time of the last voxelization into this grid (GL timer query),
-        when it was asked for with ``timed=True``.
+        when it was asked for with ``timed=True`` and the driver gave a
+        valid one.
     """
 
     def __init__(self, texture, shape, origin, pitch, *, state=None):
@@ -81,6 +82,7 @@ class GLGrid:
 
     def read_words(self, out=None):
         """The words as a host (nx, ny, ceil(nz/32)) uint32 array."""
+        self._state.activate()
         if out is None:
             out = np.empty(self.words_shape, np.uint32)
         _pipeline.read_tile(self.texture, self.tile, out)
@@ -91,13 +93,14 @@ class GLGrid:
         return BitGrid(self.read_words(), self.shape, self.origin, self.pitch)
 
     def clear(self):
-        _pipeline.clear_texture(self._state, self.texture)
+        _pipeline.clear_texture(self._state.activate(), self.texture)
         self._invalidate()
 
     def hierarchy(self):
         """Both OR pyramids on the GPU (:class:`GLHierarchy`), built by one
         compute pass per level on first use and rebuilt after the grid was
         voxelized again."""
+        self._state.activate()
         if self._hierarchy is None:
             self._hierarchy = GLHierarchy(self)
         elif self._hierarchy.stale:
@@ -110,6 +113,7 @@ class GLGrid:
 
     def release(self):
         """Free the texture (and the pyramid's)."""
+        self._state.activate()
         if self._hierarchy is not None:
             self._hierarchy.release()
             self._hierarchy = None
@@ -148,8 +152,9 @@ class GLHierarchy:
 
     def rebuild(self, timer=None):
         """Recompute every level from the grid (GPU time appended to the
-        list ``timer`` in ns when given)."""
-        st = self.grid._state
+        list ``timer`` in ns, None where the driver gave no valid timer
+        query, when given)."""
+        st = self.grid._state.activate()
         q = st.ctx.query(time=True) if timer is not None else None
         if q is not None:
             q.__enter__()
@@ -161,7 +166,7 @@ class GLHierarchy:
         finally:
             if q is not None:
                 q.__exit__(None, None, None)
-                timer.append(int(q.elapsed))
+                timer.append(_pipeline.elapsed_ns(q))
 
         self.stale = False
         return self
@@ -239,6 +244,7 @@ class GLMesh:
 
     def release(self):
         if self.geometry is not None:
+            self._state.activate()
             self.geometry.release()
             self.geometry = None
 
@@ -277,7 +283,7 @@ def _bounds_points(mesh_bounds):
 
 
 def _run(grid, draw, opts, timed):
-    st = grid._state
+    st = grid._state.activate()
     tile = grid.tile
     timer = [] if timed else None
     _pipeline.render_tile(st, tile, grid.texture, draw, opts.replace(timer=timer))
@@ -288,7 +294,8 @@ def _run(grid, draw, opts, timed):
 
 def voxelize_to_texture(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bounds=None,
                         method="conservative", uv=None, texture=None, alpha_threshold=0.5, out=None,
-                        sampling=None, conservative_raster=None, empty_fragment=False, timed=False):
+                        sampling=None, conservative_raster=None, writer=None, empty_fragment=False,
+                        rasterizer_discard=False, timed=False):
     """:func:`hivox.voxelize` on the GL pipeline, the result kept on the GPU
     as a :class:`GLGrid` (texture id: ``.glo``; pyramids: ``.hierarchy()``;
     host copy: ``.to_bitgrid()``).
@@ -296,16 +303,18 @@ def voxelize_to_texture(mesh_or_vertices, faces=None, *, resolution=None, pitch=
     Arguments as :func:`hivox.voxelize`; ``mesh_or_vertices`` may also be a
     :class:`GLMesh` (geometry already on the GPU).  ``out`` re-voxelizes into
     an existing :class:`GLGrid` (cleared, no reallocation).  ``sampling``,
-    ``conservative_raster``: see :func:`set_options`; ``empty_fragment``
-    replaces the fragment shader by an empty one (timing experiments; the
-    grid stays empty); ``timed`` records the GPU time in ``gpu_time_ns``.
+    ``conservative_raster``, ``writer``: see :func:`set_options`;
+    ``empty_fragment`` replaces the fragment shader by an empty one and
+    ``rasterizer_discard`` stops after the geometry shader (timing
+    experiments: the grid stays empty); ``timed`` records the GPU time in
+    ``gpu_time_ns``.
     The grid must fit one GL texture (no tiling here).
     """
     from . import _options
     if method not in V.METHODS:
         raise ValueError(f"`method` must be one of {', '.join(map(repr, V.METHODS))}, got {method!r}")
-    opts = _options(sampling=sampling, conservative_raster=conservative_raster).replace(
-        empty_fragment=empty_fragment)
+    opts = _options(sampling=sampling, conservative_raster=conservative_raster, writer=writer).replace(
+        empty_fragment=empty_fragment, rasterizer_discard=rasterizer_discard)
     code = V.METHODS[method]
     owned = None
     if isinstance(mesh_or_vertices, GLMesh):

@@ -6,6 +6,7 @@
 #include "common.glsl"
 #include "tile.glsl"
 #include "store.glsl"
+#include "writer.glsl"
 
 flat in dvec3 f_a;
 flat in dvec3 f_b;
@@ -13,11 +14,13 @@ flat in dvec3 f_c;
 
 void main()
 {
+    begin_fragment();
     ivec2 g;
     if (!tile_pixel(ivec3(0, 1, 2), g))
-        return;
+        REJECT;
     ivec2 k = conservative_column(f_a, f_b, f_c, g.x, g.y, u_tile_lo.z,
                                   u_tile_lo.z + u_tile_size.z - 1);
-    if (k.x <= k.y)
-        set_column(g.x, g.y, k.x, k.y);
+    if (k.x > k.y)
+        REJECT;
+    write_range(ivec3(0, 1, 2), k.x, k.y);
 }

@@ -48,6 +48,9 @@ void put(dvec2 X, dvec4 clip)
     gl_ClipDistance[1] = float(clip.z - X.x);
     gl_ClipDistance[2] = float(X.y - clip.y);
     gl_ClipDistance[3] = float(clip.w - X.y);
+#ifdef LAYERED
+    gl_Layer = g_proj;   // the logic-op writer's layer of this projection
+#endif
     EmitVertex();
 }
 

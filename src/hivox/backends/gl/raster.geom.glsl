@@ -46,6 +46,9 @@ void main()
             f_plane = vec4(vec2(A.xy - off), float(A.z), 0.0);
             f_slope = vec2(pl.yz);
             f_proj = p;
+#ifdef LAYERED
+            gl_Layer = p;
+#endif
 #ifdef USE_ALPHA
             int o = 6 * gl_PrimitiveIDIn + 2 * c;
             v_uv = vec2(u_uv[o], u_uv[o + 1]);
