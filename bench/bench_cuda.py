@@ -39,6 +39,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+# 1-block launches are deliberate here (launch overhead, small levels)
+os.environ.setdefault("NUMBA_CUDA_LOW_OCCUPANCY_WARNINGS", "0")
 sys.path.insert(0, os.path.dirname(__file__))
 
 from numba import cuda  # noqa: E402
@@ -47,7 +49,8 @@ import hivox  # noqa: E402
 from hivox import scenes  # noqa: E402
 from hivox.voxelize import METHODS, _alpha_inputs  # noqa: E402
 
-SECTIONS = ("launch", "copy", "table1", "hierarchy", "balance", "dynamic")
+SECTIONS = ("launch", "copy", "table1", "hierarchy", "balance", "dynamic", "tuning")
+DEFAULT_SECTIONS = SECTIONS[:-1]      # "tuning" compiles many variants: on request
 SCENES = ("spheres", "knot", "tree")
 PAPER_MS = {"spheres": 1.5, "knot": 2.5, "tree": 17.5}        # 8800 GTX, 128^3, Table 1
 TARGETS = {("tree", "conservative", 128): 0.15, ("tree", "paper", 128): 0.1,
@@ -360,13 +363,13 @@ def bench_item_sweep(scene_objs, n, repeat, knot):
         shape, origin, pitch = hivox.place(vv, resolution=n)
         g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
         gu = cuda.to_device((vv - origin) / pitch)
-        for method in METHODS:
+        for method in (("conservative", "paper") if sc is not None else ("conservative",)):
             code = METHODS[method]
             use_alpha = sc is not None and sc.alpha(method)
             uv = sc.duv if use_alpha else None
             alpha = sc.dalpha if use_alpha else None
             line = []
-            for cost in (16, 64, 256, 1024, 4096):
+            for cost in (16, 64, 256, 1024):
                 r = timed(lambda: RT.voxelize_grid_units(g, gu, dff, code, uv, alpha, 0.5,
                                                          item_cost=cost), repeat)
                 rows.append({"scene": label, "method": method, "resolution": n,
@@ -378,6 +381,56 @@ def bench_item_sweep(scene_objs, n, repeat, knot):
     return rows
 
 
+def bench_register_cap(scene_objs, cases, repeat):
+    """Register cap of the triangle kernels (``HIVOX_CUDA_MAXREG``): occupancy
+    against spills, for (scene, method, resolution) cases."""
+    from hivox.backends import cuda_kernels as K
+    from hivox.backends import cuda_runtime as RT
+    by_name = {s.name: s for s in scene_objs}
+    rows = []
+    saved = K.MAX_REGISTERS
+    try:
+        for name, method, n in cases:
+            sc = by_name[name]
+            shape, origin, pitch = hivox.place(sc.v, resolution=n)
+            g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
+            gu = cuda.to_device((sc.v - origin) / pitch)
+            code = METHODS[method]
+            uv = sc.duv if sc.alpha(method) else None
+            alpha = sc.dalpha if sc.alpha(method) else None
+            line = []
+            for cap in (0, 128, 96):
+                K.MAX_REGISTERS = cap
+                r = timed(lambda: RT.voxelize_grid_units(g, gu, sc.df, code, uv, alpha, 0.5),
+                          repeat, warmup=2)
+                rows.append({"scene": name, "method": method, "resolution": n,
+                             "max_registers": cap, "kernels": r})
+                line.append(f"{cap or 'none'}: {r['latency_ms']:.4f}")
+            log(f"  registers {name:8s} {method:12s} {n:5d}^3 (cap: ms)  " + ", ".join(line))
+            del g, gu
+            release()
+    finally:
+        K.MAX_REGISTERS = saved
+    return rows
+
+
+def summarize_targets(out):
+    """The issue's H100 targets against this run's measurements."""
+    rows = []
+    for r in out.get("table1", []):
+        if "target_ms" in r:
+            rows.append({"what": f"{r['scene']} {r['method']} {r['resolution']}^3 voxelization ms "
+                                 f"(kernels latency)", "measured": r["kernels"]["latency_ms"],
+                         "pipelined": r["kernels"].get("pipelined_ms"),
+                         "target": r["target_ms"], "met": r["target_met"]})
+    for r in out.get("hierarchy", []):
+        if "target_ratio" in r:
+            rows.append({"what": f"hierarchy {r['resolution']}^3 / one read of the words at copy "
+                                 f"bandwidth", "measured": r["ratio_to_one_read"],
+                         "target": r["target_ratio"], "met": r["target_met"]})
+    return rows
+
+
 # -------------------------------------------------------------------- main
 
 def main(argv=None):
@@ -385,8 +438,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="a short smoke run (128^3, 256^3)")
     ap.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # simulator smoke run
     ap.add_argument("--json", default=None, help="write all results as JSON to this path")
-    ap.add_argument("--sections", default=",".join(SECTIONS),
-                    help=f"comma-separated subset of {','.join(SECTIONS)}")
+    ap.add_argument("--sections", default=",".join(DEFAULT_SECTIONS),
+                    help=f"comma-separated subset of {','.join(SECTIONS)} (default: all but "
+                         f"tuning, which sweeps work-item sizes and register caps)")
     ap.add_argument("--repeat", type=int, default=None)
     args = ap.parse_args(argv)
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
@@ -437,12 +491,23 @@ def main(argv=None):
     if "balance" in sections:
         log("work balance (knot beside a ground quad of two huge triangles):")
         out["balance"] = bench_balance(res_b, repeat, knot)
+    if "tuning" in sections:
+        top = res_b[-1]
+        low = res_t[0]
         log("work-item size sweep:")
-        out["item_sweep"] = bench_item_sweep(scene_objs, res_b[-1], repeat, knot)
+        out["item_sweep"] = bench_item_sweep(scene_objs, top, repeat, knot)
+        log("register cap of the triangle kernels:")
+        out["register_cap"] = bench_register_cap(
+            scene_objs, [("knot", "conservative", low), ("tree", "conservative", low),
+                         ("tree", "paper", low), ("tree", "conservative", top)], repeat)
     if "dynamic" in sections:
         import bench_dynamic
         log("dynamic knot:")
         out["dynamic"] = bench_dynamic.run(res_d, frames, log=log, tiny=args.tiny)
+    out["targets"] = summarize_targets(out)
+    for t in out["targets"]:
+        log(f"target {t['what']}: {t['measured']:.4f} vs {t['target']} -> "
+            f"{'met' if t['met'] else 'MISSED by %.2fx' % (t['measured'] / t['target'])}")
     out["total_s"] = time.perf_counter() - t_start
     log(f"total {out['total_s']:.1f} s")
     if args.json:

@@ -28,6 +28,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+# 1-block launches are deliberate here (launch overhead, small levels)
+os.environ.setdefault("NUMBA_CUDA_LOW_OCCUPANCY_WARNINGS", "0")
 
 from numba import cuda  # noqa: E402  (a module global: the simulator swaps it in kernels)
 

@@ -99,7 +99,7 @@ def shadows_empty():
     return EMPTY_KEY
 
 
-def time_cuda(scene, keys, spp, repeats, warmup=1):
+def time_cuda(scene, keys, spp, repeats, warmup=2):
     from numba import cuda
     from hivox.backends import trace_cuda
     with trace_cuda.on(scene.device):
@@ -139,7 +139,7 @@ def embree_rate(frame, spp, max_rays, scene):
     pixels = np.flatnonzero(frame.host_keys != shadows_empty())
     take = max(1, min(pixels.size, max_rays // spp))
     pixels = pixels[np.linspace(0, pixels.size - 1, take).astype(np.int64)]
-    _, points, normals, starts, ends, lit = scene.shadow_rays(frame.host_keys, spp, 0, pixels)
+    _, points, normals, _, _, ends, lit = scene.shadow_rays(frame.host_keys, spp, 0, pixels)
     es = rtcore_scene.EmbreeScene()
     TriangleMesh(es, np.ascontiguousarray(scene.verts[scene.faces[:scene.n_object]], np.float32))
     radius = 0.5 * float(np.linalg.norm(scene.bounds[1] - scene.bounds[0]))
@@ -172,9 +172,9 @@ def measure(frame, name, spp, args, devices, cpu_here, paper_s):
             row[key + "_s"] = s
             row[key + "_rays_per_s"] = rays / s if s > 0 else None
             if ref_vis is None:
-                ref_vis = vis
-            else:   # every device and traversal must render the same visibility
-                row[key + "_same_image"] = bool(np.array_equal(vis.reshape(-1), ref_vis.reshape(-1)))
+                ref_vis = vis.reshape(-1)
+            else:   # fraction of pixels whose visibility differs from the first run's
+                row[key + "_pixels_differ"] = float(np.mean(vis.reshape(-1) != ref_vis))
     if not args.no_embree:
         sc = next(iter(frame.scenes.values()))
         rate, lit = embree_rate(frame, spp, args.embree_rays, sc)
@@ -185,19 +185,22 @@ def measure(frame, name, spp, args, devices, cpu_here, paper_s):
     return row
 
 
+def rate(r):
+    return f"{r / 1e9:6.2f} G/s" if r >= 1e8 else f"{r / 1e6:6.1f} M/s"
+
+
 def fmt(row, by):
     parts = [f"{row['scene']:8s}", f"spp {row['spp']:3d}" if by == "spp" else f"{row['res']:5d}^3",
              f"rays {row['rays'] / 1e6:8.2f} M"]
     for key, label in (("cuda_hierarchical", "cuda"), ("cuda_flat", "cuda flat"),
                        ("cpu_hierarchical", "cpu"), ("cpu_flat", "cpu flat")):
         if key + "_s" in row:
-            parts.append(f"{label} {row[key + '_s'] * 1e3:9.3f} ms "
-                         f"({row[key + '_rays_per_s'] / 1e9:6.3f} G/s)")
+            parts.append(f"{label} {row[key + '_s'] * 1e3:9.3f} ms ({rate(row[key + '_rays_per_s'])})")
     if "cuda_hierarchical_s" in row and "cuda_flat_s" in row:
         parts.append(f"hier/flat x{row['cuda_flat_s'] / row['cuda_hierarchical_s']:.2f}")
     if "embree_rays_per_s" in row:
         parts.append(f"embree {row['embree_s_extrapolated'] * 1e3:9.1f} ms "
-                     f"({row['embree_rays_per_s'] / 1e6:6.1f} M/s)")
+                     f"({rate(row['embree_rays_per_s'])})")
     if row.get("paper_s") is not None:
         parts.append(f"paper {row['paper_s'] * 1e3:8.1f} ms")
     if row.get("lit_fraction") is not None:
@@ -225,10 +228,11 @@ def table3(args, devices, out):
     rows = []
     for name in args.scenes:
         for res in args.res:
-            frame = Frame(name, res, args.method, args.size, devices, args.traversals)
             cpu_here = "cpu" in devices and res <= args.cpu_max_res
+            devs = [d for d in devices if d != "cpu" or cpu_here]
+            frame = Frame(name, res, args.method, args.size, devs, args.traversals)
             paper = PAPER_T3[name][TABLE3_RES.index(res)] if res in TABLE3_RES[:7] else None
-            row = measure(frame, name, 1, args, devices, cpu_here, paper)
+            row = measure(frame, name, 1, args, devs, cpu_here, paper)
             row["res"] = res
             row["voxelize_cpu_s"] = frame.voxelize_s
             rows.append(row)
@@ -268,6 +272,11 @@ def main(argv=None):
     p.add_argument("--no-flat", action="store_true", help="skip the flat baseline")
     p.add_argument("--no-embree", action="store_true")
     p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--threads", type=int, default=None, help="CUDA threads per block (default 128)")
+    p.add_argument("--max-registers", type=int, default=None,
+                   help="cuda.jit(max_registers=N) for the ray kernels")
+    p.add_argument("--mapping", default="ray", choices=["ray", "pixel"],
+                   help="CUDA shadow rays: a thread per ray (default) or per pixel")
     p.add_argument("--method", default="conservative")
     p.add_argument("--size", type=int, nargs=2, default=list(shadows.DEFAULT_IMAGE_SIZE))
     p.add_argument("--spp", type=int, nargs="+", default=list(TABLE2_SPP))
@@ -290,6 +299,12 @@ def main(argv=None):
         args.repeats = 3
         args.embree_rays = 200_000
     gpu = cuda_ok()
+    if gpu:
+        from hivox.backends import trace_cuda
+        trace_cuda.MAPPING = args.mapping
+        trace_cuda.MAX_REGISTERS = args.max_registers
+        if args.threads:
+            trace_cuda.THREADS = args.threads
     main_dev = args.device or ("cuda:0" if gpu else "cpu")
     if main_dev.startswith("cuda") and not gpu:
         raise SystemExit("bench_shadows: --device cuda but no usable CUDA GPU here")
@@ -298,6 +313,8 @@ def main(argv=None):
     out = dict(script="bench/bench_shadows.py", devices={d: device_name(d) for d in devices},
                date=time.strftime("%Y-%m-%d %H:%M:%S"), argv=sys.argv[1:],
                image_size=args.size, method=args.method, repeats=args.repeats,
+               cuda_mapping=args.mapping, cuda_threads=args.threads or 128,
+               cuda_max_registers=args.max_registers,
                note="times are the shadow pass only (light sampling + traversal), median; "
                     "rays = covered pixels x spp; paper = GeForce 8800 GTX")
     log(f"devices: {out['devices']}")

@@ -47,6 +47,11 @@ def assert_same(cpu_grid, gpu_grid):
     np.testing.assert_array_equal(host(gpu_grid), cpu_grid.words)
 
 
+def cpu_twin(g, v, f, **kw):
+    """The CPU voxelization of (v, f) into a grid placed exactly like g."""
+    return hivox.voxelize(v, f, out=hivox.BitGrid.empty(g.shape, g.origin, g.pitch), **kw)
+
+
 def random_mesh(seed, nv=9, nf=12, scale=1.0):
     rng = np.random.default_rng(seed)
     return rng.uniform(-scale, scale, (nv, 3)), rng.integers(0, nv, (nf, 3))
@@ -223,7 +228,7 @@ def test_hierarchy_rebuild_in_place_after_out():
     hivox.voxelize(v2, f2, out=g, device="cuda")
     h.rebuild()
     assert [x.words.array for x in h.levels[1:] + h.octree[1:]] == arrays
-    c = hivox.voxelize(v2, f2, bounds=g.bounds, resolution=12)
+    c = cpu_twin(g, v2, f2)
     hc_ = c.hierarchy()
     for a, b in zip(hc_.levels + hc_.octree, h.levels + h.octree):
         np.testing.assert_array_equal(host(b), a.words)
@@ -258,10 +263,10 @@ def test_out_reuses_the_device_words():
         v2, f2 = random_mesh(seed)
         r = hivox.voxelize(v2, f2, out=g, method="paper", device="cuda")
         assert r is g and g.words.array is words
-        assert_same(hivox.voxelize(v2, f2, bounds=g.bounds, resolution=10, method="paper"), g)
+        assert_same(cpu_twin(g, v2, f2, method="paper"), g)
         r = hc.voxelize_device_arrays(cuda.to_device(v2), cuda.to_device(f2), out=g, method="paper")
         assert r is g and g.words.array is words
-        assert_same(hivox.voxelize(v2, f2, bounds=g.bounds, resolution=10, method="paper"), g)
+        assert_same(cpu_twin(g, v2, f2, method="paper"), g)
 
 
 # ---------------------------------------------------- GPU array inputs

@@ -292,3 +292,34 @@ def test_gpu_workers_are_pinned_and_share_the_batch(meshes, tmp_path):
                                    progress=False)
     assert [r["status"] for r in rows] == ["error"] * len(inputs)
     assert all(r["worker"] == f"gpu-{r['gpu']}" for r in rows)
+
+
+# ------------------------------------------------------------------ the CLI
+
+def test_cli_routes_to_the_cluster(client, meshes, tmp_path, capsys):
+    from hivox.cli import main
+    good, bad = meshes
+    out = tmp_path / "cli"
+    address = client.scheduler.address
+    rc = main(["voxelize", *good[:3], bad[1], "--out-dir", str(out), "-r", str(RES),
+               "--scheduler", address, "--no-progress"])
+    assert rc == 1, "a failed input must make the exit code non-zero"
+    captured = capsys.readouterr()
+    assert "4 inputs: 3 voxelized, 0 skipped, 1 failed" in captured.out
+    assert "nan.obj" in captured.err
+    for path in good[:3]:
+        name = os.path.splitext(os.path.basename(path))[0] + ".npz"
+        assert load_npz(out / name) == expected_grid(client, path)
+    rows = batch.read_manifest(next(p for p in out.iterdir() if p.name.startswith("manifest")))
+    assert [r["status"] for r in rows] == ["ok", "ok", "ok", "error"]
+    rc = main(["voxelize", *good[:3], "--out-dir", str(out), "-r", str(RES), "--scheduler", address,
+               "--no-progress", "--skip-existing"])
+    assert rc == 0 and "3 skipped" in capsys.readouterr().out
+
+
+def test_cli_dask_usage_errors(tmp_path):
+    from hivox.cli import main
+    assert main(["voxelize", "--scene", "knot", "--out-dir", str(tmp_path), "--workers", "2"]) == 2
+    assert main(["voxelize", "a.obj", "--out-dir", str(tmp_path), "--workers", "2",
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert main(["voxelize", "a.obj", "--out-dir", str(tmp_path), "--workers", "0"]) == 2

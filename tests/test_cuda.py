@@ -32,6 +32,11 @@ HAS_GPU = cuda_available()
 gpu = pytest.mark.skipif(not HAS_GPU, reason="needs a CUDA GPU")
 
 
+def cpu_twin(g, v, f, **kw):
+    """The CPU voxelization of (v, f) into a grid placed exactly like g."""
+    return hivox.voxelize(v, f, out=hivox.BitGrid.empty(g.shape, g.origin, g.pitch), **kw)
+
+
 def _env():
     env = dict(os.environ)
     src = os.path.join(os.path.dirname(HERE), "src")
@@ -175,6 +180,24 @@ def test_paper_scenes_match_cpu(scene_cache, name, method, resolution):
 
 @pytest.mark.cuda
 @gpu
+def test_compiled_kernels_have_no_fma_contraction():
+    """The kernels this process compiled (numba-cuda here, whatever its
+    version) carry no float64 FMA: the strict-fp hook took effect."""
+    from hivox.backends import cuda_kernels as K
+    v, f = scenes.knot(segments=40, sides=8)
+    for method in METHODS:
+        hivox.voxelize(v, f, resolution=64, method=method, device="cuda")
+    checked = 0
+    for tri, items in K._TRIANGLE_KERNELS.values():
+        for kernel in (tri, items):
+            for sig, ptx in kernel.inspect_asm().items():
+                assert "fma.rn.f64" not in ptx, f"{kernel.py_func.__name__}{sig} contracts FMAs"
+                checked += 1
+    assert checked >= 3
+
+
+@pytest.mark.cuda
+@gpu
 @pytest.mark.parametrize("method", METHODS)
 def test_adversarial_random_meshes_match_cpu(method):
     """Vertices snapped to voxel faces and half-voxels, repeated indices
@@ -273,7 +296,7 @@ def test_out_reuses_buffers_and_matches_fresh_grids():
         if buffers is not None:
             assert now == buffers          # no reallocation after the first call
         buffers = now
-        ref = hivox.voxelize(moved, f, bounds=g.bounds, resolution=128, method="paper")
+        ref = cpu_twin(g, moved, f, method="paper")
         np.testing.assert_array_equal(g.to("cpu").words, ref.words)
         href = ref.hierarchy()
         for x, y in zip(href.levels + href.octree, h.levels + h.octree):
@@ -379,7 +402,7 @@ def test_dynamic_frame_deformed_on_the_gpu():
     hivox.voxelize(moved, cuda.to_device(f), out=g, device="cuda")
     h.rebuild()
     host_moved = moved.copy_to_host()
-    ref = hivox.voxelize(host_moved, f, bounds=g.bounds, resolution=(160, 160, 160))
+    ref = cpu_twin(g, host_moved, f)
     np.testing.assert_array_equal(g.to("cpu").words, ref.words)
     href = ref.hierarchy()
     for x, y in zip(href.levels + href.octree, h.levels + h.octree):

@@ -27,7 +27,6 @@ pytestmark = [pytest.mark.gl,
 
 CONSERVATIVE_RASTERS = ["dilate"] + (["nv"] if _REASON is None and gl.info()["nv_conservative_raster"]
                                      else [])
-SAMPLINGS = ["exact", "raster"]
 AGREEMENT = 0.9999
 # the paper's raw pipeline decides coverage on vertices snapped to 1/256 pixel
 # (float positions, fixed-point rasterizer) and depth in float: ties are wider
@@ -36,7 +35,7 @@ RASTER_DELTA = 1.0 / 64.0
 
 @pytest.fixture(autouse=True)
 def _default_options():
-    prev = gl.set_options(sampling="exact", conservative_raster="auto", tile=False)
+    prev = gl.set_options(sampling="exact", conservative_raster="auto", writer="atomic", tile=False)
     yield
     gl.set_options(**prev)
 

@@ -40,6 +40,8 @@ def check_closed(rv, rf):
                                              ("outer", "marching_cubes"),
                                              ("mid", "marching_cubes")])
 def test_broken_knot_is_repaired_within_the_stated_volume_tolerance(offset, surface):
+    if surface == "marching_cubes":
+        pytest.importorskip("skimage", reason="surface='marching_cubes' needs scikit-image")
     v, f = hivox.scenes.knot(segments=96, sides=16)
     intact = trimesh.Trimesh(v, f, process=False)
     assert not trimesh.Trimesh(*break_mesh(v, f, 40, 0), process=False).is_watertight

@@ -42,15 +42,18 @@ def test_visibility_buffer_matches_bruteforce():
 @pytest.mark.parametrize("device", DEVICES)
 def test_shadow_pass_is_occluded_on_its_segments(device):
     """Every pixel's visible fraction is exactly what hivox.occluded answers
-    for the renderer's own segments; both traversals render the same."""
+    for the renderer's own segments (given in grid units, as the renderer
+    traces them); both traversals render the same."""
     v, f = small_mesh()
     img, info = shadows.render_shadows((v, f), spp=5, seed=3, device=device,
                                        return_info=True, **SMALL)
     sc = info["scene"]
     keys = sc.host_keys(sc.keys)
-    pixels, points, normals, starts, ends, lit = sc.shadow_rays(keys, 5, seed=3)
+    pixels, points, normals, starts, ends, ends_world, lit = sc.shadow_rays(keys, 5, seed=3)
     occ = np.zeros(lit.shape[0], bool)
-    occ[lit] = hivox.occluded(info["grid"], starts[lit], ends[lit])
+    occ[lit] = hivox.occluded(sc.unit_grid(), starts[lit], ends[lit])      # grid units
+    g = info["grid"]
+    np.testing.assert_allclose(g.origin + ends * g.pitch, ends_world, rtol=0, atol=1e-12)
     vis = (lit & ~occ).reshape(-1, 5).sum(axis=1) / 5
     np.testing.assert_allclose(info["visible"].reshape(-1)[pixels], vis, rtol=0, atol=1e-7)
     assert np.all(info["visible"].reshape(-1)[keys == EMPTY_KEY] == -1)
@@ -68,7 +71,7 @@ def test_light_samples_are_stratified_and_seeded():
     keys = sc.rasterize()
     px = np.flatnonzero(keys != EMPTY_KEY)[:3]
     for spp in (1, 8, 12):
-        _, _, _, _, ends, _ = sc.shadow_rays(keys, spp, 0, px)
+        _, _, _, _, _, ends, _ = sc.shadow_rays(keys, spp, 0, px)
         lt = sc.light
         rel = ends - np.asarray(lt.corner)
         e1, e2 = np.asarray(lt.edge1), np.asarray(lt.edge2)

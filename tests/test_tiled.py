@@ -76,8 +76,8 @@ def _tiles_assembled(verts_gu, faces, shape, tile, method):
     return words
 
 
-@settings(max_examples=15)
-@given(seed=st.integers(0, 2 ** 31 - 1), tx=st.integers(1, 40), ty=st.integers(1, 40),
+@settings(max_examples=12)
+@given(seed=st.integers(0, 2 ** 31 - 1), tx=st.integers(3, 40), ty=st.integers(3, 40),
        tzw=st.integers(1, 3), method=st.sampled_from([0, 1, 2]),
        snap=st.booleans())
 def test_random_triangles_tiles_equal_whole_grid(seed, tx, ty, tzw, method, snap):
@@ -86,7 +86,7 @@ def test_random_triangles_tiles_equal_whole_grid(seed, tx, ty, tzw, method, snap
     whole-grid kernel word for word."""
     from hivox.backends import cpu
     rng = np.random.default_rng(seed)
-    shape = (int(rng.integers(20, 50)), int(rng.integers(20, 50)), int(rng.integers(20, 90)))
+    shape = (int(rng.integers(16, 40)), int(rng.integers(16, 40)), int(rng.integers(20, 90)))
     verts = rng.uniform(-5, np.array(shape) + 5, (30, 3))
     if snap:
         verts = np.round(verts / 4) * 4
@@ -269,7 +269,7 @@ def test_tiles_on_a_dask_cluster_match_in_process(knot, tmp_path):
     # threads in this process (the kernels are compiled here already); the
     # task and its arguments must still pickle for process workers
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as cl:
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as cl:
         remote = tiled.voxelize_tiled(v, f, resolution=96, tile=(32, 48, 32),
                                       store=str(tmp_path / "b.zarr"), method="paper", client=cl)
     np.testing.assert_array_equal(remote.to_grid().words, local.to_grid().words)

@@ -298,8 +298,10 @@ def test_devices_and_inputs_agree(device, traversal):
                                                  traversal=traversal), got)
     t, v = hivox.first_hit(g, ow, ew - ow, 1.0, device=device, traversal=traversal)
     t_cpu, v_cpu = hivox.first_hit(g, ow, ew - ow, 1.0, traversal=traversal)
-    np.testing.assert_array_equal(t, t_cpu)
-    np.testing.assert_array_equal(v, v_cpu)
+    # CUDA contracts a*b+c into FMAs: the last bit may differ from the CPU's,
+    # which can only matter for rays within rounding of a tie (not robust ones)
+    np.testing.assert_allclose(t[rob], t_cpu[rob], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(v[rob], v_cpu[rob])
 
 
 def test_bad_inputs():

@@ -5,7 +5,11 @@ tiny inputs with tiny thread blocks (8 threads: every launch spans several
 blocks).  Each kernel's answers must equal the reference's and the CPU
 drivers' (which run as Python too in that process).
 
-Run directly (``python tests/test_trace_cuda_sim.py``) it is the child.
+A second child compiles the real CUDA kernels to PTX for sm_90 with
+numba-cuda's NVVM (no GPU needed: the simulator cannot catch CUDA typing
+errors) and checks they need no local-memory arrays.
+
+Run directly (``python tests/test_trace_cuda_sim.py [--ptx]``) it is a child.
 """
 
 import os
@@ -26,6 +30,63 @@ def test_cuda_kernels_in_simulator():
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
     assert "ALL OK" in res.stdout
+
+
+def test_cuda_kernels_compile_to_ptx():
+    pytest.importorskip("numba.cuda")
+    env = dict(os.environ, HIVOX_JIT_CACHE="0")
+    env.pop("NUMBA_ENABLE_CUDASIM", None)
+    src = os.path.join(os.path.dirname(HERE), "src")
+    env["PYTHONPATH"] = os.pathsep.join([src, HERE, env.get("PYTHONPATH", "")])
+    res = subprocess.run([sys.executable, os.path.abspath(__file__), "--ptx"], env=env,
+                         capture_output=True, text=True, timeout=900)
+    if "NO NVVM" in res.stdout:
+        pytest.skip("numba-cuda cannot find libNVVM here")
+    assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
+    assert "ALL OK" in res.stdout
+
+
+def _ptx_child():
+    """Compile every ray/renderer kernel for compute capability 9.0."""
+    import re
+
+    from numba import cuda
+    from numba import types as t
+    import numba.cuda.dispatcher as dispatcher
+
+    class _Device:                    # device functions ask the current device for its
+        compute_capability = (9, 0)   # compute capability; there is no GPU here
+    dispatcher.get_current_device = lambda: _Device()
+    from hivox.backends import trace_cuda as TC
+
+    def A(dt, nd):
+        return t.Array(dt, nd, "C")
+    P, M, F1, F2, I = A(t.uint32, 1), A(t.int64, 2), A(t.float64, 1), A(t.float64, 2), t.int64
+    sigs = {
+        "occluded": (TC._occluded_k, (P, M, I, I, I, F1, F1, F2, F2, A(t.boolean, 1))),
+        "first_hit": (TC._first_hit_k, (P, M, I, I, I, F1, F1, F2, F2, F1, F1, A(t.int64, 2))),
+        "raster": (TC._raster_k, (F1, F2, A(t.int64, 2), A(t.float64, 3), A(t.float32, 2),
+                                  t.float32, I, A(I, 1), A(I, 1), A(I, 1), A(I, 1), A(I, 1), I, I)),
+        "setup": (TC._setup_k, (F1, F1, F2, A(I, 2), A(t.float64, 3), A(t.uint8, 3), F2, A(I, 1),
+                                F1, F1, F1, I, I, I, F2, A(t.float32, 2), A(t.float32, 1),
+                                A(t.int32, 1))),
+        "rays": (TC._rays_k, (P, M, I, I, I, F1, F1, I, F2, A(t.float32, 1), A(t.int32, 1), I, I)),
+        "finish": (TC._finish_k, (I, F2, A(t.float32, 2), A(t.float32, 1), A(t.int32, 1))),
+        "rays_pixel": (TC._rays_pixel_k, (P, M, I, I, I, F1, F1, I, F2, A(t.float32, 2),
+                                          A(t.float32, 1), I, I)),
+    }
+    for name, (fn, sig) in sigs.items():
+        try:
+            ptx, _ = cuda.compile_ptx(fn, sig, cc=(9, 0))
+        except Exception as exc:  # noqa: BLE001 - tell a missing NVVM from a real failure
+            if "NVVM" in str(exc) or "nvvm" in str(exc):
+                print("NO NVVM", exc)
+                return
+            raise
+        local = re.findall(r"\.local\s[^\n]*", ptx)
+        assert not local, (name, local[:3])
+        print(name, "ok", len(ptx), "chars of PTX", flush=True)
+    print("ALL OK")
 
 
 def _child():
@@ -105,12 +166,13 @@ def _child():
     np.testing.assert_array_equal(k_gpu, k_cpu)
     assert (k_cpu != shadows.np.iinfo(np.int64).max).sum() > 20
     img_c, vis_c = sc_cpu.shade(k_cpu, 3, seed=1)
-    img_g, vis_g = sc_gpu.shade(cuda.to_device(k_cpu), 3, seed=1, threads=8)
-    np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
-    np.testing.assert_array_equal(img_g.copy_to_host(), img_c)
+    for mapping in trace_cuda.MAPPINGS:       # a thread per ray, a thread per pixel
+        img_g, vis_g = sc_gpu.shade(cuda.to_device(k_cpu), 3, seed=1, threads=8, mapping=mapping)
+        np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
+        np.testing.assert_array_equal(img_g.copy_to_host(), img_c)
     print("renderer ok", int((vis_c >= 0).sum()), "pixels", flush=True)
     print("ALL OK")
 
 
 if __name__ == "__main__":
-    _child()
+    _ptx_child() if "--ptx" in sys.argv else _child()

@@ -124,14 +124,15 @@ def save_grid(grid, path, format):
     """Write ``grid`` to ``path`` atomically: through ``hivox.save`` (which
     picks the format from the extension) when this hivox has it, else the
     built-in ``.npz`` writer."""
-    import hivox
-    save = getattr(hivox, "save", None)
-    if save is not None:
-        return save(grid, path)
-    if format != "npz":
-        raise ValueError(f"format {format!r} needs hivox.save, which this hivox lacks; use 'npz'")
-    from .io.npz import save_npz
-    return save_npz(grid, path)
+    try:
+        from .io.formats import save
+    except ImportError:
+        if format != "npz":
+            raise ValueError(f"format {format!r} needs hivox.save, which this hivox lacks; "
+                             "use 'npz'") from None
+        from .io.npz import save_npz
+        return save_npz(grid, path)
+    return save(grid, path)
 
 
 def voxelize_file(job):
@@ -169,7 +170,19 @@ def voxelize_file(job):
 
 def voxelize_jobs(jobs):
     """The Dask task: :func:`voxelize_file` on each job of a chunk, in order."""
+    limit_threads()
     return [voxelize_file(job) for job in jobs]
+
+
+def limit_threads():
+    """Use ``HIVOX_NUM_THREADS`` Numba threads in this thread (the share of the
+    cores :func:`local_cpu_cluster` gives each worker).  An environment
+    variable read when the task runs: a worker's environment is completed
+    after Numba is imported, so NUMBA_NUM_THREADS itself cannot be used."""
+    n = os.environ.get("HIVOX_NUM_THREADS")
+    if n:
+        import numba
+        numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
 
 
 def _error_text(exc):
@@ -181,15 +194,21 @@ def _error_text(exc):
 
 def output_paths(inputs, out_dir, format):
     """Output path of each input: its path below the inputs' common folder,
-    with the format's extension, under ``out_dir``."""
+    with the extension of ``format`` (a name such as "npz" or an extension
+    such as ".npz"), under ``out_dir``."""
     absolute = [os.path.abspath(os.fspath(p)) for p in inputs]
     parents = [os.path.dirname(p) for p in absolute]
     root = os.path.commonpath(parents) if parents else ""
-    ext = "." + format
+    ext = format if format.startswith(".") else "." + format
     outs = []
     for p in absolute:
         rel = os.path.relpath(os.path.splitext(p)[0], root)
         outs.append(os.path.join(os.fspath(out_dir), rel + ext))
+    _check_distinct(inputs, outs)
+    return outs
+
+
+def _check_distinct(inputs, outs):
     seen = {}
     for src, out in zip(inputs, outs):
         key = os.path.normcase(out)
@@ -197,7 +216,6 @@ def output_paths(inputs, out_dir, format):
             raise ValueError(f"`inputs` {seen[key]!r} and {os.fspath(src)!r} would both write {out}; "
                              "rename one or voxelize them in separate batches")
         seen[key] = os.fspath(src)
-    return outs
 
 
 def _as_inputs(inputs):
@@ -217,13 +235,18 @@ def _as_inputs(inputs):
 
 
 def _as_format(format):
+    """(name, extension) of an output format, checked against hivox.save's
+    registry when this hivox has one."""
     if not isinstance(format, str) or not format.strip(".").strip():
         raise ValueError(f"`format` must be a file extension such as 'npz', got {format!r}")
     fmt = format.strip().lstrip(".").lower()
-    import hivox
-    if getattr(hivox, "save", None) is None and fmt != "npz":
-        raise ValueError(f"`format` {format!r} needs hivox.save (not in this hivox); use 'npz'")
-    return fmt
+    try:
+        from .io.formats import format_for
+    except ImportError:
+        if fmt != "npz":
+            raise ValueError(f"`format` {format!r} needs hivox.save (not in this hivox); use 'npz'") from None
+        return fmt, ".npz"
+    return fmt, format_for("x", fmt).extensions[0]
 
 
 def _voxelize_options(resolution, pitch, bounds, method, device):
@@ -351,7 +374,7 @@ def _remove_stale_temporaries(outputs):
 def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, scheduler=None,
                   skip_existing=False, resolution=None, pitch=None, bounds=None,
                   method="conservative", device="cpu", chunk=1, manifest="auto",
-                  progress=True, resources=None):
+                  progress=True, resources=None, outputs=None):
     """Voxelize every mesh file of ``inputs`` into its own grid file in ``out_dir``.
 
     Parameters
@@ -388,6 +411,9 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
     resources : dict, optional
         Dask resources each task needs, overriding the ``GPU=1`` default of
         CUDA devices.
+    outputs : list of paths, optional
+        The output path of each input, instead of the mirrored names (the
+        extension of each picks its format).
 
     Returns
     -------
@@ -395,7 +421,7 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
         The manifest rows, in input order.
     """
     paths = _as_inputs(inputs)
-    fmt = _as_format(format)
+    fmt, ext = _as_format(format)
     options = _voxelize_options(resolution, pitch, bounds, method, device)
     device = dict(options)["device"]
     if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
@@ -409,7 +435,14 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
     if resources is not None and not given:
         raise ValueError("`resources` needs a Dask cluster (`client`, `workers` or `scheduler`)")
     res = task_resources(device, resources)
-    outputs = output_paths(paths, out_dir, fmt)
+    if outputs is None:
+        outputs = output_paths(paths, out_dir, ext)
+    else:
+        outputs = [os.fspath(o) for o in outputs]
+        if len(outputs) != len(paths):
+            raise ValueError(f"`outputs` must name one file per input: {len(outputs)} outputs for "
+                             f"{len(paths)} inputs")
+        _check_distinct(paths, outputs)
     manifest_path = _manifest_path(manifest, out_dir)
     os.makedirs(os.fspath(out_dir), exist_ok=True)
 
@@ -505,13 +538,14 @@ def _client(client, workers, scheduler, device):
 
 def local_cpu_cluster(n_workers, *, memory_limit="auto", **kwargs):
     """A LocalCluster on loopback: ``n_workers`` processes of one thread each,
-    the CPU cores shared among their Numba thread pools (NUMBA_NUM_THREADS)."""
+    the CPU cores shared among their Numba thread pools (HIVOX_NUM_THREADS,
+    see :func:`limit_threads`)."""
     distributed = require_distributed()
     threads = max(1, (os.cpu_count() or 1) // n_workers)
     env = dict(kwargs.pop("env", {}) or {})
-    env.setdefault("NUMBA_NUM_THREADS", str(threads))
+    env.setdefault("HIVOX_NUM_THREADS", str(threads))
     return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                    host="127.0.0.1", dashboard_address=None,
+                                    host="127.0.0.1", dashboard_address=":0",
                                     memory_limit=memory_limit, env=env, **kwargs)
 
 
@@ -584,8 +618,11 @@ def local_gpu_cluster(n_gpus=None, *, gpu_ids=None, threads_per_worker=1, memory
     gpu_ids = [str(g) for g in gpu_ids]
     if not gpu_ids or len(set(gpu_ids)) != len(gpu_ids):
         raise ValueError(f"`gpu_ids` must be distinct ids, got {gpu_ids!r}")
+    env = dict(env or {})
+    # the host-side work of the tasks (loading, counting, pyramids) shares the cores
+    env.setdefault("HIVOX_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // len(gpu_ids))))
     scheduler = {"cls": distributed.Scheduler,
-                 "options": {"host": "127.0.0.1", "dashboard": False}}
+                 "options": {"host": "127.0.0.1", "dashboard": False, "dashboard_address": ":0"}}
     workers = gpu_worker_specs(gpu_ids, threads_per_worker=threads_per_worker,
                                memory_limit=memory_limit, env=env, **options)
     return distributed.SpecCluster(workers=workers, scheduler=scheduler, name="hivox-gpus")

@@ -77,6 +77,12 @@ def _add_voxelize(sub):
     v.add_argument("--skip-existing", action="store_true",
                    help="leave inputs whose output file exists (resume a batch)")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # Dask (hivox/batch.py): either flag runs the inputs as tasks on a cluster
+    v.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run on a local Dask cluster of N worker processes (with --device cuda: "
+                        "one worker per GPU, N GPUs)")
+    v.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on the Dask cluster of this scheduler (tcp://host:8786)")
     v.set_defaults(func=_cmd_voxelize)
 
 
@@ -191,6 +197,8 @@ class _Progress:
 
 def _cmd_voxelize(args):
     import hivox
+    if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+        return _cmd_voxelize_dask(args)
     res, pitch = _resolution(args.resolution), _pitch(args.pitch)
     jobs = _jobs(args)
     progress = _Progress(len(jobs), not args.no_progress)
@@ -247,6 +255,37 @@ def _cmd_voxelize(args):
               f"{voxels} voxels set; {time.perf_counter() - t_all:.1f} s")
         for label, msg in failures:
             print(f"  failed: {label}: {msg}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def _cmd_voxelize_dask(args):
+    """``hivox voxelize`` with --workers/--scheduler: the same outputs, written
+    by Dask workers (:func:`hivox.batch.voxelize_many`), plus a manifest in
+    --out-dir."""
+    from hivox import batch
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("give --workers N or --scheduler ADDRESS, not both")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.scene:
+        raise UsageError("--workers/--scheduler voxelize mesh files; --scene runs without them")
+    jobs = _jobs(args)
+    failures = [(label, err) for label, src, _, err in jobs if src is None]
+    todo = [(src, out) for _, src, out, _ in jobs if src is not None]
+    rows = []
+    if todo:
+        rows = batch.voxelize_many(
+            [src for src, _ in todo], args.out_dir or os.path.dirname(os.path.abspath(args.output)),
+            outputs=[out for _, out in todo], format=args.format or "npz", workers=args.workers,
+            scheduler=args.scheduler, skip_existing=args.skip_existing,
+            resolution=_resolution(args.resolution), pitch=_pitch(args.pitch),
+            bounds=None if args.bounds is None else [args.bounds[:3], args.bounds[3:]],
+            method=args.method, device=args.device, progress=not args.no_progress,
+            manifest="auto" if args.out_dir else None)
+    failures += [(r["input"], r["error"]) for r in rows if r["status"] == "error"]
+    print(batch.summary(rows) + (f"; {len(jobs) - len(todo)} inputs not found" if len(todo) < len(jobs) else ""))
+    for label, msg in failures:
+        print(f"  failed: {label}: {msg}", file=sys.stderr)
     return 1 if failures else 0
 
 

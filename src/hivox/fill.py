@@ -50,10 +50,16 @@ class NotWatertightWarning(UserWarning):
     """A mesh given to ``fill="parity"`` is not closed: its fill may be wrong."""
 
 
-def check_fill(fill):
-    """Validate ``fill`` (None or one of :data:`FILLS`)."""
+def check_fill(fill, vertices=None, faces=None):
+    """Validate ``fill`` (None or one of :data:`FILLS`); a solid fill needs
+    the mesh in host memory (GPU-resident meshes voxelize as surfaces)."""
     if fill is not None and fill not in FILLS:
         raise ValueError(f"`fill` must be None or one of {', '.join(map(repr, FILLS))}, got {fill!r}")
+    if fill is not None:
+        from .voxelize import _is_gpu_array
+        if _is_gpu_array(vertices) or _is_gpu_array(faces):
+            raise ValueError(f"fill={fill!r} needs the mesh in host memory; GPU arrays are "
+                             "voxelized as surfaces only (copy them to NumPy first)")
     return fill
 
 

@@ -225,6 +225,7 @@ class ShadowScene:
             raise ValueError(f"`bias` must be a finite number of voxels >= 0, got {bias!r}")
         self.seconds = {}
         self._device_params = {}
+        self._state = None
         v, f, uv, tex, self.name = load_scene(mesh_or_scene)
         v = as_points(v, "vertices")
         f = as_faces(f, v.shape[0])
@@ -279,21 +280,34 @@ class ShadowScene:
                                          _vec(self.light.edge1, "light.edge1"),
                                          _vec(self.light.edge2, "light.edge2"),
                                          _vec(self.light.colour, "light.colour")])
+        # the light in the grid units of the occluders: the ray loop's frame
+        o, h = self.pyramid_placement()
+        self.light_g = np.concatenate([(self.light_arr[0:3] - o) / h, self.light_arr[3:6] / h,
+                                       self.light_arr[6:9] / h])
         self.colours = np.array([_vec(colour, "colour"), _vec(ground_colour, "ground_colour")])
         self.params_base = np.array([self.bias_world, float(ambient), float(self.n_object), 1, 1,
                                      *_vec(background, "background"), 1.0 if textured else 0.0,
-                                     0.0])
+                                     1.0, 1.0, 0.0])
         t0 = time.perf_counter()
         self.items = self._raster_items()
         self.seconds["setup"] = time.perf_counter() - t0
         if self.device != "cpu":
             from .backends import trace_cuda
-            (self.d_cam, self.d_light, self.d_verts, self.d_faces, self.d_uv, self.d_alpha,
-             self.d_texture, self.d_colours) = trace_cuda.to_device(
-                self.device, self.cam, self.light_arr, self.verts, self.faces, self.uv,
-                self.alpha, self.texture, self.colours)
+            (self.d_cam, self.d_light, self.d_light_g, self.d_verts, self.d_faces, self.d_uv,
+             self.d_alpha, self.d_texture, self.d_colours) = trace_cuda.to_device(
+                self.device, self.cam, self.light_arr, self.light_g, self.verts, self.faces,
+                self.uv, self.alpha, self.texture, self.colours)
 
     # ------------------------------------------------------------ setup
+    def pyramid_placement(self):
+        """(origin, pitch) of the occluder grid, as host arrays."""
+        g = self.host_grid()
+        return np.asarray(g.origin, np.float64), np.asarray(g.pitch, np.float64)
+
+    def host_grid(self):
+        from .trace import as_hierarchy
+        return as_hierarchy(self.grid).grid
+
     def _camera_array(self):
         c, r, u, f = self.camera.basis()
         if not 0 < float(self.camera.fov) < 179:
@@ -339,6 +353,7 @@ class ShadowScene:
     def params(self, spp):
         p = self.params_base.copy()
         p[3], p[4] = strata(spp)
+        p[9], p[10] = 1.0 / p[3], 1.0 / p[4]
         return p
 
     # ------------------------------------------------------------ passes
@@ -356,21 +371,27 @@ class ShadowScene:
 
     def shade(self, keys, spp, seed=0, chunks=None, **kw):
         """(image (H*W, 3), visible (H*W,)): on the host for the CPU, device
-        arrays for CUDA."""
+        arrays for CUDA (``image=``, ``visible=``, ``threads=`` reuse buffers
+        and set the block size there; the scratch state is kept)."""
         spp = _check_spp(spp)
         if self.device == "cpu":
             from .backends import trace_cpu
-            return trace_cpu.shade(self.pyramid, self.cam, self.light_arr, self.verts, self.faces,
-                                   self.uv, self.texture, self.colours, keys, self.params(spp),
-                                   self.width, self.height, spp, int(seed), chunks=chunks)
+            return trace_cpu.shade(self.pyramid, self.cam, self.light_arr, self.light_g,
+                                   self.verts, self.faces, self.uv, self.texture, self.colours,
+                                   keys, self.params(spp), self.width, self.height, spp,
+                                   int(seed), chunks=chunks)
         from .backends import trace_cuda
         params = self._device_params.get(spp)
         if params is None:
             (params,) = trace_cuda.to_device(self.device, self.params(spp))
             self._device_params[spp] = params
-        return trace_cuda.shade(self.pyramid, self.d_cam, self.d_light, self.d_verts,
-                                self.d_faces, self.d_uv, self.d_texture, self.d_colours, keys,
-                                params, self.width, self.height, spp, int(seed), **kw)
+        kw.setdefault("scratch", self._state)
+        image, visible, self._state = trace_cuda.shade(
+            self.pyramid, self.d_cam, self.d_light, self.d_light_g, self.d_verts, self.d_faces,
+            self.d_uv,
+            self.d_texture, self.d_colours, keys, params, self.width, self.height, spp, int(seed),
+            **kw)
+        return image, visible
 
     def host_keys(self, keys):
         return keys if isinstance(keys, np.ndarray) else keys.copy_to_host()
@@ -378,17 +399,28 @@ class ShadowScene:
     def shadow_rays(self, keys, spp, seed=0, pixels=None):
         """The renderer's own shadow segments for covered ``pixels`` (flat
         indices; default all covered): ``(pixels, points, normals, starts,
-        ends, lit)``, ``spp`` rows per pixel, ``starts`` biased."""
+        ends, ends_world, lit)``, ``spp`` rows per pixel.  ``starts`` (biased)
+        and ``ends`` are in the occluder grid's units, bit for bit what the
+        renderer traces (query them with ``self.unit_grid()``)."""
         from .backends import trace_cpu
         keys = self.host_keys(keys)
         from ._kernels.vbuffer import EMPTY_KEY
         if pixels is None:
             pixels = np.flatnonzero(keys != EMPTY_KEY)
         pixels = np.ascontiguousarray(pixels, np.int64)
-        out = trace_cpu.shadow_rays(self.cam, self.light_arr, self.verts, self.faces, keys,
-                                    self.params(spp), self.width, self.height, _check_spp(spp),
-                                    int(seed), pixels)
+        o, h = self.pyramid_placement()
+        out = trace_cpu.shadow_rays(self.cam, self.light_arr, self.light_g, self.verts, self.faces,
+                                    keys, self.params(spp), o, h, self.width, self.height,
+                                    _check_spp(spp), int(seed), pixels)
         return (pixels,) + out
+
+    def unit_grid(self):
+        """The occluder grid placed at origin 0 with pitch 1 (grid units), on
+        the host: what ``shadow_rays``' segments are queried against."""
+        from .grid import BitGrid
+        g = self.host_grid()
+        g = g if g.device == "cpu" else g.to("cpu")
+        return BitGrid(g.words, g.shape)
 
     def compose(self, keys, visible):
         """(H, W, 3) image for a given (H*W,) visible fraction (CPU)."""
@@ -578,16 +610,17 @@ def compare_with_embree(mesh_or_scene, *, spp=16, resolution=128, method="conser
     pixels = np.flatnonzero(keys != EMPTY_KEY)
     if max_pixels is not None and pixels.size > max_pixels:
         pixels = pixels[np.linspace(0, pixels.size - 1, int(max_pixels)).astype(np.int64)]
-    pixels, points, normals, starts, ends, lit = scene.shadow_rays(keys, spp, seed, pixels)
-    backend = trace._backend(scene.pyramid.device)
+    pixels, points, normals, starts, ends, ends_w, lit = scene.shadow_rays(keys, spp, seed, pixels)
     vox = np.zeros(lit.shape[0], np.bool_)
-    vox[lit] = backend.occluded(scene.pyramid, starts[lit], ends[lit])
+    vox[lit] = trace.occluded(scene.unit_grid(), starts[lit], ends[lit],
+                              device=scene.pyramid.device,
+                              traversal="hierarchical" if scene.pyramid.top else "flat")
     radius = 0.5 * float(np.linalg.norm(scene.bounds[1] - scene.bounds[0]))
     n_obj = scene.n_object
     ex = np.zeros(lit.shape[0], np.bool_)
     textured = scene.n_alpha > 0
     ex[lit] = embree_occluded(scene.verts, scene.faces[:n_obj],
-                              points[lit] + eps * radius * normals[lit], ends[lit],
+                              points[lit] + eps * radius * normals[lit], ends_w[lit],
                               uv=scene.uv[:n_obj] if textured else None,
                               alpha=scene.alpha if textured else None,
                               threshold=scene.alpha_threshold)

@@ -453,6 +453,8 @@ def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=No
     ``(index, voxels)``.  A plain function of picklable arguments: a Dask
     task.  ``run`` names the voxelization (arrays opened for one run are
     never reused by another that overwrote the store)."""
+    from .batch import limit_threads
+    limit_threads()
     start, size = tile_window(index, shape, tile)
     if str(device).startswith("cuda"):
         words = _voxelize_window_cuda(verts, faces, shape, start, size, method, uv, alpha,

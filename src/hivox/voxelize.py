@@ -155,7 +155,8 @@ def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True
         if p.shape != (3,) or not np.all(np.isfinite(p)) or np.any(p <= 0):
             raise ValueError(f"`pitch` must be a positive number or 3 positive numbers, got {pitch!r}")
         shape = tuple(max(1, int(math.ceil(e / h - 1e-9))) for e, h in zip(extent, p))
-        return check_shape(shape, check_memory=check_memory), lo.copy(), p
+        shape = check_shape(shape, check_memory=check_memory)
+        return (shape,) + _cover(lo, hi, shape, lo.copy(), p)
     if resolution is None:
         resolution = DEFAULT_RESOLUTION
     res = np.asarray(resolution)
@@ -173,7 +174,7 @@ def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True
         h = size / n
         centre = 0.5 * (lo + hi)
         shape = check_shape((n, n, n), "resolution", check_memory)
-        return shape, centre - 0.5 * n * h, np.full(3, h)
+        return (shape,) + _cover(lo, hi, shape, centre - 0.5 * n * h, np.full(3, h))
     if res.shape != (3,) or np.any(res < 1):
         raise ValueError(f"`resolution` must be a positive integer or 3 positive integers, got {resolution!r}")
     shape = check_shape(tuple(int(r) for r in res), "resolution", check_memory)
@@ -186,7 +187,30 @@ def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True
     p[flat] = p.max()
     centre = 0.5 * (lo + hi)
     origin = np.where(flat, centre - 0.5 * n * p, lo)
-    return shape, origin, p
+    return (shape,) + _cover(lo, hi, shape, origin, p)
+
+
+def _cover(lo, hi, shape, origin, pitch):
+    """``(origin, pitch)`` nudged by a few ulps so that the grid units of the
+    bounds, ``(lo - origin) / pitch`` and ``(hi - origin) / pitch`` computed
+    exactly as the kernels compute them, lie in ``[0, n]``: without this,
+    rounding puts the extremes of the input (a mesh's bounding faces, the
+    extreme points) a hair outside the grid, where they are clipped."""
+    origin = np.array(origin, dtype=np.float64)
+    pitch = np.array(pitch, dtype=np.float64)
+    for a in range(3):
+        step = 1.0
+        for _ in range(64):     # steps of 1, 2, 4, ... ulps
+            low_ok = (lo[a] - origin[a]) / pitch[a] >= 0.0
+            high_ok = (hi[a] - origin[a]) / pitch[a] <= shape[a]
+            if low_ok and high_ok:
+                break
+            if not low_ok:
+                origin[a] -= step * np.spacing(max(abs(origin[a]), abs(lo[a]), pitch[a]))
+            if not high_ok:
+                pitch[a] += step * np.spacing(pitch[a])
+            step *= 2.0
+    return origin, pitch
 
 
 def _target(out, points, resolution, pitch, bounds, device):
@@ -295,7 +319,7 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     if method not in METHODS:
         raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
     from .fill import check_fill, fill_into  # fill=: the solid interior, hivox/fill.py
-    check_fill(fill)
+    check_fill(fill, mesh_or_vertices, faces)
     device = _devices.normalize(device)
     backend = _backend(device)
     vertices, faces = load_mesh(mesh_or_vertices, faces)

@@ -414,6 +414,13 @@ def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha,
     sxy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.0)
     sxz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.0)
     plo, phi, psx, psy, pkind = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.0, 0.0)
+    # pad the slab's plane term by PIXEL_PAD grid units: kind 1 bounds z
+    # directly; kind 0 bounds the plane value |n.c - d|, in units of |n|
+    if pkind == 1:
+        plo -= PIXEL_PAD
+        phi += PIXEL_PAD
+    elif pkind == 0:
+        phi += PIXEL_PAD * (abs(psx) + abs(psy))
     for i in range(r0, r1 + 1):
         xc = i + 0.5
         ylo, yhi = apply_terms(sxy, xc, ymin, ymax)
@@ -423,8 +430,7 @@ def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha,
         j0, j1 = centre_span(ylo - PIXEL_PAD, yhi + PIXEL_PAD, ny)
         for j in range(j0, j1 + 1):
             yc = j + 0.5
-            lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plo - PIXEL_PAD, phi + PIXEL_PAD,
-                                 psx, psy, pkind, xc, yc)
+            lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plo, phi, psx, psy, pkind, xc, yc)
             lo, hi = apply_terms(pyz, yc, max(lo, zmin), min(hi, zmax))
             k0, k1 = centre_span(lo, hi, nz)
             for k in range(k0, k1 + 1):

@@ -120,11 +120,11 @@ def _exit(i, s, o, d):
 
 
 @jit(inline="always")
-def _pick(c, s, lo, hi, d, side):
-    """Cell (size s, index clamped to [lo, hi]) whose closed box holds
-    coordinate c; on a face between two cells, the one BEHIND the ray
+def _pick(c, inv_s, lo, hi, d, side):
+    """Cell (size s = 1 / inv_s, index clamped to [lo, hi]) whose closed box
+    holds coordinate c; on a face between two cells, the one BEHIND the ray
     (closed start), or the ``side`` one (0: lower, 1: upper) when d == 0."""
-    q = c / s                            # s is a power of two: exact
+    q = c * inv_s                        # s is a power of two: exact, no division
     i = int(math.floor(q))
     if q == i:
         if d > 0.0 or (d == 0.0 and side == 0):
@@ -230,17 +230,19 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
     sx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
     sy = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
     lvl = top
-    s = 1.0
+    s = 1.0                              # cell size of the level, a power of two
+    inv_s = 1.0
     for _ in range(top):
         s *= 2.0
+        inv_s *= 0.5
     # the current level's layout, reloaded only when the level changes
     off = meta[lvl, 0]
     X = meta[lvl, 1]
     Y = meta[lvl, 2]
     t_in = t_lo
     z_in = _at(oz, dz, ez, t_in, t1)
-    I = _pick(_at(ox, dx, ex, t_in, t1), s, 0, X - 1, dx, side_x)
-    J = _pick(_at(oy, dy, ey, t_in, t1), s, 0, Y - 1, dy, side_y)
+    I = _pick(_at(ox, dx, ex, t_in, t1), inv_s, 0, X - 1, dx, side_x)
+    J = _pick(_at(oy, dy, ey, t_in, t1), inv_s, 0, Y - 1, dy, side_y)
     tx = _exit(I, s, ox, dx)
     ty = _exit(J, s, oy, dy)
     while True:
@@ -261,11 +263,12 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
                     # DESCEND into the child holding p(t_in) (closed start)
                     lvl -= 1
                     s *= 0.5
+                    inv_s *= 2.0
                     off = meta[lvl, 0]
                     X = meta[lvl, 1]
                     Y = meta[lvl, 2]
-                    I = _pick(_at(ox, dx, ex, t_in, t1), s, 2 * I, 2 * I + 1, dx, side_x)
-                    J = _pick(_at(oy, dy, ey, t_in, t1), s, 2 * J, 2 * J + 1, dy, side_y)
+                    I = _pick(_at(ox, dx, ex, t_in, t1), inv_s, 2 * I, 2 * I + 1, dx, side_x)
+                    J = _pick(_at(oy, dy, ey, t_in, t1), inv_s, 2 * J, 2 * J + 1, dy, side_y)
                     tx = _exit(I, s, ox, dx)
                     ty = _exit(J, s, oy, dy)
                     continue
@@ -293,6 +296,7 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
                 J >>= 1
                 lvl += 1
                 s *= 2.0
+                inv_s *= 0.5
                 up = True
             tx = _exit(I, s, ox, dx)
             if up:
@@ -308,6 +312,7 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
                 J >>= 1
                 lvl += 1
                 s *= 2.0
+                inv_s *= 0.5
                 up = True
             ty = _exit(J, s, oy, dy)
             if up:
@@ -320,15 +325,16 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
 
 @jit(inline="always")
 def _sides(o, d, n):
-    """Side runs for one axis: (first, last) side index.  Two runs only for a
-    ray with d == 0 lying exactly on an inner grid plane."""
+    """Side runs for one axis as a 2-bit set (bit 0: the "-" side, bit 1:
+    the "+" side).  Both only for a ray with d == 0 lying exactly on an inner
+    grid plane; one side otherwise (the inner one on the grid's own faces)."""
     if d == 0.0 and o == math.floor(o):
         if o <= 0.0:
-            return 1, 1
+            return 2
         if o >= n:
-            return 0, 0
-        return 0, 1
-    return 0, 0
+            return 1
+        return 3
+    return 1
 
 
 @jit
@@ -338,33 +344,38 @@ def trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, first)
     units).  Returns ``(hit, t, i, j, k)``; ``t = inf`` and ``-1`` when none.
     ``top`` is the level the walk starts at (``len(levels) - 1`` for the
     hierarchical traversal, 0 for the flat baseline)."""
-    nx = meta[0, 1]
-    ny = meta[0, 2]
-    t_lo, t_hi = _slab(ox, dx, nx, 0.0, t1)
-    t_lo, t_hi = _slab(oy, dy, ny, t_lo, t_hi)
+    t_lo, t_hi = _slab(ox, dx, meta[0, 1], 0.0, t1)
+    t_lo, t_hi = _slab(oy, dy, meta[0, 2], t_lo, t_hi)
     t_lo, t_hi = _slab(oz, dz, nz, t_lo, t_hi)
     if not t_lo <= t_hi:
         return False, INF, -1, -1, -1
-    ax0, ax1 = _sides(ox, dx, nx)
-    ay0, ay1 = _sides(oy, dy, ny)
+    # the side runs as one 4-bit set (bit 2 * side_y + side_x): a single
+    # small loop counter instead of two nested loops keeps registers low
+    runs_x = _sides(ox, dx, meta[0, 1])
+    runs_y = _sides(oy, dy, meta[0, 2])
+    runs = 0
+    for r in range(4):
+        if (runs_x >> (r & 1)) & 1 and (runs_y >> (r >> 1)) & 1:
+            runs |= 1 << r
     best_t = INF
     bi = -1
     bj = -1
     bk = -1
     found = False
-    for side_x in range(ax0, ax1 + 1):
-        for side_y in range(ay0, ay1 + 1):
-            hit, t, i, j, k = walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez,
-                                   t1, t_lo, t_hi, side_x, side_y, first)
-            if hit:
-                if not first:
-                    return True, t, i, j, k
-                if not found or t < best_t:
-                    found = True
-                    best_t = t
-                    bi = i
-                    bj = j
-                    bk = k
+    for r in range(4):
+        if (runs >> r) & 1 == 0:
+            continue
+        hit, t, i, j, k = walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez,
+                               t1, t_lo, t_hi, r & 1, r >> 1, first)
+        if hit:
+            if not first:
+                return True, t, i, j, k
+            if not found or t < best_t:
+                found = True
+                best_t = t
+                bi = i
+                bj = j
+                bk = k
     return found, best_t, bi, bj, bk
 
 

@@ -13,10 +13,14 @@ Arrays passed in (float64 unless said):
 ``light`` (12,)
     ``corner(3) edge1(3) edge2(3) colour(3)``: the rectangle
     ``corner + a edge1 + b edge2``, ``a, b`` in ``[0, 1]``.
-``params`` (10,)
-    ``bias ambient n_object strata_x strata_y bg_r bg_g bg_b textured 0``:
-    ``bias`` is the world distance the shadow-ray origin is pushed along the
-    normal; triangles ``>= n_object`` are receivers only (the ground).
+``params`` (12,)
+    ``bias ambient n_object strata_x strata_y bg_r bg_g bg_b textured
+    1/strata_x 1/strata_y 0``: ``bias`` is the world distance the shadow-ray
+    origin is pushed along the normal; triangles ``>= n_object`` are
+    receivers only (the ground).
+``light_g`` (9,)
+    the light's corner and edges in the occluder grid's units: the shadow
+    rays are generated and traced in grid units (``ray_frame``).
 
 Visibility buffer: one int64 key per pixel, ``(q << 32) | face`` with ``q``
 the depth quantized to 31 bits, so an atomic min keeps the nearest fragment
@@ -116,20 +120,36 @@ def _mix(x):
     return x
 
 
+R2_A1 = 0.7548776662466927   # the R2 sequence (additive recurrence of the plastic number)
+R2_A2 = 0.5698402909980532
+
+
 @jit(inline="always")
-def _uniform(seed, q, k, axis):
-    h = _mix(_mix(_mix(seed * 2 + axis) ^ (q & M32)) ^ (k & M32))
-    return (h >> 8) * (1.0 / 16777216.0)
+def pixel_rotation(seed, q):
+    """Per-pixel random offsets (r1, r2) in [0, 1), fixed by ``seed``: the
+    Cranley-Patterson rotation of the pixel's jitter sequence."""
+    s = _mix(seed * 2 + 1)
+    h1 = _mix(s ^ (q & M32))
+    h2 = _mix(h1 ^ 0x5BD1E995)
+    return (h1 >> 8) * (1.0 / 16777216.0), (h2 >> 8) * (1.0 / 16777216.0)
 
 
-@jit
-def light_sample(light, params, spp, seed, q, k):
-    """Sample k of pixel q on the light: jittered stratum k of a
-    strata_x x strata_y grid (row major), fixed by ``seed``."""
-    nsx = int(params[3])
-    nsy = int(params[4])
-    a = ((k % nsx) + _uniform(seed, q, k, 0)) / nsx
-    b = ((k // nsx) % nsy + _uniform(seed, q, k, 1)) / nsy
+@jit(inline="always")
+def light_sample(light, params, r1, r2, k):
+    """Sample k of a pixel on the light: stratum k (row major) of the
+    ``params[3] x params[4]`` grid, jittered inside it by point k of the R2
+    sequence rotated by the pixel's (r1, r2).  Cheap on purpose (no integer
+    division): it runs once per shadow ray."""
+    nsx = params[3]
+    inv_x = params[9]
+    ib = math.floor((k + 0.5) * inv_x)          # k // nsx, exact for k < 2^40
+    ia = k - ib * nsx
+    j1 = r1 + (k + 1) * R2_A1
+    j1 -= math.floor(j1)
+    j2 = r2 + (k + 1) * R2_A2
+    j2 -= math.floor(j2)
+    a = (ia + j1) * inv_x
+    b = (ib + j2) * params[10]
     return (light[0] + a * light[3] + b * light[6], light[1] + a * light[4] + b * light[7],
             light[2] + a * light[5] + b * light[8])
 
@@ -165,15 +185,40 @@ def surface(cam, verts, faces, keys, width, height, q):
             f, u, v)
 
 
-@jit
-def pixel_rays(cam, light, verts, faces, keys, params, width, height, spp, seed, q,
-               points, normals, starts, ends, lit, row):
-    """Write the spp shadow segments of pixel q from row ``row`` on."""
-    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+@jit(inline="always")
+def ray_frame(params, origin, pitch, px, py, pz, nx, ny, nz):
+    """A surface point's shadow-ray frame in GRID UNITS: the start pushed by
+    ``bias`` along the normal, the normal scaled to grid units (n x pitch)
+    and the constant of the surface's plane there (n . (p - origin)), so the
+    ray loop never converts a light sample (the light is given in grid
+    units too)."""
     bias = params[0]
-    c = px * nx + py * ny + pz * nz
+    return ((px + bias * nx - origin[0]) / pitch[0], (py + bias * ny - origin[1]) / pitch[1],
+            (pz + bias * nz - origin[2]) / pitch[2], nx * pitch[0], ny * pitch[1],
+            nz * pitch[2],
+            (px - origin[0]) * nx + (py - origin[1]) * ny + (pz - origin[2]) * nz)
+
+
+@jit(inline="always")
+def above_horizon(lx, ly, lz, nx, ny, nz, c):
+    """Whether light point l is strictly above the surface's plane
+    ``n . x = c``: only those samples are traced."""
+    return lx * nx + ly * ny + lz * nz > c
+
+
+@jit
+def pixel_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height, spp,
+               seed, q, points, normals, starts, ends, ends_world, lit, row):
+    """Write the spp shadow segments of pixel q from row ``row`` on: the
+    surface point and normal (world), the start and end (grid units, exactly
+    what the renderer traces), the end in world coordinates, and whether the
+    sample is above the horizon (traced at all)."""
+    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+    gx, gy, gz, ngx, ngy, ngz, cg = ray_frame(params, origin, pitch, px, py, pz, nx, ny, nz)
+    r1, r2 = pixel_rotation(seed, q)
     for k in range(spp):
-        lx, ly, lz = light_sample(light, params, spp, seed, q, k)
+        lx, ly, lz = light_sample(light_g, params, r1, r2, k)
+        wx, wy, wz = light_sample(light, params, r1, r2, k)
         r = row + k
         points[r, 0] = px
         points[r, 1] = py
@@ -181,37 +226,29 @@ def pixel_rays(cam, light, verts, faces, keys, params, width, height, spp, seed,
         normals[r, 0] = nx
         normals[r, 1] = ny
         normals[r, 2] = nz
-        starts[r, 0] = px + bias * nx
-        starts[r, 1] = py + bias * ny
-        starts[r, 2] = pz + bias * nz
+        starts[r, 0] = gx
+        starts[r, 1] = gy
+        starts[r, 2] = gz
         ends[r, 0] = lx
         ends[r, 1] = ly
         ends[r, 2] = lz
-        lit[r] = ok and above_horizon(lx, ly, lz, nx, ny, nz, c)
-
-
-@jit(inline="always")
-def above_horizon(lx, ly, lz, nx, ny, nz, c):
-    """Whether light point l is strictly above the plane n . x = c of a
-    surface point (c = n . p): only those samples are traced."""
-    return lx * nx + ly * ny + lz * nz > c
+        ends_world[r, 0] = wx
+        ends_world[r, 1] = wy
+        ends_world[r, 2] = wz
+        lit[r] = ok and above_horizon(lx, ly, lz, ngx, ngy, ngz, cg)
 
 
 @jit
-def visible_fraction(pyr, meta, top, nz, nw, origin, pitch, light, params, spp, seed, q,
-                     gx, gy, gz, nx, ny, nz_, c):
-    """Fraction of the spp light samples of pixel q seen from a surface
-    point: a sample counts if it is above the surface's horizon (plane
-    ``n . x = c``) and the shadow segment from the biased start ``g`` (grid
-    units) to it meets no set voxel.  Kept small: this loop is the hot one."""
-    count = 0
-    for k in range(spp):
-        lx, ly, lz = light_sample(light, params, spp, seed, q, k)
-        if above_horizon(lx, ly, lz, nx, ny, nz_, c) and not segment_occluded(
-                pyr, meta, top, nz, nw, gx, gy, gz, (lx - origin[0]) / pitch[0],
-                (ly - origin[1]) / pitch[1], (lz - origin[2]) / pitch[2]):
-            count += 1
-    return count / spp
+def sample_visible(pyr, meta, top, nz, nw, light_g, params, state, q, k):
+    """Whether light sample k of covered pixel q is seen from its surface
+    point (everything in grid units, see ``ray_frame``): above the surface's
+    horizon, and the shadow segment from the biased start to it meets no set
+    voxel.  The one per-ray body of the renderer."""
+    lx, ly, lz = light_sample(light_g, params, state[13, q], state[14, q], k)
+    if not above_horizon(lx, ly, lz, state[3, q], state[4, q], state[5, q], state[6, q]):
+        return False
+    return not segment_occluded(pyr, meta, top, nz, nw, state[0, q], state[1, q], state[2, q],
+                                lx, ly, lz)
 
 
 @jit
@@ -254,29 +291,70 @@ def _background(image, q, params):
     image[q, 2] = params[7]
 
 
+# per covered pixel, stored as rows of a (PIXEL_STATE, H*W) array (structure of
+# arrays: the 32 pixels of a warp read neighbouring addresses):
+# ray_frame (7, grid units), A (3), B (3), r1, r2
+PIXEL_STATE = 15
+
+
 @jit
-def shade_pixel(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv, texture,
-                colours, keys, params, width, height, spp, seed, q, image, visible):
-    """Pixel q of the image: direct diffuse lighting times the visible
-    fraction of the light (``_terms``); the background colour where no
-    triangle covers it (visible = -1 there)."""
-    ok, px, py, pz, nx, ny, nz_, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+def shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
+                width, height, seed, q, state, image, visible):
+    """First pass over pixel q: its surface point, its shadow-ray frame in
+    grid units (``ray_frame``), its jitter rotation and the lighting terms
+    ``A``, ``B`` (pixel = A + B x visible fraction, see ``_terms``), into
+    column q of ``state``; the background where no triangle covers it (visible = -1).
+    Split from the rays so that the ray kernel keeps few registers."""
+    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
     if not ok:
         _background(image, q, params)
         visible[q] = -1.0
         return
     r, g, b = _albedo(uv, texture, colours, params, f, u, v)
-    ar, ag, ab, br, bg, bb = _terms(light, params, r, g, b, px, py, pz, nx, ny, nz_)
-    bias = params[0]
-    vis = visible_fraction(pyr, meta, top, nz, nw, origin, pitch, light, params, spp, seed, q,
-                           (px + bias * nx - origin[0]) / pitch[0],
-                           (py + bias * ny - origin[1]) / pitch[1],
-                           (pz + bias * nz_ - origin[2]) / pitch[2],
-                           nx, ny, nz_, px * nx + py * ny + pz * nz_)
-    image[q, 0] = ar + br * vis
-    image[q, 1] = ag + bg * vis
-    image[q, 2] = ab + bb * vis
+    ar, ag, ab, br, bg, bb = _terms(light, params, r, g, b, px, py, pz, nx, ny, nz)
+    gx, gy, gz, ngx, ngy, ngz, cg = ray_frame(params, origin, pitch, px, py, pz, nx, ny, nz)
+    r1, r2 = pixel_rotation(seed, q)
+    state[0, q] = gx
+    state[1, q] = gy
+    state[2, q] = gz
+    state[3, q] = ngx
+    state[4, q] = ngy
+    state[5, q] = ngz
+    state[6, q] = cg
+    state[7, q] = ar
+    state[8, q] = ag
+    state[9, q] = ab
+    state[10, q] = br
+    state[11, q] = bg
+    state[12, q] = bb
+    state[13, q] = r1
+    state[14, q] = r2
+    visible[q] = 0.0
+
+
+@jit
+def shade_finish(q, count, spp, state, image, visible):
+    """Last pass over pixel q: its colour from ``count`` of spp samples seen."""
+    if visible[q] < 0.0:
+        return
+    vis = count / spp
+    image[q, 0] = state[7, q] + state[10, q] * vis
+    image[q, 1] = state[8, q] + state[11, q] * vis
+    image[q, 2] = state[9, q] + state[12, q] * vis
     visible[q] = vis
+
+
+@jit
+def shade_rays(pyr, meta, top, nz, nw, light_g, params, spp, q, state, image, visible):
+    """The spp shadow rays of pixel q in one loop, then its colour (the CPU's
+    schedule, and the CUDA "pixel" mapping)."""
+    if visible[q] < 0.0:
+        return
+    count = 0
+    for k in range(spp):
+        if sample_visible(pyr, meta, top, nz, nw, light_g, params, state, q, k):
+            count += 1
+    shade_finish(q, count, spp, state, image, visible)
 
 
 @jit

@@ -59,9 +59,9 @@ def _runtime():
         raise _state["error"]
     try:
         from numba import cuda
-    except ImportError as exc:  # numba without the CUDA target package
-        raise ImportError(f"device='cuda' needs numba-cuda, which is not installed: "
-                          f"{INSTALL_HINT}") from exc
+    except ImportError as exc:  # numba without the CUDA target package, or its bindings
+        raise ImportError(f"device='cuda' needs numba-cuda and its CUDA libraries, which are "
+                          f"not installed ({exc}): {INSTALL_HINT}") from exc
     if not _simulator():
         try:
             ok = cuda.is_available()

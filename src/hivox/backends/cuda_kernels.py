@@ -71,6 +71,10 @@ ITEM_ROWS = _env_int("HIVOX_CUDA_ITEM_ROWS", 8)
 ITEM_COST = _env_int("HIVOX_CUDA_ITEM_COST", 64)
 SLOT_SHIFT = 36      # packed counter: big-triangle count << 36 | item count
 ITEM_MASK = (1 << SLOT_SHIFT) - 1
+# Register cap of the triangle kernels (0: none).  The conservative body keeps
+# ~50 per-triangle doubles live (the separating-axis terms): ~160 registers,
+# 12 warps per SM; a cap trades spills for occupancy (bench sweeps it).
+MAX_REGISTERS = _env_int("HIVOX_CUDA_MAXREG", 0)
 MAX_FACES = 1 << (63 - SLOT_SHIFT)
 
 
@@ -151,9 +155,10 @@ def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None
     (dead branches removed: fewer registers, more threads in flight)."""
     item_cost = int(ITEM_COST if item_cost is None else item_cost)
     item_rows = int(ITEM_ROWS if item_rows is None else item_rows)
-    key = (int(method), bool(use_alpha), bool(balanced), item_cost, item_rows)
+    key = (int(method), bool(use_alpha), bool(balanced), item_cost, item_rows, MAX_REGISTERS)
     if key in _TRIANGLE_KERNELS:
         return _TRIANGLE_KERNELS[key]
+    jit = cuda.jit(max_registers=MAX_REGISTERS) if MAX_REGISTERS and not SIMULATOR else cuda.jit
     METHOD = int(method)
     USE_ALPHA = bool(use_alpha)
     BALANCED = bool(balanced)
@@ -175,7 +180,7 @@ def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None
         cost = min(ys, COST) + min(zs, COST) + 2.0
         return max(1, min(ROWS, int(COST / cost)))
 
-    @cuda.jit
+    @jit
     def triangles(verts, faces, words, nz, uv, alpha, threshold, counter, slot,
                   big_face, big_start):
         f = cuda.grid(1)
@@ -227,7 +232,7 @@ def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None
             R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, METHOD, uv, alpha,
                                 threshold, USE_ALPHA)
 
-    @cuda.jit
+    @jit
     def items(verts, faces, words, nz, uv, alpha, threshold, counter, slot, big_face, big_start):
         packed = int64(counter[slot])
         nbig = packed >> SLOT_SHIFT

@@ -12,6 +12,7 @@ import collections
 import math
 import os
 import threading
+import warnings
 import weakref
 
 import numpy as np
@@ -208,9 +209,16 @@ class _Launcher:
         self.entries = collections.OrderedDict()
         self.broken = not FAST_LAUNCH
 
+    def _plain(self, griddim, blockdim, args):
+        # small grids are deliberate here (the pyramid's top levels, the
+        # input check): no "low occupancy" performance warning for them
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*under-utilization")
+            self.kernel[griddim, blockdim](*args)
+
     def __call__(self, index, griddim, blockdim, args):
         if self.broken or not FAST_LAUNCH:
-            self.kernel[griddim, blockdim](*args)
+            self._plain(griddim, blockdim, args)
             return
         key = [index, griddim, blockdim]
         for a in args:
@@ -225,7 +233,7 @@ class _Launcher:
                 entry.launch(entry.stream, entry.config, entry.function, *entry.args)
                 return
             del self.entries[key]
-        self.kernel[griddim, blockdim](*args)
+        self._plain(griddim, blockdim, args)
         try:
             entry = self._prepare(griddim, blockdim, args)
         except Exception:  # noqa: BLE001 - unexpected numba-cuda internals: plain launches

@@ -126,26 +126,35 @@ def rasterize(cam, verts, faces, uv, alpha, threshold, n_alpha, items, width, he
 # ------------------------------------------------------------ shadow pass
 
 @pjit
-def _shade(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv, texture,
-           colours, keys, params, width, height, spp, seed, q0, q1, image, visible):
+def _shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
+                 width, height, seed, state, image, visible):
+    for q in prange(width * height):
+        V.shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin,
+                      pitch, width, height, seed, q, state, image, visible)
+
+
+@pjit
+def _shade_rays(pyr, meta, top, nz, nw, light_g, params, spp, q0, q1, state, image, visible):
     for q in prange(q0, q1):
-        V.shade_pixel(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv,
-                      texture, colours, keys, params, width, height, spp, seed, q,
-                      image, visible)
+        V.shade_rays(pyr, meta, top, nz, nw, light_g, params, spp, q, state, image, visible)
 
 
-def shade(p, cam, light, verts, faces, uv, texture, colours, keys, params, width, height,
-          spp, seed, chunks=None):
+def shade(p, cam, light, light_g, verts, faces, uv, texture, colours, keys, params, width,
+          height, spp, seed, chunks=None):
     """(H*W, 3) float32 image and (H*W,) float32 visible fraction (-1 where
     no surface).  ``chunks`` wraps the pixel-range iterator (a progress bar)."""
-    image = np.zeros((height * width, 3), np.float32)
-    visible = np.zeros(height * width, np.float32)
     n = width * height
-    step = max(width * 8, 1)
+    image = np.zeros((n, 3), np.float32)
+    visible = np.zeros(n, np.float32)
+    state = np.empty((V.PIXEL_STATE, n))
+    _shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, p.origin, p.pitch,
+                 width, height, seed, state, image, visible)
+    # one parallel region, or bands of rows when a progress bar wants steps
+    step = max(width * 8, 1) if chunks else n
     ranges = [(a, min(a + step, n)) for a in range(0, n, step)]
     for q0, q1 in (chunks(ranges) if chunks else ranges):
-        _shade(p.pyr, p.meta, p.top, p.nz, p.nw, p.origin, p.pitch, cam, light, verts, faces, uv,
-               texture, colours, keys, params, width, height, spp, seed, q0, q1, image, visible)
+        _shade_rays(p.pyr, p.meta, p.top, p.nz, p.nw, light_g, params, spp, q0, q1, state, image,
+                    visible)
     return image, visible
 
 
@@ -167,24 +176,27 @@ def compose(cam, light, verts, faces, uv, texture, colours, keys, params, width,
 
 
 @pjit
-def _shadow_rays(cam, light, verts, faces, keys, params, width, height, spp, seed, pixels,
-                 points, normals, starts, ends, lit):
+def _shadow_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height,
+                 spp, seed, pixels, points, normals, starts, ends, ends_world, lit):
     for n in prange(pixels.shape[0]):
-        V.pixel_rays(cam, light, verts, faces, keys, params, width, height, spp, seed, pixels[n],
-                     points, normals, starts, ends, lit, n * spp)
+        V.pixel_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height,
+                     spp, seed, pixels[n], points, normals, starts, ends, ends_world, lit, n * spp)
 
 
-def shadow_rays(cam, light, verts, faces, keys, params, width, height, spp, seed, pixels):
+def shadow_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height,
+                spp, seed, pixels):
     """The exact shadow segments the renderer traces for ``pixels`` (flat
-    indices of covered pixels): surface points, normals, biased starts, light
-    samples and whether each sample is above the surface's horizon."""
+    indices of covered pixels): surface points and normals (world), starts
+    and ends in GRID UNITS (biased starts; bit for bit the renderer's), ends
+    in world coordinates, and whether each sample is above the horizon."""
     n = pixels.shape[0] * spp
     points = np.zeros((n, 3))
     normals = np.zeros((n, 3))
     starts = np.zeros((n, 3))
     ends = np.zeros((n, 3))
+    ends_world = np.zeros((n, 3))
     lit = np.zeros(n, np.bool_)
     if n:
-        _shadow_rays(cam, light, verts, faces, keys, params, width, height, spp, seed, pixels,
-                     points, normals, starts, ends, lit)
-    return points, normals, starts, ends, lit
+        _shadow_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height,
+                     spp, seed, pixels, points, normals, starts, ends, ends_world, lit)
+    return points, normals, starts, ends, ends_world, lit

@@ -7,23 +7,33 @@ fails at that call with one sentence saying what to install.  The kernels
 are built on first use, so this module also runs under the numba-cuda
 simulator (``NUMBA_ENABLE_CUDASIM=1 NUMBA_DISABLE_JIT=1``).
 
-Performance notes (the design the H100 targets rest on): one thread per ray
-with no local arrays (the walk's state is a dozen scalars); rays in a warp
-are neighbours (pixels are mapped to threads in 8 x 4 tiles, the samples of
-a pixel are looped in its thread), so the xy-mip column words they fetch are
-the same cache lines; the pyramid is one flat word array, so a column test
-is one 32-bit load per 32 z cells.
+Performance notes (the design the H100 targets rest on):
+
+- one thread per shadow ray, no local arrays (the walk's state is a dozen
+  scalars; ``tests/test_trace_cuda_sim.py`` checks the PTX has no local
+  memory), no integer division in the ray kernel;
+- a frame is three launches: a per-pixel setup (surface point, ray frame
+  in grid units, lighting terms) into a structure-of-arrays scratch, the
+  rays (a 3D grid: pixel x, pixel y, sample; blocks of 8 x 4 pixels x a few
+  samples, so a warp traces one sample of an 8 x 4 pixel tile: coherent
+  rays fetching the same column words; the visible count of each pixel
+  gathered with an atomic add), and the colours.  Splitting the setup off
+  the rays keeps the ray kernel near 100 registers (the loop-per-pixel
+  schedule, ``mapping="pixel"``, needs about 150);
+- the pyramid is one flat word array: a column test is one 32-bit load per
+  32 z cells, and the coarse levels of every ray's walk are the same words.
 """
 
 import functools
 
 import numpy as np
 
-from .._jit import jit
 from .._kernels import traverse as T
 from .._kernels import vbuffer as V
 
 THREADS = 128          # threads per block (tests use tiny blocks)
+MAX_REGISTERS = None   # cuda.jit(max_registers=...) of the ray kernels; None: the compiler's
+                       # choice (set before the first launch; bench --max-registers)
 TILE_W, TILE_H = 8, 4  # pixel tile of one warp
 
 
@@ -90,38 +100,50 @@ def _raster_k(cam, verts, faces, uv, alpha, threshold, n_alpha, item_face, item_
                 cuda.atomic.min(keys, py * width + px, key)
 
 
-def _shade_k(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv, texture,
-             colours, keys, params, width, height, spp, seed, image, visible):
-    q = _tile_pixel(cuda.grid(1), width, height)
-    if q >= 0:
-        V.shade_pixel(pyr, meta, top, nz, nw, origin, pitch, cam, light, verts, faces, uv,
-                      texture, colours, keys, params, width, height, spp, seed, q, image,
-                      visible)
+def _setup_k(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch, width,
+             height, seed, state, image, visible, counts):
+    q = cuda.grid(1)
+    if q < width * height:
+        V.shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
+                      width, height, seed, q, state, image, visible)
+        counts[q] = 0
+
+
+def _rays_k(pyr, meta, top, nz, nw, light_g, params, spp, state, visible, counts, width, height):
+    """One thread per shadow ray (pixel x, pixel y, sample k): blocks are
+    8 x 4 pixels x a few samples, so a warp traces one sample of an 8 x 4
+    pixel tile, and no thread does an integer division."""
+    px, py, k = cuda.grid(3)
+    if px < width and py < height and k < spp:
+        q = py * width + px
+        if visible[q] >= 0.0 and V.sample_visible(pyr, meta, top, nz, nw, light_g, params, state,
+                                                  q, k):
+            cuda.atomic.add(counts, q, 1)
+
+
+def _finish_k(spp, state, image, visible, counts):
+    q = cuda.grid(1)
+    if q < visible.shape[0]:
+        V.shade_finish(q, counts[q], spp, state, image, visible)
+
+
+def _rays_pixel_k(pyr, meta, top, nz, nw, light_g, params, spp, state, image, visible, width,
+                  height):
+    """One thread per pixel looping over its samples (the CPU's schedule);
+    blocks of 8 x (4 n) pixels, a warp per 8 x 4 tile."""
+    px, py = cuda.grid(2)
+    if px < width and py < height:
+        V.shade_rays(pyr, meta, top, nz, nw, light_g, params, spp, py * width + px, state, image,
+                     visible)
 
 
 @functools.lru_cache(maxsize=None)
 def kernels():
-    return dict(occluded=cuda.jit(_occluded_k), first_hit=cuda.jit(_first_hit_k),
-                raster=cuda.jit(_raster_k), shade=cuda.jit(_shade_k))
-
-
-@jit
-def _tile_pixel(t, width, height):
-    """Pixel of thread t when warps cover 8 x 4 pixel tiles (row-major
-    tiles), or -1 past the image."""
-    per = TILE_W * TILE_H
-    tiles_x = (width + TILE_W - 1) // TILE_W
-    tile = t // per
-    lane = t % per
-    px = (tile % tiles_x) * TILE_W + lane % TILE_W
-    py = (tile // tiles_x) * TILE_H + lane // TILE_W
-    if px >= width or py >= height:
-        return -1
-    return py * width + px
-
-
-def tile_threads(width, height):
-    return (-(-width // TILE_W)) * (-(-height // TILE_H)) * TILE_W * TILE_H
+    kw = {} if MAX_REGISTERS is None else dict(max_registers=int(MAX_REGISTERS))
+    return dict(occluded=cuda.jit(**kw)(_occluded_k), first_hit=cuda.jit(**kw)(_first_hit_k),
+                raster=cuda.jit(_raster_k), setup=cuda.jit(_setup_k),
+                rays=cuda.jit(**kw)(_rays_k), finish=cuda.jit(_finish_k),
+                rays_pixel=cuda.jit(**kw)(_rays_pixel_k))
 
 
 def _blocks(n, threads):
@@ -216,18 +238,47 @@ def rasterize(device, cam, verts, faces, uv, alpha, threshold, n_alpha, items, w
         return keys
 
 
-def shade(p, cam, light, verts, faces, uv, texture, colours, keys, params, width, height, spp,
-          seed, threads=None, image=None, visible=None, stream=0):
-    """Launch the shadow pass; returns the device (H*W, 3) image and (H*W,)
-    visible fraction (allocated when not given)."""
+MAPPINGS = ("ray", "pixel")
+MAPPING = "ray"        # default thread mapping of the shadow rays (bench --mapping)
+
+
+def shade(p, cam, light, light_g, verts, faces, uv, texture, colours, keys, params, width,
+          height, spp, seed, threads=None, image=None, visible=None, scratch=None, stream=0,
+          mapping=None):
+    """Launch the shadow pass: a per-pixel setup, the rays, the colours.
+    ``mapping="ray"``: one thread per shadow ray (pixel x sample, a 2D grid;
+    counts gathered with an atomic add), ``"pixel"``: one thread per pixel
+    looping over its samples.  Returns the device (H*W, 3) image, (H*W,)
+    visible fraction and the scratch buffers (pass them back to reuse)."""
     cuda = require_cuda(p.device)
     threads = threads or THREADS
+    mapping = mapping or MAPPING
+    if mapping not in MAPPINGS:
+        raise ValueError(f"`mapping` must be one of {MAPPINGS}, got {mapping!r}")
+    n = width * height
     with on(p.device):
         if image is None:
-            image = cuda.device_array((height * width, 3), np.float32)
+            image = cuda.device_array((n, 3), np.float32)
         if visible is None:
-            visible = cuda.device_array(height * width, np.float32)
-        kernels()["shade"][_blocks(tile_threads(width, height), threads), threads, stream](
-            p.pyr, p.meta, p.top, p.nz, p.nw, p.origin, p.pitch, cam, light, verts, faces, uv,
-            texture, colours, keys, params, width, height, spp, seed, image, visible)
-        return image, visible
+            visible = cuda.device_array(n, np.float32)
+        if scratch is None:
+            scratch = (cuda.device_array((V.PIXEL_STATE, n), np.float64),
+                       cuda.device_array(n, np.int32))
+        state, counts = scratch
+        k = kernels()
+        k["setup"][_blocks(n, threads), threads, stream](
+            cam, light, verts, faces, uv, texture, colours, keys, params, p.origin, p.pitch,
+            width, height, seed, state, image, visible, counts)
+        deep = max(1, threads // (TILE_W * TILE_H))        # samples (or tile rows) per block
+        tiles = (_blocks(width, TILE_W), _blocks(height, TILE_H))
+        if mapping == "ray":
+            k["rays"][(tiles[0], tiles[1], _blocks(spp, deep)), (TILE_W, TILE_H, deep), stream](
+                p.pyr, p.meta, p.top, p.nz, p.nw, light_g, params, spp, state, visible, counts,
+                width, height)
+            k["finish"][_blocks(n, threads), threads, stream](spp, state, image, visible, counts)
+        else:
+            k["rays_pixel"][(tiles[0], _blocks(height, TILE_H * deep)), (TILE_W, TILE_H * deep),
+                            stream](
+                p.pyr, p.meta, p.top, p.nz, p.nw, light_g, params, spp, state, image, visible,
+                width, height)
+        return image, visible, scratch

@@ -243,7 +243,10 @@ def _create():
         raise GLUnavailableError(
             f"could not create a headless OpenGL {REQUIRED_VERSION // 100}.{REQUIRED_VERSION % 100 // 10} "
             f"context through EGL ({exc}); {INSTALL_HINT}") from exc
-    ctx.gc_mode = "auto"
+    try:   # objects a caller drops (a GLGrid not released) are freed when collected
+        ctx.gc_mode = "auto"
+    except (AttributeError, ValueError):   # moderngl < 5.9: released explicitly only
+        pass
     return ctx
 
 

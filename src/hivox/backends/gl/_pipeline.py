@@ -445,10 +445,10 @@ def draw_points(st, geom, tile, tex, shape, opts, placement):
 def elapsed_ns(query):
     """A timer query's result in ns, None when the driver gave no valid one
     (moderngl reads 32 bits: 2^32 - 1 means saturated or unavailable; Mesa's
-    llvmpipe gives such values, and 0 for compute work, since it times CPU
-    submission rather than execution; no real pass takes 0 ns)."""
+    llvmpipe gives such values, and 0 or 1 for compute work, since it times
+    CPU submission rather than execution; no real pass takes under 100 ns)."""
     ns = int(query.elapsed)
-    return None if ns == 0 or ns >= 0xFFFFFFFF else ns
+    return None if ns < 100 or ns >= 0xFFFFFFFF else ns
 
 
 def render_tile(st, tile, tex, draw, opts):

@@ -1,0 +1,269 @@
+"""Benchmark of the applications (issue 7), CPU and CUDA.
+
+collision  the knot (52,992 triangles) against a moving copy of itself:
+           ``transform``: b = the same grid moved by a rigid T(t) (a yes/no
+           query, and a query collecting every contact, with the extra
+           contacts of the conservative slack counted against the exact
+           float64 box test, slack = 0); ``same``: the moved copy
+           re-voxelized into b's words every frame (voxelize + pyramid time
+           reported apart), then ``collide(a, b)`` against the dense word AND
+           of the same grids.  Queries per second = 1 / median query time.
+distance   ``distance_field`` of the knot's solid at 256^3 and 1024^3
+           (unsigned and signed), and scipy's ``distance_transform_edt`` on
+           the dense grid at 256^3 on the CPU (same numbers, the baseline).
+fill       ``voxelize(knot, fill=...)`` at 256^3 per fill mode (winding at
+           64^3: it is O(voxels x triangles)).
+
+Every timing: one warm-up call (JIT compile, reported as ``first_ms``), then
+the median of ``--repeat`` runs (CUDA: synchronized).  ``--quick``: small
+sizes, few repeats (a smoke run).
+
+    python bench/bench_apps.py [--quick] [--json out.json] [--devices cpu,cuda]
+                               [--sections collision,distance,fill]
+"""
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+
+import hivox  # noqa: E402
+from hivox.collide import collide  # noqa: E402
+from hivox.distance import distance_field  # noqa: E402
+
+SECTIONS = ("collision", "distance", "fill")
+
+
+def log(*a):
+    print(*a, flush=True)
+
+
+def machine():
+    import numba
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    info = {"cpu": cpu, "threads": numba.get_num_threads(), "python": platform.python_version(),
+            "numba": numba.__version__, "numpy": np.__version__}
+    try:
+        from numba import cuda
+        if cuda.is_available():
+            info["gpu"] = cuda.get_current_device().name.decode() if isinstance(
+                cuda.get_current_device().name, bytes) else str(cuda.get_current_device().name)
+    except Exception:  # noqa: BLE001 - no GPU info is fine
+        pass
+    return info
+
+
+def sync(device):
+    if device.startswith("cuda"):
+        from numba import cuda
+        cuda.synchronize()
+
+
+def timed(fn, device, repeat):
+    t = time.perf_counter()
+    out = fn()
+    sync(device)
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        sync(device)
+        times.append(time.perf_counter() - t)
+    return out, first * 1e3, statistics.median(times) * 1e3
+
+
+def rigid(t):
+    """The moving copy's pose at time t: a turn about a tilted axis and a
+    sweep through the knot along x (half the poses collide)."""
+    axis = np.array([0.3, 0.5, 0.81])
+    axis /= np.linalg.norm(axis)
+    a = 0.7 * t
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = [2.4 * np.cos(0.5 * t), 0.3 * np.sin(t), 0.1]
+    return T
+
+
+def bench_collision(devices, res, frames, repeat, out):
+    v, f = hivox.scenes.knot()
+    for device in devices:
+        a = hivox.voxelize(v, f, resolution=res, device=device)
+        a.hierarchy()
+        b = a.copy()
+        b.hierarchy()
+        # --- transform: b is a's grid moved by T(t)
+        poses = [rigid(2 * np.pi * k / frames) for k in range(frames)]
+        hits = [bool(collide(a, b, transform=T)) for T in poses]          # warm-up
+        t0 = time.perf_counter()
+        for T in poses:
+            collide(a, b, transform=T)
+        sync(device)
+        per = (time.perf_counter() - t0) / frames
+        extra, pairs, t_contacts = 0, 0, []
+        for T in poses[: max(1, frames // 4)]:
+            t = time.perf_counter()
+            r = collide(a, b, transform=T, contacts=True)
+            sync(device)
+            t_contacts.append(time.perf_counter() - t)
+            exact = collide(a, b, transform=T, contacts=True, slack=0.0)
+            extra += r.pairs - exact.pairs
+            pairs += exact.pairs
+        row = dict(section="collision", mode="transform", device=device, resolution=res,
+                   frames=frames, collide_fraction=float(np.mean(hits)),
+                   query_ms=per * 1e3, queries_per_s=1.0 / per,
+                   contacts_query_ms=statistics.median(t_contacts) * 1e3,
+                   exact_pairs=pairs, extra_pairs=extra)
+        out.append(row)
+        log(f"collision transform {device} {res}^3: {row['query_ms']:.3f} ms/query "
+            f"({row['queries_per_s']:.0f}/s), contacts {row['contacts_query_ms']:.2f} ms, "
+            f"{extra} extra of {pairs} exact pairs, {row['collide_fraction']:.0%} collide")
+        # --- same placement: re-voxelize the moved copy every frame
+        box = np.array([[-3.4, -1.6, -1.0], [3.4, 1.6, 1.0]])
+        a = hivox.voxelize(v, f, bounds=box, resolution=(2 * res, res, res // 2), device=device)
+        a.hierarchy()
+        b = a.copy()
+        t_vox, t_col, t_and, hits = [], [], [], []
+        for k in range(frames + 1):
+            off = np.array([2.4 * np.cos(2 * np.pi * k / frames), 0.2, 0.0])
+            t = time.perf_counter()
+            hivox.voxelize(v + off, f, out=b, device=device)
+            b.hierarchy()
+            sync(device)
+            t1 = time.perf_counter()
+            hit = bool(collide(a, b))
+            sync(device)
+            t2 = time.perf_counter()
+            dense = bool((a & b).count())
+            sync(device)
+            t3 = time.perf_counter()
+            assert hit == dense
+            if k:                         # frame 0 is the warm-up
+                t_vox.append(t1 - t)
+                t_col.append(t2 - t1)
+                t_and.append(t3 - t2)
+                hits.append(hit)
+        row = dict(section="collision", mode="same", device=device, shape=list(a.shape),
+                   frames=frames, voxelize_ms=statistics.median(t_vox) * 1e3,
+                   query_ms=statistics.median(t_col) * 1e3,
+                   queries_per_s=1.0 / statistics.median(t_col),
+                   dense_and_ms=statistics.median(t_and) * 1e3,
+                   collide_fraction=float(np.mean(hits)))
+        out.append(row)
+        log(f"collision same {device} {a.shape}: voxelize+pyramids {row['voxelize_ms']:.2f} ms, "
+            f"collide {row['query_ms']:.3f} ms ({row['queries_per_s']:.0f}/s), dense AND "
+            f"{row['dense_and_ms']:.3f} ms, {row['collide_fraction']:.0%} collide")
+
+
+def bench_distance(devices, sizes, repeat, out):
+    v, f = hivox.scenes.knot()
+    for n in sizes:
+        solid_cpu = None
+        for device in devices:
+            try:
+                solid = hivox.voxelize(v, f, resolution=n, fill="parity", device=device)
+            except MemoryError as exc:
+                log(f"distance {device} {n}^3: skipped ({exc})")
+                continue
+            surface = hivox.voxelize(v, f, resolution=n, device=device)
+            reps = repeat if n <= 512 else 1
+            for signed, g in ((False, surface), (True, solid)):
+                try:
+                    _, first, med = timed(lambda: distance_field(g, signed=signed), device, reps)
+                except MemoryError as exc:
+                    log(f"distance {device} {n}^3 signed={signed}: skipped ({exc})")
+                    continue
+                row = dict(section="distance", device=device, resolution=n, signed=signed,
+                           first_ms=first, ms=med, voxels_per_s=n ** 3 / (med / 1e3))
+                out.append(row)
+                log(f"distance {device} {n}^3 signed={signed}: {med:.1f} ms "
+                    f"({row['voxels_per_s'] / 1e9:.2f} G voxels/s; first {first:.0f} ms)")
+            if device == "cpu":
+                solid_cpu = surface
+        if solid_cpu is not None and n <= 256:
+            from scipy.ndimage import distance_transform_edt
+            dense = ~solid_cpu.to_dense()
+            t = time.perf_counter()
+            ref = distance_transform_edt(dense, sampling=solid_cpu.pitch)
+            ms = (time.perf_counter() - t) * 1e3
+            err = float(np.abs(distance_field(solid_cpu) - ref).max())
+            out.append(dict(section="distance", device="cpu", resolution=n, tool="scipy",
+                            ms=ms, max_abs_difference=err))
+            log(f"distance scipy {n}^3: {ms:.1f} ms (max |hivox - scipy| = {err:.2e})")
+
+
+def bench_fill(devices, res, repeat, out):
+    import warnings
+    v, f = hivox.scenes.knot()
+    for device in devices:
+        for fill in ("parity", "vote", "flood", "winding"):
+            n = res if fill != "winding" else min(res, 64)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                g, first, med = timed(lambda: hivox.voxelize(v, f, resolution=n, fill=fill,
+                                                             device=device), device,
+                                      repeat if fill != "winding" else 1)
+            _, _, surf = timed(lambda: hivox.voxelize(v, f, resolution=n, device=device),
+                               device, repeat)
+            row = dict(section="fill", device=device, fill=fill, resolution=n, first_ms=first,
+                       ms=med, surface_only_ms=surf, voxels=g.count())
+            out.append(row)
+            log(f"fill {fill} {device} {n}^3: {med:.1f} ms (surface alone {surf:.1f} ms), "
+                f"{row['voxels']} voxels")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="hivox applications benchmark (issue 7)")
+    ap.add_argument("--quick", action="store_true", help="small sizes, few repeats")
+    ap.add_argument("--json", default=None, help="write the results as JSON to this path")
+    ap.add_argument("--devices", default=None, help="comma list (default: cpu, and cuda if there)")
+    ap.add_argument("--sections", default=",".join(SECTIONS))
+    ap.add_argument("--repeat", type=int, default=None)
+    a = ap.parse_args(argv)
+    if a.devices is None:
+        devices = ["cpu"]
+        try:
+            from numba import cuda
+            if cuda.is_available():
+                devices.append("cuda")
+        except Exception:  # noqa: BLE001
+            pass
+    else:
+        devices = [d.strip() for d in a.devices.split(",") if d.strip()]
+    repeat = a.repeat or (2 if a.quick else 5)
+    sections = a.sections.split(",")
+    out = []
+    info = machine()
+    log(f"machine: {info}")
+    if "collision" in sections:
+        bench_collision(devices, 64 if a.quick else 128, 8 if a.quick else 64, repeat, out)
+    if "distance" in sections:
+        bench_distance(devices, [64, 128] if a.quick else [256, 1024], repeat, out)
+    if "fill" in sections:
+        bench_fill(devices, 64 if a.quick else 256, repeat, out)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(dict(machine=info, results=out), fh, indent=1)
+        log(f"-> {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
