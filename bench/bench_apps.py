@@ -12,7 +12,7 @@ distance   ``distance_field`` of the knot's solid at 256^3 and 1024^3
            (unsigned and signed), and scipy's ``distance_transform_edt`` on
            the dense grid at 256^3 on the CPU (same numbers, the baseline).
 fill       ``voxelize(knot, fill=...)`` at 256^3 per fill mode (winding at
-           64^3: it is O(voxels x triangles)).
+           64^3: it is O(voxels x triangles)), beside the surface alone.
 
 Every timing: one warm-up call (JIT compile, reported as ``first_ms``), then
 the median of ``--repeat`` runs (CUDA: synchronized).  ``--quick``: small
@@ -194,7 +194,7 @@ def bench_distance(devices, sizes, repeat, out):
                            first_ms=first, ms=med, voxels_per_s=n ** 3 / (med / 1e3))
                 out.append(row)
                 log(f"distance {device} {n}^3 signed={signed}: {med:.1f} ms "
-                    f"({row['voxels_per_s'] / 1e9:.2f} G voxels/s; first {first:.0f} ms)")
+                    f"({row['voxels_per_s'] / 1e6:.1f} M voxels/s; first {first:.0f} ms)")
             if device == "cpu":
                 solid_cpu = surface
         if solid_cpu is not None and n <= 256:
@@ -209,12 +209,12 @@ def bench_distance(devices, sizes, repeat, out):
             log(f"distance scipy {n}^3: {ms:.1f} ms (max |hivox - scipy| = {err:.2e})")
 
 
-def bench_fill(devices, res, repeat, out):
+def bench_fill(devices, res, winding_res, repeat, out):
     import warnings
     v, f = hivox.scenes.knot()
     for device in devices:
         for fill in ("parity", "vote", "flood", "winding"):
-            n = res if fill != "winding" else min(res, 64)
+            n = res if fill != "winding" else winding_res
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 g, first, med = timed(lambda: hivox.voxelize(v, f, resolution=n, fill=fill,
@@ -257,7 +257,7 @@ def main(argv=None):
     if "distance" in sections:
         bench_distance(devices, [64, 128] if a.quick else [256, 1024], repeat, out)
     if "fill" in sections:
-        bench_fill(devices, 64 if a.quick else 256, repeat, out)
+        bench_fill(devices, 64 if a.quick else 256, 16 if a.quick else 64, repeat, out)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(dict(machine=info, results=out), fh, indent=1)

@@ -191,7 +191,7 @@ def copy_bandwidth(nbytes, repeat):
     stream = cuda.default_stream()
     r = timed(lambda: b.copy_to_device(a, stream=stream), repeat, warmup=3, pipelined=False)
     ms = max(r["latency_ms"], 1e-6)
-    del a, b
+    a = b = None
     release()
     return ms, nbytes / (ms * 1e-3) / 1e9, 2 * nbytes / (ms * 1e-3) / 1e9
 
@@ -259,8 +259,8 @@ def bench_table1(scene_objs, resolutions, repeat):
                     f"{tri_s / 1e6:9.1f} {paper if paper else '':>9}"
                     + (f"   target {target} ms: {'met' if row['target_met'] else 'MISSED'}"
                        if target else ""))
-            del gu
-        del words
+            gu = None
+        words = None
         release()
     return rows
 
@@ -310,7 +310,7 @@ def bench_hierarchy(resolutions, repeat, knot):
             f"copy {copy_gbs:7.1f} GB/s ({traffic_gbs:.1f} r+w); read once {read_once_ms:.4f} ms; "
             f"ratio {row['ratio_to_one_read']:.2f}"
             + (f"  target 2x: {'met' if row['target_met'] else 'MISSED'}" if n == 1024 else ""))
-        del g, h
+        g = h = None
         release()
     return rows
 
@@ -342,7 +342,7 @@ def bench_balance(resolutions, repeat, knot):
                 log(f"  balance {label:12s} {method:12s} {n:5d}^3: per-triangle "
                     f"{tri['latency_ms']:9.4f} ms, balanced {bal['latency_ms']:9.4f} ms, "
                     f"speedup {row['speedup']:6.2f}x")
-            del g, gu
+            g = gu = None
             release()
     return rows
 
@@ -376,7 +376,7 @@ def bench_item_sweep(scene_objs, n, repeat, knot):
                              "item_cost": cost, "item_rows": K.ITEM_ROWS, "kernels": r})
                 line.append(f"{cost}: {r['latency_ms']:.4f}")
             log(f"  items {label:12s} {method:12s} {n}^3 (ITEM_COST: ms)  " + ", ".join(line))
-        del g, gu
+        g = gu = None
         release()
     return rows
 
@@ -407,7 +407,7 @@ def bench_register_cap(scene_objs, cases, repeat):
                              "max_registers": cap, "kernels": r})
                 line.append(f"{cap or 'none'}: {r['latency_ms']:.4f}")
             log(f"  registers {name:8s} {method:12s} {n:5d}^3 (cap: ms)  " + ", ".join(line))
-            del g, gu
+            g = gu = None
             release()
     finally:
         K.MAX_REGISTERS = saved

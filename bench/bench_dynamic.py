@@ -25,8 +25,6 @@ import os
 import sys
 import time
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 # 1-block launches are deliberate here (launch overhead, small levels)
 os.environ.setdefault("NUMBA_CUDA_LOW_OCCUPANCY_WARNINGS", "0")
@@ -116,7 +114,7 @@ def run(resolutions, frames, method="conservative", log=print, tiny=False):
             f"({row['api']['ms_per_frame_wall']:.3f} ms)   resident {row['resident']['fps']:9.1f} fps "
             f"({row['resident']['ms_per_frame_wall']:.3f} ms, GPU "
             f"{row['resident']['ms_per_frame_gpu_events']:.3f} ms)")
-        del g, h
+        g = h = None
         _release()
     return results
 

@@ -195,7 +195,8 @@ def fmt(row, by):
     for key, label in (("cuda_hierarchical", "cuda"), ("cuda_flat", "cuda flat"),
                        ("cpu_hierarchical", "cpu"), ("cpu_flat", "cpu flat")):
         if key + "_s" in row:
-            parts.append(f"{label} {row[key + '_s'] * 1e3:9.3f} ms ({rate(row[key + '_rays_per_s'])})")
+            parts.append(f"{label} {row[key + '_s'] * 1e3:9.3f} ms "
+                         f"({rate(row[key + '_rays_per_s'])})")
     if "cuda_hierarchical_s" in row and "cuda_flat_s" in row:
         parts.append(f"hier/flat x{row['cuda_flat_s'] / row['cuda_hierarchical_s']:.2f}")
     if "embree_rays_per_s" in row:
@@ -256,7 +257,8 @@ def accuracy(args, devices, out):
                 rows.append(row)
                 log(f"{name:8s} {method:12s} {res:5d}^3 | agree {row['agreement'] * 100:6.2f} % "
                     f"| voxel-only {row['voxel_only'] * 100:5.2f} % | exact-only "
-                    f"{row['exact_only'] * 100:5.2f} % | rmse {row['rmse']:.4f} | {row['rays']} rays")
+                    f"{row['exact_only'] * 100:5.2f} % | rmse {row['rmse']:.4f} | "
+                    f"{row['rays']} rays")
     out["accuracy"] = rows
 
 

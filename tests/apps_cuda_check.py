@@ -154,14 +154,19 @@ def _collide():
     assert bool(r) == (A & B).any() and r.pairs == (A & B).sum()
     np.testing.assert_array_equal(host(r.a), A & B)
     assert bool(collide(ga, gb)) == (A & B).any()
-    for seed in range(3 if SIM else 20):
+    from hivox.backends import cuda_apps
+    default = cuda_apps.FRONTIER
+    for seed in range(4 if SIM else 20):
         T = rigid(seed, 3.0)
+        # odd seeds: a tiny frontier, so the depth-first kernel does the work
+        cuda_apps.FRONTIER = 2 if seed % 2 else default
         want = collide(a, b, transform=T, contacts=True)
         got = collide(ga, gb, transform=T, contacts=True)
         assert bool(got) == bool(want) and got.pairs == want.pairs, seed
         np.testing.assert_array_equal(host(got.a), host(want.a))
         np.testing.assert_array_equal(host(got.b), host(want.b))
         assert bool(collide(ga, gb, transform=T)) == bool(want)
+    cuda_apps.FRONTIER = default
 
 
 if __name__ == "__main__":

@@ -148,9 +148,9 @@ def test_alpha_input_errors():
     dv, df = cuda.to_device(v), cuda.to_device(f)
     bad = uv.copy()
     bad[3, 0] = np.nan
-    for given in (bad, cuda.to_device(bad), cuda.to_device(bad[f])):
+    for bad_uv in (bad, cuda.to_device(bad), cuda.to_device(bad[f])):
         with pytest.raises(ValueError, match="`uv` must be finite"):
-            hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=given, texture=tex)
+            hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=bad_uv, texture=tex)
     with pytest.raises(ValueError, match=r"`uv` must be per-vertex"):
         hc.voxelize_device_arrays(dv, df, resolution=8, method="paper", uv=uv[:5], texture=tex)
     with pytest.raises(ValueError, match="needs both"):
@@ -382,8 +382,7 @@ def test_prepared_launch_cache_hits_misses_and_never_keeps_arrays_alive(monkeypa
 
     def prepare(self, griddim, blockdim, args):
         e = RT._Prepared()
-        e.refs = tuple(None if isinstance(a, (bool, int, float, np.number)) else RT.weakref.ref(a)
-                       for a in args)
+        e.refs = RT._refs(args)
         e.launch = lambda *a: fast.append(a)
         # like numba's marshalled arguments: numbers only, no array references
         e.stream, e.config, e.function, e.args = "s", (griddim, blockdim), "f", [len(args)]
@@ -394,26 +393,36 @@ def test_prepared_launch_cache_hits_misses_and_never_keeps_arrays_alive(monkeypa
     launcher = RT._Launcher(k)
     launcher.broken = False
     a, b = np.zeros(3), np.zeros(3)
-    launcher(0, 4, 8, (a, 1, np.float32(0.5)))
-    launcher(0, 4, 8, (a, 1, np.float32(0.5)))          # same objects and values: cached
-    assert len(k.plain) == 1 and len(fast) == 1
-    launcher(0, 4, 8, (a, 2, np.float32(0.5)))          # another scalar value: a miss
-    launcher(0, 4, 8, (b, 1, np.float32(0.5)))          # another array: a miss
-    launcher(1, 4, 8, (a, 1, np.float32(0.5)))          # another device: a miss
-    launcher(0, 5, 8, (a, 1, np.float32(0.5)))          # another grid: a miss
-    assert len(k.plain) == 5 and len(fast) == 1
-    launcher(0, 4, 8, (a, 1, np.float32(0.5)))
-    assert len(fast) == 2
+    half = np.float32(0.5)
+
+    def counts():
+        return len(k.plain), len(fast)
+
+    launcher(0, 4, 8, (a, 1, half))       # first sighting: plain
+    launcher(0, 4, 8, (a, 1, half))       # second: plain, then prepared
+    assert counts() == (2, 0)
+    launcher(0, 4, 8, (a, 1, half))       # the same objects and values: the cached launch
+    assert counts() == (2, 1)
+    launcher(0, 4, 8, (a, 2, half))       # another scalar value: a miss
+    launcher(0, 4, 8, (b, 1, half))       # another array: a miss
+    launcher(1, 4, 8, (a, 1, half))       # another device: a miss
+    launcher(0, 5, 8, (a, 1, half))       # another grid: a miss
+    assert counts() == (6, 1)
+    launcher(0, 4, 8, (a, 1, half))
+    assert counts() == (6, 2)
+    launcher(0, 4, 8, (b, 1, half))       # b's second sighting: prepared
+    launcher(0, 4, 8, (b, 1, half))
+    assert counts() == (7, 3)
     ref = RT.weakref.ref(b)
     del b
     gc.collect()
-    assert ref() is None                                 # the cache held no reference
+    assert ref() is None                  # neither the cache nor the seen list held it
     c = np.zeros(3)
-    launcher(0, 4, 8, (c, 1, np.float32(0.5)))          # maybe the same id(): still a miss
-    assert len(k.plain) == 6
+    launcher(0, 4, 8, (c, 1, half))       # maybe b's id(): still a miss
+    assert counts() == (8, 3)
     monkeypatch.setattr(RT, "FAST_LAUNCH", False)
-    launcher(0, 4, 8, (a, 1, np.float32(0.5)))          # switched off: plain launches
-    assert len(k.plain) == 7 and len(fast) == 2
+    launcher(0, 4, 8, (a, 1, half))       # switched off: plain launches
+    assert counts() == (9, 3)
 
 
 def test_prepared_launch_cache_turns_itself_off_on_surprises(monkeypatch):
@@ -426,6 +435,7 @@ def test_prepared_launch_cache_turns_itself_off_on_surprises(monkeypatch):
     k = _FakeKernel()
     launcher = RT._Launcher(k)
     launcher.broken = False
-    for _ in range(3):
-        launcher(0, 1, 1, (np.zeros(1),))
-    assert launcher.broken and len(k.plain) == 3
+    x = np.zeros(1)
+    for _ in range(4):
+        launcher(0, 1, 1, (x,))
+    assert launcher.broken and len(k.plain) == 4

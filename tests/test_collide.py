@@ -53,28 +53,36 @@ def knot_grid(n):
 
 
 @settings(max_examples=30)
-@given(seed=st.integers(0, 2**31 - 1), spread=st.sampled_from([0.3, 1.0, 2.0]))
-def test_rigid_transform_never_misses_and_reports_no_extra(seed, spread):
-    a = knot_grid(14)
-    b = BitGrid.from_dense(a.to_dense()[:, ::-1], a.origin + 0.1, a.pitch * 1.3)
-    T = rigid(seed, spread)
-    exact = box_pairs(a.to_dense(), a.origin, a.pitch, b.to_dense(), b.origin, b.pitch, T)
-    r = collide(a, b, transform=T, contacts=True)
-    assert bool(r) == (len(exact) > 0)
-    assert bool(collide(a, b, transform=T)) == (len(exact) > 0)
-    want_a = np.zeros(a.shape, bool)
-    want_b = np.zeros(b.shape, bool)
-    if len(exact):
-        want_a[tuple(exact[:, 0].T)] = True
-        want_b[tuple(exact[:, 1].T)] = True
-    got_a, got_b = r.a.to_dense(), r.b.to_dense()
-    # never a miss ...
-    assert not (want_a & ~got_a).any() and not (want_b & ~got_b).any()
-    # ... and the extra contacts against the exact answer (only boxes closer
-    # than the 1e-9 slack could add any): none at generic placements
-    assert r.pairs == len(exact)
-    np.testing.assert_array_equal(got_a, want_a)
-    np.testing.assert_array_equal(got_b, want_b)
+@given(seed=st.integers(0, 2**31 - 1), spread=st.sampled_from([0.3, 1.0, 2.0]),
+       frontier=st.sampled_from([1, 7, None, 10**9]))
+def test_rigid_transform_never_misses_and_reports_no_extra(seed, spread, frontier):
+    # frontier: pairs before the parallel depth-first walks take over (1: at
+    # once; 10**9: breadth first down to the voxels)
+    from hivox.backends import cpu_apps
+    cpu_apps.RIGID_FRONTIER = frontier
+    try:
+        a = knot_grid(14)
+        b = BitGrid.from_dense(a.to_dense()[:, ::-1], a.origin + 0.1, a.pitch * 1.3)
+        T = rigid(seed, spread)
+        exact = box_pairs(a.to_dense(), a.origin, a.pitch, b.to_dense(), b.origin, b.pitch, T)
+        r = collide(a, b, transform=T, contacts=True)
+        assert bool(r) == (len(exact) > 0)
+        assert bool(collide(a, b, transform=T)) == (len(exact) > 0)
+        want_a = np.zeros(a.shape, bool)
+        want_b = np.zeros(b.shape, bool)
+        if len(exact):
+            want_a[tuple(exact[:, 0].T)] = True
+            want_b[tuple(exact[:, 1].T)] = True
+        got_a, got_b = r.a.to_dense(), r.b.to_dense()
+        # never a miss ...
+        assert not (want_a & ~got_a).any() and not (want_b & ~got_b).any()
+        # ... and the extra contacts against the exact answer (only boxes closer
+        # than the 1e-9 slack could add any): none at generic placements
+        assert r.pairs == len(exact)
+        np.testing.assert_array_equal(got_a, want_a)
+        np.testing.assert_array_equal(got_b, want_b)
+    finally:
+        cpu_apps.RIGID_FRONTIER = None
 
 
 def test_touching_faces_are_contacts():

@@ -3,7 +3,6 @@ shadow pass against hivox.occluded on the same segments, determinism,
 self-shadowing and the bias, accuracy against Embree at a small size, the
 PNG writer and the CLI."""
 
-import os
 
 import numpy as np
 import pytest
@@ -61,6 +60,8 @@ def test_shadow_pass_is_occluded_on_its_segments(device):
     flat = shadows.render_shadows((v, f), spp=5, seed=3, device=device, traversal="flat",
                                   **SMALL)
     np.testing.assert_array_equal(flat, img)
+    if device != "cpu":      # bit for bit (no FMA contraction in the CUDA kernels)
+        np.testing.assert_array_equal(img, shadows.render_shadows((v, f), spp=5, seed=3, **SMALL))
     assert img.shape == (36, 48, 3) and img.dtype == np.float32
     assert 0.0 <= img.min() and img.max() <= 1.0
 

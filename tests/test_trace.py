@@ -253,7 +253,8 @@ def test_metamorphic(params):
         em[:, a] = n[a] - e[:, a]
         np.testing.assert_array_equal(occluded(flip, om, em)[keep], base[keep])
     swap = np.ascontiguousarray(dense.transpose(1, 0, 2))
-    np.testing.assert_array_equal(occluded(swap, o[:, [1, 0, 2]], e[:, [1, 0, 2]])[keep], base[keep])
+    got = occluded(swap, o[:, [1, 0, 2]], e[:, [1, 0, 2]])
+    np.testing.assert_array_equal(got[keep], base[keep])
     np.testing.assert_array_equal(occluded(dense, e, o)[keep], base[keep])
     shift = np.array([3.0, -2.0, 5.0])
     pitch = np.array([0.5, 0.25, 2.0])
@@ -298,10 +299,10 @@ def test_devices_and_inputs_agree(device, traversal):
                                                  traversal=traversal), got)
     t, v = hivox.first_hit(g, ow, ew - ow, 1.0, device=device, traversal=traversal)
     t_cpu, v_cpu = hivox.first_hit(g, ow, ew - ow, 1.0, traversal=traversal)
-    # CUDA contracts a*b+c into FMAs: the last bit may differ from the CPU's,
-    # which can only matter for rays within rounding of a tie (not robust ones)
-    np.testing.assert_allclose(t[rob], t_cpu[rob], rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(v[rob], v_cpu[rob])
+    # bit for bit: the CUDA kernels are compiled without FMA contraction
+    np.testing.assert_array_equal(t, t_cpu)
+    np.testing.assert_array_equal(v, v_cpu)
+    np.testing.assert_array_equal(got, hivox.occluded(g, ow, ew, traversal=traversal))
 
 
 def test_bad_inputs():

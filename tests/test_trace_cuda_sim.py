@@ -7,7 +7,8 @@ drivers' (which run as Python too in that process).
 
 A second child compiles the real CUDA kernels to PTX for sm_90 with
 numba-cuda's NVVM (no GPU needed: the simulator cannot catch CUDA typing
-errors) and checks they need no local-memory arrays.
+errors) and checks they need no local-memory arrays and contain no fused
+multiply-add in float64 (so the GPU rounds as the CPU does).
 
 Run directly (``python tests/test_trace_cuda_sim.py [--ptx]``) it is a child.
 """
@@ -58,6 +59,7 @@ def _ptx_child():
         compute_capability = (9, 0)   # compute capability; there is no GPU here
     dispatcher.get_current_device = lambda: _Device()
     from hivox.backends import trace_cuda as TC
+    TC._strict_fp()
 
     def A(dt, nd):
         return t.Array(dt, nd, "C")
@@ -85,6 +87,7 @@ def _ptx_child():
             raise
         local = re.findall(r"\.local\s[^\n]*", ptx)
         assert not local, (name, local[:3])
+        assert "fma.rn.f64" not in ptx, f"{name}: float64 FMA contraction is on"
         print(name, "ok", len(ptx), "chars of PTX", flush=True)
     print("ALL OK")
 
@@ -116,8 +119,10 @@ def _child():
     o = rng.uniform(lo, hi, (n, 3))
     e = rng.uniform(lo, hi, (n, 3))
     # adversarial rows: axis-aligned on faces, +/-0, zero length, outside
-    o[:6] = g.origin + np.array([[1, 2, 3], [2, 2, 0], [0, 0, 0], [3, 1, 5], [-1, -1, -1], [7, 5, 37]]) * g.pitch
-    e[:6] = o[:6] + np.array([[5, 0, 0], [0, 0, 37], [7, 5, 37], [0, 0, 0], [-1, 0, 0], [-7, -5, -37]]) * g.pitch
+    start = [[1, 2, 3], [2, 2, 0], [0, 0, 0], [3, 1, 5], [-1, -1, -1], [7, 5, 37]]
+    step = [[5, 0, 0], [0, 0, 37], [7, 5, 37], [0, 0, 0], [-1, 0, 0], [-7, -5, -37]]
+    o[:6] = g.origin + np.array(start) * g.pitch
+    e[:6] = o[:6] + np.array(step) * g.pitch
 
     ref = R.segment_occluded(dense, gu(o), gu(e))
     rob = R.robust(dense, gu(o), gu(e) - gu(o), 1.0)

@@ -233,16 +233,22 @@ def test_sampling_matches_reference(method, case):
     assert_sampled_ok(d, verts, faces, shape, origin, pitch, method)
 
 
+@pytest.mark.parametrize("ties", [False, True], ids=["generic", "ties"])
 @pytest.mark.parametrize("method", ["paper", "single-axis"])
-def test_sampling_agreement_sweep(method, record_property):
-    """Many random triangles and placements; reports the mismatch count."""
+def test_sampling_agreement_sweep(method, ties, record_property):
+    """Many random triangles and placements; reports the mismatch count
+    against the exact reference.  ``ties``: vertices on a 1/4-voxel lattice
+    with dyadic pitches, so pixel centres fall exactly on edges and depths
+    exactly on faces, where only exact arithmetic is sure to agree."""
     rng = np.random.default_rng(11)
     bad = total = 0
     for _ in range(40):
         shape = tuple(int(s) for s in rng.integers([3, 3, 20], [30, 30, 90]))
-        pitch = rng.uniform(0.2, 2.0, 3)
-        origin = rng.uniform(-3, 3, 3)
+        pitch = rng.choice([0.25, 0.5, 1.0, 2.0], 3) if ties else rng.uniform(0.2, 2.0, 3)
+        origin = rng.integers(-3, 3, 3).astype(float) if ties else rng.uniform(-3, 3, 3)
         gu = rng.uniform(-0.3, 1.3, (12, 3)) * np.array(shape)
+        if ties:
+            gu = np.round(gu * 4) / 4
         verts = world(gu, origin, pitch)
         faces = np.arange(12).reshape(4, 3)
         d = run(verts, faces, shape, origin, pitch, method)
@@ -250,11 +256,37 @@ def test_sampling_agreement_sweep(method, record_property):
         total += d.size
     record_property("mismatched_voxels", bad)
     record_property("voxels", total)
-    print(f"\n{method}: {bad} mismatched voxels of {total} ({100 * (1 - bad / total):.5f} % agree)")
+    print(f"\n{method} ({'ties' if ties else 'generic'}): {bad} mismatched voxels of {total} "
+          f"({100 * (1 - bad / total):.5f} % agree)")
     assert bad <= 1e-4 * total
 
 
 # ------------------------------------------------------- adversarial cases
+
+REGRESSIONS = [
+    # a near-collinear triangle (a sliver): its float normal points anywhere,
+    # and the normal axis of the separating-axis test wrongly separated boxes
+    # the triangle passes through (holes)
+    ("conservative", (2, 1, 2), [[5.0, 1.0, 0.0], [0.0, -1e-07, 2.0], [-2.5, -0.50000015, 3.0]]),
+    ("conservative", (7, 1, 3), [[0.0, 0.0, 0.0], [10.0, 1.0, 3.0], [3.75, 0.37500000000000006, 1.125]]),
+    ("conservative", (6, 7, 40), [[0.3, 0.2, 1.5], [5.6, 6.1, 38.3], [2.95, 3.15, 19.9]]),
+    # a triangle at constant x on a voxel face: the -x projection's slab test
+    # rejected the row its fragments belong to (rounding at the slab face)
+    ("paper", (3, 1, 1), [[3.0, 0.0, 0.0], [3.0, -2.0, 0.0], [3.0, 2.00001, 1.0]]),
+    ("paper", (5, 4, 6), [[2.0, 0.3, 0.1], [2.0, 3.9, 1.4], [2.0, 1.1, 5.7]]),
+]
+
+
+@pytest.mark.parametrize("method, shape, tri", REGRESSIONS)
+def test_regressions(method, shape, tri):
+    gu, o, p = np.array(tri), np.zeros(3), np.ones(3)
+    d = run(gu, [[0, 1, 2]], shape, o, p, method)
+    if method == "conservative":
+        assert_conservative_ok(d, gu, [[0, 1, 2]], shape, o, p)
+    else:
+        assert_sampled_ok(d, gu, [[0, 1, 2]], shape, o, p, method)
+    assert d.any()
+
 
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("axis", [0, 1, 2])

@@ -81,7 +81,8 @@ def _human(n):
 
 
 def _vec3(value, name, positive=False):
-    a = np.asarray(value, dtype=np.float64)
+    # a copy: a grid never shares its placement with the caller's array
+    a = np.array(value, dtype=np.float64)
     if a.ndim == 0:
         a = np.full(3, float(a))
     if a.shape != (3,):

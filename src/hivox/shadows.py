@@ -199,7 +199,8 @@ def _check_size(image_size):
     except (TypeError, ValueError):
         raise ValueError(f"`image_size` must be (width, height), got {image_size!r}") from None
     if w < 1 or h < 1 or w * h > 1 << 26:
-        raise ValueError(f"`image_size` must be positive and at most 2^26 pixels, got {image_size!r}")
+        raise ValueError(f"`image_size` must be positive and at most 2^26 pixels, "
+                         f"got {image_size!r}")
     return w, h
 
 
@@ -218,11 +219,20 @@ class ShadowScene:
         from .voxelize import SAMPLING_METHODS, as_faces, as_points, voxelize
         self.device = _devices.normalize(device)
         if self.device == "gl":
-            raise ValueError("`device` must be 'cpu', 'cuda' or 'cuda:N' for render_shadows, got 'gl'")
+            raise ValueError("`device` must be 'cpu', 'cuda' or 'cuda:N' for render_shadows, "
+                             "got 'gl'")
         self.width, self.height = _check_size(image_size)
         bias = float(bias)
         if not (math.isfinite(bias) and bias >= 0):
             raise ValueError(f"`bias` must be a finite number of voxels >= 0, got {bias!r}")
+        if camera is not None and not isinstance(camera, Camera):
+            raise TypeError(f"`camera` must be a hivox.shadows.Camera, got {type(camera).__name__}")
+        if light is not None and not isinstance(light, AreaLight):
+            raise TypeError(f"`light` must be a hivox.shadows.AreaLight, "
+                            f"got {type(light).__name__}")
+        if traversal not in trace.TRAVERSALS:
+            raise ValueError(f"`traversal` must be one of "
+                             f"{', '.join(map(repr, trace.TRAVERSALS))}, got {traversal!r}")
         self.seconds = {}
         self._device_params = {}
         self._state = None
@@ -271,10 +281,6 @@ class ShadowScene:
         self.alpha_threshold = float(alpha_threshold)
         self.camera = camera if camera is not None else Camera.auto(self.bounds, ground=ground)
         self.light = light if light is not None else AreaLight.auto(self.bounds)
-        if not isinstance(self.camera, Camera):
-            raise TypeError(f"`camera` must be a hivox.shadows.Camera, got {type(camera).__name__}")
-        if not isinstance(self.light, AreaLight):
-            raise TypeError(f"`light` must be a hivox.shadows.AreaLight, got {type(light).__name__}")
         self.cam = self._camera_array()
         self.light_arr = np.concatenate([_vec(self.light.corner, "light.corner"),
                                          _vec(self.light.edge1, "light.edge1"),

@@ -47,12 +47,16 @@ class Pyramid:
         self.device = device
 
 
+def _check_h(h, name="h"):
+    if not isinstance(h, (Hierarchy, BitGrid)):
+        raise TypeError(f"`{name}` must be a hivox.Hierarchy or hivox.BitGrid, "
+                        f"got {type(h).__name__}")
+
+
 def as_hierarchy(h, name="h"):
-    if isinstance(h, Hierarchy):
-        return h
-    if isinstance(h, BitGrid):
-        return h.hierarchy()
-    raise TypeError(f"`{name}` must be a hivox.Hierarchy or hivox.BitGrid, got {type(h).__name__}")
+    """``h`` itself, or a BitGrid's (cached) hierarchy."""
+    _check_h(h, name)
+    return h if isinstance(h, Hierarchy) else h.hierarchy()
 
 
 def _levels_meta(levels):
@@ -64,24 +68,36 @@ def _levels_meta(levels):
     return meta, off
 
 
-def pack(h, traversal="hierarchical", device=None):
-    """Pack hierarchy ``h`` (or a BitGrid's) for the kernels, on ``device``
-    (default the hierarchy's)."""
-    h = as_hierarchy(h)
+def _check_traversal(traversal):
     if traversal not in TRAVERSALS:
         raise ValueError(f"`traversal` must be one of {', '.join(map(repr, TRAVERSALS))}, "
                          f"got {traversal!r}")
-    device = h.device if device is None else _devices.normalize(device)
-    if device == "gl":
-        raise ValueError("ray queries run on 'cpu' or 'cuda[:N]', not 'gl'")
-    levels = h.levels if traversal == "hierarchical" else h.levels[:1]
+
+
+def pack(h, traversal="hierarchical", device=None):
+    """Pack hierarchy ``h`` (or a BitGrid's) for the kernels, on ``device``
+    (default the hierarchy's)."""
+    _check_h(h)
+    _check_traversal(traversal)
+    if device is not None:
+        device = _devices.normalize(device)
+        if device == "gl":
+            raise ValueError("`device` must be 'cpu', 'cuda' or 'cuda:N' for ray queries, got 'gl'")
+    if traversal == "flat":                  # the finest level only: no pyramid needed
+        grid = h.grid if isinstance(h, Hierarchy) else h
+        levels = [grid]
+    else:
+        h = as_hierarchy(h)
+        grid = h.grid
+        levels = h.levels
+    src_device = grid.device
+    device = src_device if device is None else device
     meta, total = _levels_meta(levels)
-    grid = h.grid
     origin = np.ascontiguousarray(grid.origin, np.float64)
     pitch = np.ascontiguousarray(grid.pitch, np.float64)
     top = len(levels) - 1
     if device == "cpu":
-        if h.device == "cpu":
+        if src_device == "cpu":
             if len(levels) == 1:
                 pyr = np.ascontiguousarray(levels[0].words).reshape(-1)
             else:
@@ -91,7 +107,7 @@ def pack(h, traversal="hierarchical", device=None):
         return Pyramid(pyr, meta, top, grid.shape, origin, pitch, "cpu")
     from .backends import trace_cuda
     return trace_cuda.pack(levels, meta, total, top, grid.shape, origin, pitch, device,
-                           on_device=h.device != "cpu")
+                           on_device=src_device != "cpu")
 
 
 def _as_rays(a, name):
@@ -129,11 +145,13 @@ def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
     (R,) bool ndarray
         True where some set voxel's closed box meets the closed segment.
     """
-    h = as_hierarchy(h)
+    _check_h(h)
     o = _as_rays(origins, "origins")
     e = _as_rays(ends, "ends")
     if o.shape != e.shape:
-        raise ValueError(f"`origins` and `ends` must have the same shape, got {o.shape} and {e.shape}")
+        raise ValueError(f"`origins` and `ends` must have the same shape, "
+                         f"got {o.shape} and {e.shape}")
+    _check_traversal(traversal)
     p = pack(h, traversal, device)
     return _backend(p.device).occluded(p, o, e)
 
@@ -163,7 +181,7 @@ def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="h
         Index of that voxel (one of them when several are entered at the same
         ``t``); -1 where none.
     """
-    h = as_hierarchy(h)
+    _check_h(h)
     o = _as_rays(origins, "origins")
     d = _as_rays(directions, "directions")
     if o.shape != d.shape:
@@ -177,6 +195,7 @@ def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="h
     if np.any(np.isnan(tm)) or np.any(tm < 0):
         raise ValueError("`t_max` must be >= 0 (inf allowed), got a negative or NaN value")
     tm = np.ascontiguousarray(tm)
+    _check_traversal(traversal)
     p = pack(h, traversal, device)
     return _backend(p.device).first_hit(p, o, d, tm)
 

@@ -47,6 +47,8 @@ def as_points(points, name, width=3):
         a = np.asarray(points)
     except Exception as exc:  # noqa: BLE001 - report what the user passed
         raise TypeError(f"`{name}` must be an array of shape (N, {width}), got {type(points).__name__}") from exc
+    if a.size == 0 and a.ndim == 1:
+        a = np.zeros((0, width))             # an empty list: no points
     if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise TypeError(f"`{name}` must hold real numbers, got dtype {a.dtype}")
     if a.ndim != 2 or a.shape[1] != width:
@@ -75,6 +77,8 @@ def _finite_bounds(a, name):
 
 def as_faces(faces, n_vertices, name="faces"):
     a = np.asarray(faces)
+    if a.size == 0 and (a.ndim == 1 or (a.ndim == 2 and a.shape[1] == 3)):
+        return np.zeros((0, 3), np.int64)    # no triangles (an empty list has dtype float)
     if a.dtype == object or not np.issubdtype(a.dtype, np.integer):
         raise TypeError(f"`{name}` must be integer vertex indices, got dtype {a.dtype}")
     if a.ndim != 2 or a.shape[1] != 3:
@@ -324,7 +328,7 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     backend = _backend(device)
     vertices, faces = load_mesh(mesh_or_vertices, faces)
     if _is_gpu_array(vertices) or _is_gpu_array(faces):
-        return backend.voxelize_device_arrays(vertices, faces, resolution=resolution, pitch=pitch,
+        return backend.voxelize_device_arrays(vertices, faces, device=device, resolution=resolution, pitch=pitch,
                                               bounds=bounds, method=method, uv=uv, texture=texture,
                                               alpha_threshold=alpha_threshold, out=out)
     vertices = as_points(vertices, "vertices")

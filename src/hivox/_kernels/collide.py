@@ -11,10 +11,12 @@ Same placement
     together, only into children set in BOTH, and at level 0 the voxel is a
     contact.
 Rigid transform (``T`` maps b's world frame into a's)
-    A work item is one node of b's start level paired with a's root; a
-    popped pair of set nodes is kept when their world boxes (a's axis-aligned,
-    b's turned by T) are not separated, and the larger of the two (or the one
-    that is not a leaf) is split.  Internal pairs use the 6 face axes of the
+    The pair tree of the two octrees is walked from the pair of roots: a
+    pair of set nodes is kept when their world boxes (a's axis-aligned, b's
+    turned by T) are not separated, and the larger of the two (or the one
+    that is not a leaf) is split (:func:`rigid_step`).  The drivers expand
+    it breadth first until the frontier holds enough pairs to share among
+    threads, then each frontier pair is a work item walked depth first.  Internal pairs use the 6 face axes of the
     separating-axis test, leaf pairs all 15 (exact for two boxes); every
     comparison is widened by ``slack``, so rounding can add a contact between
     boxes closer than ``slack`` but never lose one.
@@ -40,12 +42,13 @@ def node_set(buf, table, l, I, J, K):
         return False
     nw = table[l, 4]
     word = buf[table[l, 0] + (I * ny + J) * nw + (K >> 5)]
-    return (int(word) >> (K & 31)) & 1 == 1
+    return (int(word) >> (int(K) & 31)) & 1 == 1
 
 
 @jit
 def mark(contacts, I, J, K):
-    atomic_or(contacts, I, J, K >> 5, 1 << (K & 31))
+    k = int(K)
+    atomic_or(contacts, I, J, k >> 5, 1 << (k & 31))
 
 
 @jit
@@ -181,89 +184,97 @@ def pair_overlap(atable, aorigin, apitch, btable, borigin, bpitch, la, Ia, Ja, K
 
 
 @jit
-def descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-                  la0, lb0, Ib0, Jb0, Kb0, stack, base, found, want_contacts, acontacts,
-                  bcontacts):
-    """Work item of the transformed query: a's root (level ``la0``) against
-    b's node (lb0, Ib0, Jb0, Kb0).  Returns the number of contact voxel
-    pairs found (stops at one without ``want_contacts``)."""
-    if not node_set(bbuf, btable, lb0, Ib0, Jb0, Kb0) or not node_set(abuf, atable, la0, 0, 0, 0):
-        return 0
+def rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+               src, s, dst, d):
+    """One step of the transformed query on the pair of set nodes stored at
+    ``src[s : s + 8]`` (la, Ia, Ja, Ka, lb, Ib, Jb, Kb): -1 when their boxes
+    are separated, -2 when they are two voxels in contact, else the number
+    of child pairs written at ``dst[d + 8 * c]`` (the larger node, or the
+    one that is not a leaf, split into its set children; never 0, since a
+    set node has a set child)."""
+    la = src[s]
+    Ia = src[s + 1]
+    Ja = src[s + 2]
+    Ka = src[s + 3]
+    lb = src[s + 4]
+    Ib = src[s + 5]
+    Jb = src[s + 6]
+    Kb = src[s + 7]
+    if not pair_overlap(atable, aorigin, apitch, btable, borigin, bpitch, la, Ia, Ja, Ka,
+                        lb, Ib, Jb, Kb, R, t, slack):
+        return -1
+    if la == 0 and lb == 0:
+        return -2
+    split_a = lb == 0
+    if la > 0 and lb > 0:
+        sa = (1 << la) * max(apitch[0], max(apitch[1], apitch[2]))
+        sb = (1 << lb) * max(bpitch[0], max(bpitch[1], bpitch[2]))
+        split_a = sa >= sb
     n = 0
-    stack[base] = la0
-    stack[base + 1] = 0
-    stack[base + 2] = 0
-    stack[base + 3] = 0
-    stack[base + 4] = lb0
-    stack[base + 5] = Ib0
-    stack[base + 6] = Jb0
-    stack[base + 7] = Kb0
+    for c in range(8):
+        di = c & 1
+        dj = (c >> 1) & 1
+        dk = (c >> 2) & 1
+        e = d + FIELDS * n
+        if split_a:
+            ci = 2 * Ia + di
+            cj = 2 * Ja + dj
+            ck = 2 * Ka + dk
+            if not node_set(abuf, atable, la - 1, ci, cj, ck):
+                continue
+            dst[e] = la - 1
+            dst[e + 1] = ci
+            dst[e + 2] = cj
+            dst[e + 3] = ck
+            dst[e + 4] = lb
+            dst[e + 5] = Ib
+            dst[e + 6] = Jb
+            dst[e + 7] = Kb
+        else:
+            ci = 2 * Ib + di
+            cj = 2 * Jb + dj
+            ck = 2 * Kb + dk
+            if not node_set(bbuf, btable, lb - 1, ci, cj, ck):
+                continue
+            dst[e] = la
+            dst[e + 1] = Ia
+            dst[e + 2] = Ja
+            dst[e + 3] = Ka
+            dst[e + 4] = lb - 1
+            dst[e + 5] = ci
+            dst[e + 6] = cj
+            dst[e + 7] = ck
+        n += 1
+    return n
+
+
+@jit
+def descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+                  pairs, item, stack, base, found, want_contacts, acontacts, bcontacts):
+    """Work item of the transformed query: depth-first below the pair
+    ``pairs[8 * item : 8 * item + 8]`` (a frontier pair of set nodes).
+    Returns the number of contact voxel pairs found (stops at one without
+    ``want_contacts``)."""
+    n = 0
+    for f in range(FIELDS):
+        stack[base + f] = pairs[FIELDS * item + f]
     top = 1
     while top > 0:
         if not want_contacts and found[0] != 0:
             return n
         top -= 1
         e = base + FIELDS * top
-        la = stack[e]
-        Ia = stack[e + 1]
-        Ja = stack[e + 2]
-        Ka = stack[e + 3]
-        lb = stack[e + 4]
-        Ib = stack[e + 5]
-        Jb = stack[e + 6]
-        Kb = stack[e + 7]
-        if not pair_overlap(atable, aorigin, apitch, btable, borigin, bpitch, la, Ia, Ja, Ka,
-                            lb, Ib, Jb, Kb, R, t, slack):
-            continue
-        if la == 0 and lb == 0:
+        r = rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
+                       slack, stack, e, stack, e)
+        if r == -2:
             n += 1
             found[0] = 1
             if not want_contacts:
                 return n
-            mark(acontacts, Ia, Ja, Ka)
-            mark(bcontacts, Ib, Jb, Kb)
-            continue
-        # split the node with the larger world extent (a leaf is never split)
-        split_a = lb == 0
-        if la > 0 and lb > 0:
-            sa = (1 << la) * max(apitch[0], max(apitch[1], apitch[2]))
-            sb = (1 << lb) * max(bpitch[0], max(bpitch[1], bpitch[2]))
-            split_a = sa >= sb
-        for c in range(8):
-            di = c & 1
-            dj = (c >> 1) & 1
-            dk = (c >> 2) & 1
-            if split_a:
-                ci = 2 * Ia + di
-                cj = 2 * Ja + dj
-                ck = 2 * Ka + dk
-                if not node_set(abuf, atable, la - 1, ci, cj, ck):
-                    continue
-                e = base + FIELDS * top
-                stack[e] = la - 1
-                stack[e + 1] = ci
-                stack[e + 2] = cj
-                stack[e + 3] = ck
-                stack[e + 4] = lb
-                stack[e + 5] = Ib
-                stack[e + 6] = Jb
-                stack[e + 7] = Kb
-            else:
-                ci = 2 * Ib + di
-                cj = 2 * Jb + dj
-                ck = 2 * Kb + dk
-                if not node_set(bbuf, btable, lb - 1, ci, cj, ck):
-                    continue
-                e = base + FIELDS * top
-                stack[e] = la
-                stack[e + 1] = Ia
-                stack[e + 2] = Ja
-                stack[e + 3] = Ka
-                stack[e + 4] = lb - 1
-                stack[e + 5] = ci
-                stack[e + 6] = cj
-                stack[e + 7] = ck
-            top += 1
+            mark(acontacts, stack[e + 1], stack[e + 2], stack[e + 3])
+            mark(bcontacts, stack[e + 5], stack[e + 6], stack[e + 7])
+        elif r > 0:
+            top += r
     return n
 
 

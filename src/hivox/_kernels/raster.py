@@ -61,7 +61,7 @@ def depth_index(d, n):
     or -1 outside.  The grid is closed: a sample exactly on its max face
     belongs to the last voxel (otherwise a mesh's top face, which the default
     placement puts exactly there, would vanish)."""
-    if d < 0.0 or d > n:
+    if not (d >= 0.0 and d <= n):  # also rejects NaN, which converts to int differently per target
         return -1
     k = int(math.floor(d))
     if k >= n:

@@ -60,6 +60,13 @@ Algorithm
 3. The "flat" baseline is the same walk started at ``top = 0``: a
    finest-level column DDA with the same column mask and no hierarchy.
 
+Cost, counted on the renderer's shadow rays of the knot (rays from the
+surface to an area light): 4.5 column tests per ray at 128^3 and 5.8 at
+512^3 for the hierarchical walk, against 22.5 and 92.5 for the flat one.
+On CUDA the walk is one thread's straight-line code (everything inlined, no
+local memory, about 95 registers in the ray kernel) and is compiled without
+FMA contraction, so it rounds, and answers, exactly as the CPU does.
+
 Negative directions need no mirroring (the paper mirrors texture
 coordinates): the step signs ``sx, sy`` and the exit faces are chosen per
 sign.  Robustness tricks, each named where it is used:
@@ -85,7 +92,8 @@ sign.  Robustness tricks, each named where it is used:
 - side runs: a ray with ``dx == 0`` lying exactly on a grid plane
   ``x = X`` touches the columns on both sides along its whole length; the
   walk is run once with the "-" side and once with the "+" side picked at
-  every tie (likewise for y: at most 4 runs, only for such rays).
+  every tie (likewise for y: at most 4 runs, only for such rays; one loop
+  over a 4-bit set of runs, which keeps the state small).
 - cells past the last column of an odd level hold nothing (never read).
 - a ray parallel to z (``dx == dy == 0``) has no next column: the walk
   stops even when ``t_hi`` is infinite.

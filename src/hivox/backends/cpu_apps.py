@@ -16,6 +16,7 @@ from .._kernels import distance as KD
 from .._kernels import collide as KC
 
 PARITY_ROWS = 8      # pixel rows per parity work item
+RIGID_FRONTIER = None  # pairs before the depth-first walks take over (None: 64 per thread)
 
 
 # ------------------------------------------------------------------ fill
@@ -299,19 +300,42 @@ def _collide_same(abuf, bbuf, table, ls, items, lanes, stack_len, found, want, c
         counts[lane] = n
 
 
+@jit
+def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+               src, n_src, dst, found, want, acontacts, bcontacts):
+    """One breadth-first round of the transformed query (serial: the
+    frontier is small); returns (pairs written to dst, contacts found)."""
+    n = 0
+    hits = 0
+    for s in range(n_src):
+        r = KC.rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
+                          slack, src, KC.FIELDS * s, dst, KC.FIELDS * n)
+        if r == -2:
+            hits += 1
+            found[0] = 1
+            if want:
+                e = KC.FIELDS * s
+                KC.mark(acontacts, src[e + 1], src[e + 2], src[e + 3])
+                KC.mark(bcontacts, src[e + 5], src[e + 6], src[e + 7])
+            else:
+                return n, hits
+        elif r > 0:
+            n += r
+    return n, hits
+
+
 @pjit
 def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-                   la0, ls, items, lanes, stack_len, found, want, acontacts, bcontacts, counts):
+                   pairs, n_pairs, lanes, stack_len, found, want, acontacts, bcontacts, counts):
     for lane in prange(lanes):
         stack = np.empty(stack_len, np.int64)
         n = 0
-        for item in range(lane, items, lanes):
+        for item in range(lane, n_pairs, lanes):
             if not want and found[0] != 0:
                 break
-            I, J, K = KC.start_node(item, btable, ls)
             n += KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch,
-                                  R, t, slack, la0, ls, I, J, K, stack, 0, found, want,
-                                  acontacts, bcontacts)
+                                  R, t, slack, pairs, item, stack, 0, found, want, acontacts,
+                                  bcontacts)
         counts[lane] = n
 
 
@@ -347,22 +371,37 @@ def collide_same(a_octree, b_octree, ls, want, words_shape):
 
 
 def collide_rigid(a, b, R, t, slack, ls, want):
-    """a, b: (octree levels, origin, pitch); b's start level ls."""
+    """a, b: (octree levels, origin, pitch).  Breadth-first rounds from the
+    pair of roots until the frontier has enough pairs for the threads
+    (``ls`` is unused here: the frontier adapts to the overlap), then one
+    depth-first work item per frontier pair."""
     abuf, atable = pack_octree(a[0])
     bbuf, btable = pack_octree(b[0])
-    la0 = len(a[0]) - 1
-    items = int(np.prod(btable[ls, 1:4]))
-    lanes = _lanes(items)
+    la0, lb0 = len(a[0]) - 1, len(b[0]) - 1
     found = np.zeros(1, np.int32)
     aw = a[0][0].words.shape if want else (1, 1, 1)
     bw = b[0][0].words.shape if want else (1, 1, 1)
     acontacts = np.zeros(aw, np.uint32)
     bcontacts = np.zeros(bw, np.uint32)
-    counts = np.zeros(lanes, np.int64)
-    stack_len = 8 * (8 * (la0 + ls + 1) + 1)
-    _collide_rigid(abuf, atable, a[1], a[2], bbuf, btable, b[1], b[2], R, t, slack, la0, ls,
-                   items, lanes, stack_len, found, want, acontacts, bcontacts, counts)
-    return bool(found[0]), int(counts.sum()), (acontacts if want else None), (bcontacts if want else None)
+    args = (abuf, atable, a[1], a[2], bbuf, btable, b[1], b[2], R, t, slack)
+    target = RIGID_FRONTIER or 64 * numba.get_num_threads()
+    frontier = np.array([la0, 0, 0, 0, lb0, 0, 0, 0], np.int64)
+    n, pairs = 1, 0
+    if not (a[0][-1].words[0, 0, 0] & 1 and b[0][-1].words[0, 0, 0] & 1):
+        n = 0                                            # an empty grid touches nothing
+    while 0 < n < target and not (found[0] and not want):
+        nxt = np.empty(KC.FIELDS * 8 * n, np.int64)
+        n, hits = _rigid_bfs(*args, frontier, n, nxt, found, want, acontacts, bcontacts)
+        pairs += hits
+        frontier = nxt
+    if n and not (found[0] and not want):
+        lanes = _lanes(n)
+        counts = np.zeros(lanes, np.int64)
+        stack_len = KC.FIELDS * (7 * (la0 + lb0) + 2)
+        _collide_rigid(*args, frontier, n, lanes, stack_len, found, want, acontacts, bcontacts,
+                       counts)
+        pairs += int(counts.sum())
+    return bool(found[0]), pairs, (acontacts if want else None), (bcontacts if want else None)
 
 
 def copy_words(words):

@@ -385,16 +385,38 @@ def _collide_same(abuf, bbuf, table, ls, items, found, want, contacts, count):
 
 
 @cuda.jit
-def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-                   la0, ls, items, found, want, acontacts, bcontacts, count):
-    stack = cuda.local.array(STACK_ENTRIES * KC.FIELDS, int32)
-    for item in range(cuda.grid(1), items, cuda.gridsize(1)):
+def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+               src, n_src, dst, n_dst, found, want, acontacts, bcontacts, count):
+    """One breadth-first round: each thread steps one frontier pair and
+    appends its children to ``dst`` (slots reserved with an atomic add)."""
+    kids = cuda.local.array(8 * KC.FIELDS, int32)
+    for s in range(cuda.grid(1), n_src, cuda.gridsize(1)):
         if not want and found[0] != 0:
             return
-        I, J, K_ = KC.start_node(item, btable, ls)
+        r = KC.rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
+                          slack, src, KC.FIELDS * s, kids, 0)
+        if r == -2:
+            found[0] = 1
+            cuda.atomic.add(count, 0, 1)
+            if want:
+                e = KC.FIELDS * s
+                KC.mark(acontacts, src[e + 1], src[e + 2], src[e + 3])
+                KC.mark(bcontacts, src[e + 5], src[e + 6], src[e + 7])
+        elif r > 0:
+            at = cuda.atomic.add(n_dst, 0, r)
+            for q in range(KC.FIELDS * r):
+                dst[KC.FIELDS * at + q] = kids[q]
+
+
+@cuda.jit
+def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+                   pairs, n_pairs, found, want, acontacts, bcontacts, count):
+    stack = cuda.local.array(STACK_ENTRIES * KC.FIELDS, int32)
+    for item in range(cuda.grid(1), n_pairs, cuda.gridsize(1)):
+        if not want and found[0] != 0:
+            return
         n = KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
-                             slack, la0, ls, I, J, K_, stack, 0, found, want, acontacts,
-                             bcontacts)
+                             slack, pairs, item, stack, 0, found, want, acontacts, bcontacts)
         if n:
             cuda.atomic.add(count, 0, n)
 
@@ -438,24 +460,46 @@ def collide_same(a_octree, b_octree, ls, want, words_shape):
     return hit, pairs, (_wrap(contacts, index) if want else None)
 
 
+FRONTIER = 1 << 15           # pairs before the depth-first walks take over
+
+
 def collide_rigid(a, b, R, t, slack, ls, want):
+    """Breadth-first rounds from the pair of roots (one launch each, the
+    frontier's size read back) until it holds FRONTIER pairs, then one
+    depth-first thread per frontier pair."""
     index = _index(a[0][0].words)
     dev = rt.get_device(index)
-    la0 = len(a[0]) - 1
-    _check_stack(7 * (la0 + ls) + 1)
+    la0, lb0 = len(a[0]) - 1, len(b[0]) - 1
+    _check_stack(7 * (la0 + lb0) + 1)
     with dev.gpu, dev.lock:
-        abuf, _, d_atable = pack_octree(dev, a[0])
+        abuf, atable, d_atable = pack_octree(dev, a[0])
         bbuf, btable, d_btable = pack_octree(dev, b[0])
-        items = int(np.prod(btable[ls, 1:4]))
         found = cuda.to_device(np.zeros(1, np.int32))
         count = cuda.to_device(np.zeros(1, np.int64))
         acontacts = _zeros(dev, a[0][0].words.shape if want else (1, 1, 1))
         bcontacts = _zeros(dev, b[0][0].words.shape if want else (1, 1, 1))
         to = cuda.to_device
-        _collide_rigid[_blocks(items), BLOCK](
-            abuf, d_atable, to(np.asarray(a[1], np.float64)), to(np.asarray(a[2], np.float64)),
-            bbuf, d_btable, to(np.asarray(b[1], np.float64)), to(np.asarray(b[2], np.float64)),
-            to(R), to(t), float(slack), la0, ls, items, found, want, acontacts, bcontacts, count)
+        args = (abuf, d_atable, to(np.asarray(a[1], np.float64)), to(np.asarray(a[2], np.float64)),
+                bbuf, d_btable, to(np.asarray(b[1], np.float64)), to(np.asarray(b[2], np.float64)),
+                to(R), to(t), float(slack))
+        top_a = int(rt.raw(a[0][-1].words).copy_to_host().reshape(-1)[0]) & 1
+        top_b = int(rt.raw(b[0][-1].words).copy_to_host().reshape(-1)[0]) & 1
+        n = 1 if (top_a and top_b) else 0
+        frontier = to(np.array([la0, 0, 0, 0, lb0, 0, 0, 0], np.int32))
+        n_dst = cuda.to_device(np.zeros(1, np.int64))
+        zero = np.zeros(1, np.int64)
+        while 0 < n < FRONTIER:
+            if not want and found.copy_to_host()[0]:
+                break
+            nxt = rt.alloc(dev, (KC.FIELDS * 8 * n,), np.int32, what="the collision frontier")
+            n_dst.copy_to_device(zero)
+            _rigid_bfs[_blocks(n), BLOCK](*args, frontier, n, nxt, n_dst, found, want, acontacts,
+                                          bcontacts, count)
+            n = int(n_dst.copy_to_host()[0])
+            frontier = nxt
+        if n and (want or not found.copy_to_host()[0]):
+            _collide_rigid[_blocks(n), BLOCK](*args, frontier, n, found, want, acontacts,
+                                              bcontacts, count)
         hit = bool(found.copy_to_host()[0])
         pairs = int(count.copy_to_host()[0])
     return (hit, pairs, _wrap(acontacts, index) if want else None,

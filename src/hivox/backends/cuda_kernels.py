@@ -38,7 +38,6 @@ import math
 import os
 import threading
 
-import numpy as np
 from numba import cuda, float64, int32, int64, uint32, uint64
 
 from .._kernels import raster as R

@@ -193,10 +193,12 @@ class _Launcher:
     launch (the steady state of ``out=`` re-voxelization and of
     ``Hierarchy.rebuild``: the same buffers every call).
 
-    The first launch with given arguments goes through numba (compiling the
-    kernel if needed); its marshalled argument list, built by numba's own
-    ``_prepare_args``, is kept and handed straight to ``cuda.core.launch``
-    next time: the same call numba makes.  Array arguments are held by weak
+    Launches go through numba (compiling the kernel if needed) until the
+    same arguments come a second time; then their marshalled argument list,
+    built by numba's own ``_prepare_args``, is kept and handed straight to
+    ``cuda.core.launch`` from then on: the same call numba makes.  (Arrays
+    made afresh for every call, e.g. views of PyTorch tensors, are never
+    prepared: they never come twice.)  Array arguments are held by weak
     reference (a cached launch never keeps memory alive, and a dead or
     replaced array is a miss); scalars are compared by type and value.  Any
     surprise from numba-cuda's internals turns the cache off for that kernel
@@ -207,6 +209,7 @@ class _Launcher:
     def __init__(self, kernel):
         self.kernel = kernel
         self.entries = collections.OrderedDict()
+        self.seen = collections.OrderedDict()     # key -> weak refs, seen once
         self.broken = not FAST_LAUNCH
 
     def _plain(self, griddim, blockdim, args):
@@ -229,11 +232,17 @@ class _Launcher:
         key = tuple(key)
         entry = self.entries.get(key)
         if entry is not None:
-            if all(r() is a for r, a in zip(entry.refs, args) if r is not None):
+            if _same(entry.refs, args):
                 entry.launch(entry.stream, entry.config, entry.function, *entry.args)
                 return
             del self.entries[key]
         self._plain(griddim, blockdim, args)
+        refs = self.seen.pop(key, None)
+        if refs is None or not _same(refs, args):
+            self.seen[key] = _refs(args)
+            if len(self.seen) > self.MAX_ENTRIES:
+                self.seen.popitem(last=False)
+            return
         try:
             entry = self._prepare(griddim, blockdim, args)
         except Exception:  # noqa: BLE001 - unexpected numba-cuda internals: plain launches
@@ -264,14 +273,22 @@ class _Launcher:
             config = D.LaunchConfig(grid=griddim, block=blockdim, shmem_size=0,
                                     cooperative_launch=False)
         e = _Prepared()
-        e.refs = tuple(None if isinstance(a, (bool, int, float, np.number)) else weakref.ref(a)
-                       for a in args)
+        e.refs = _refs(args)
         e.launch = D.launch
         e.stream = stream
         e.config = config
         e.function = kernel._codelibrary.get_cufunc().kernel
         e.args = kernelargs
         return e
+
+
+def _refs(args):
+    return tuple(None if isinstance(a, (bool, int, float, np.number)) else weakref.ref(a)
+                 for a in args)
+
+
+def _same(refs, args):
+    return all(r() is a for r, a in zip(refs, args) if r is not None)
 
 
 _LAUNCHERS = {}

@@ -58,7 +58,19 @@ def require_cuda(device="cuda:0"):
     idx = int(device.split(":")[1]) if ":" in device else 0
     if idx >= len(cuda.gpus):
         raise ValueError(f"device={device!r} does not exist: {len(cuda.gpus)} CUDA device(s) found")
+    _strict_fp()
     return cuda
+
+
+def _strict_fp():
+    """Compile the kernels without FMA contraction, as every hivox CUDA
+    kernel is (``cuda_kernels.install_strict_fp``): the GPU then rounds
+    exactly as the CPU does, and both answer every ray identically."""
+    import os
+    if os.environ.get("NUMBA_ENABLE_CUDASIM", "0") not in ("", "0"):
+        return
+    from .cuda_kernels import install_strict_fp
+    install_strict_fp()
 
 
 def on(device):

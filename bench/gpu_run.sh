@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# The GPU machine's runs, in phases that each fit a 10-minute device command.
+# Start every device command with the DEVELOPERS.md prep line, then e.g.
+#   bash bench/gpu_run.sh smoke     # GPU tests + quick benchmarks
+#   bash bench/gpu_run.sh bench     # the full CUDA / GL / shadows benchmarks
+# Logs and JSON go to $OUT (or ./gpu-out when run elsewhere).
+set -u
+out=${OUT:-gpu-out}; mkdir -p "$out"
+export HIVOX_JIT_CACHE=0 PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
+step() {  # step SECONDS NAME CMD...
+  local t=$1 name=$2; shift 2
+  echo "=== $name"; timeout "$t" "$@" > "$out/$name.log" 2>&1; echo "rc=$?" >> "$out/$name.log"; tail -n 40 "$out/$name.log"
+}
+case "${1:-smoke}" in
+  smoke)
+    step 240 cuda_tests python -m pytest tests -m cuda -q -rs
+    step 150 gl_tests python -m pytest tests/test_gl.py -q -rs
+    step 120 cuda_quick python bench/bench_cuda.py --quick --json "$out/cuda_quick.json"
+    ;;
+  bench)
+    step 300 cuda_bench python bench/bench_cuda.py --json "$out/cuda.json"
+    step 150 gl_bench python bench/bench_gl.py --json "$out/gl.json"
+    step 150 shadows_bench python bench/bench_shadows.py --json "$out/shadows.json"
+    ;;
+  *) echo "unknown phase $1"; exit 2 ;;
+esac
