@@ -12,14 +12,14 @@ distance   ``distance_field`` of the knot's solid at 256^3 and 1024^3
            (unsigned and signed), and scipy's ``distance_transform_edt`` on
            the dense grid at 256^3 on the CPU (same numbers, the baseline).
 fill       ``voxelize(knot, fill=...)`` at 256^3 per fill mode (winding at
-           64^3: it is O(voxels x triangles)), beside the surface alone.
+           32^3: it is O(voxels x triangles)), beside the surface alone.
 
 Every timing: one warm-up call (JIT compile, reported as ``first_ms``), then
 the median of ``--repeat`` runs (CUDA: synchronized).  ``--quick``: small
 sizes, few repeats (a smoke run).
 
     python bench/bench_apps.py [--quick] [--json out.json] [--devices cpu,cuda]
-                               [--sections collision,distance,fill]
+                               [--sections collision,distance,fill] [--distance-sizes 256,1024]
 """
 
 import argparse
@@ -118,7 +118,9 @@ def bench_collision(devices, res, frames, repeat, out):
         sync(device)
         per = (time.perf_counter() - t0) / frames
         extra, pairs, t_contacts = 0, 0, []
-        for T in poses[: max(1, frames // 4)]:
+        warm = poses[hits.index(True)] if any(hits) else poses[0]
+        collide(a, b, transform=warm, contacts=True)                      # warm-up (JIT)
+        for T in poses[::4]:
             t = time.perf_counter()
             r = collide(a, b, transform=T, contacts=True)
             sync(device)
@@ -198,7 +200,11 @@ def bench_distance(devices, sizes, repeat, out):
             if device == "cpu":
                 solid_cpu = surface
         if solid_cpu is not None and n <= 256:
-            from scipy.ndimage import distance_transform_edt
+            try:
+                from scipy.ndimage import distance_transform_edt
+            except ImportError:
+                log("distance scipy: skipped (scipy is not installed)")
+                continue
             dense = ~solid_cpu.to_dense()
             t = time.perf_counter()
             ref = distance_transform_edt(dense, sampling=solid_cpu.pitch)
@@ -236,6 +242,8 @@ def main(argv=None):
     ap.add_argument("--devices", default=None, help="comma list (default: cpu, and cuda if there)")
     ap.add_argument("--sections", default=",".join(SECTIONS))
     ap.add_argument("--repeat", type=int, default=None)
+    ap.add_argument("--distance-sizes", default=None,
+                    help="comma list of N for the N^3 distance fields (default 256,1024)")
     a = ap.parse_args(argv)
     if a.devices is None:
         devices = ["cpu"]
@@ -255,9 +263,11 @@ def main(argv=None):
     if "collision" in sections:
         bench_collision(devices, 64 if a.quick else 128, 8 if a.quick else 64, repeat, out)
     if "distance" in sections:
-        bench_distance(devices, [64, 128] if a.quick else [256, 1024], repeat, out)
+        sizes = ([int(x) for x in a.distance_sizes.split(",")] if a.distance_sizes
+                 else [64, 128] if a.quick else [256, 1024])
+        bench_distance(devices, sizes, repeat, out)
     if "fill" in sections:
-        bench_fill(devices, 64 if a.quick else 256, 16 if a.quick else 64, repeat, out)
+        bench_fill(devices, 64 if a.quick else 256, 16 if a.quick else 32, repeat, out)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(dict(machine=info, results=out), fh, indent=1)

@@ -12,7 +12,15 @@ step() {  # step SECONDS NAME CMD...
   local t=$1 name=$2; shift 2
   echo "=== $name"; timeout "$t" "$@" > "$out/$name.log" 2>&1; echo "rc=$?" >> "$out/$name.log"; tail -n 40 "$out/$name.log"
 }
-case "${1:-smoke}" in
+case "${1:-all}" in
+  all)  # everything that matters in one ~9.5-minute command
+    step 150 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider
+    step 150 cuda_bench python bench/bench_cuda.py --json "$out/cuda.json"
+    step 100 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"
+    step 50 gl_bench python bench/bench_gl.py --quick --json "$out/gl.json"
+    # the CPU benchmark on two cores of this (quiet) host, as a stand-in for a 2-core CI machine
+    NUMBA_NUM_THREADS=2 step 110 cpu_bench taskset -c 0,1 python bench/bench_cpu.py --resolutions 128 256 --repeat 7 --peer-budget 8 --json "$out/cpu.json"
+    ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs
     step 150 gl_tests python -m pytest tests/test_gl.py -q -rs
@@ -21,7 +29,7 @@ case "${1:-smoke}" in
   bench)
     step 300 cuda_bench python bench/bench_cuda.py --json "$out/cuda.json"
     step 150 gl_bench python bench/bench_gl.py --json "$out/gl.json"
-    step 150 shadows_bench python bench/bench_shadows.py --json "$out/shadows.json"
+    step 280 shadows_bench python bench/bench_shadows.py --tables 2 3 --repeats 5 --json "$out/shadows.json"
     ;;
   *) echo "unknown phase $1"; exit 2 ;;
 esac

@@ -29,7 +29,7 @@ from hivox.ops import resample  # noqa: E402
 from ref_apps import rigid, uv_sphere  # noqa: E402
 
 SIM = os.environ.get("NUMBA_ENABLE_CUDASIM") == "1"
-N = 10 if SIM else 40         # grid size (the simulator runs Python per thread)
+N = 8 if SIM else 40          # grid size (the simulator runs Python per thread)
 DEV = "cuda:0"
 failures = []
 

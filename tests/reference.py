@@ -54,17 +54,51 @@ def _exact_axes(tri):
     n = [e[0][1] * e[1][2] - e[0][2] * e[1][1],
          e[0][2] * e[1][0] - e[0][0] * e[1][2],
          e[0][0] * e[1][1] - e[0][1] * e[1][0]]
-    axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [float(c) for c in n]]
+    axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [_to_float(c) for c in n]]
     for ei in e:
         ex, ey, ez = (float(c) for c in ei)
         axes += [[0.0, -ez, ey], [ez, 0.0, -ex], [-ey, ex, 0.0]]   # unit_k x e_i
     return np.array(axes)
 
 
+class _ExactTriangle:
+    """The separating-axis test in exact integer arithmetic: every float is
+    m * 2^-E for a common E, so vertices, box centres, the 13 axes and the
+    projections are Python ints (no rounding anywhere)."""
+
+    def __init__(self, tri):
+        ratios = [float(c).as_integer_ratio() for c in np.ravel(tri)]
+        self.E = max(1, max(d.bit_length() - 1 for _, d in ratios))   # denominators are 2^k
+        V = [n * (2 ** self.E // d) for n, d in ratios]
+        self.V = [V[0:3], V[3:6], V[6:9]]
+        e = [[self.V[(i + 1) % 3][k] - self.V[i][k] for k in range(3)] for i in range(3)]
+        n = [e[0][1] * e[1][2] - e[0][2] * e[1][1],
+             e[0][2] * e[1][0] - e[0][0] * e[1][2],
+             e[0][0] * e[1][1] - e[0][1] * e[1][0]]
+        self.axes = [[1, 0, 0], [0, 1, 0], [0, 0, 1], n]
+        for ex, ey, ez in e:
+            self.axes += [[0, -ez, ey], [ez, 0, -ex], [-ey, ex, 0]]
+
+    def hits(self, idx, h):
+        """Closed box of voxel idx, half size h (a Fraction), meets the triangle."""
+        half = 2 ** (self.E - 1)
+        C = [(2 * int(i) + 1) * half for i in idx]
+        hn, hd = h.numerator, h.denominator
+        for a in self.axes:
+            R = hn * (abs(a[0]) + abs(a[1]) + abs(a[2])) * 2 ** self.E
+            p = [hd * sum(a[k] * (v[k] - C[k]) for k in range(3)) for v in self.V]
+            if min(p) > R or max(p) < -R:
+                return False
+        return True
+
+
 def _candidates(lo, hi, h, shape):
     """Voxel index ranges whose box [k + .5 - h, k + .5 + h] can meet [lo, hi]."""
+    n = np.asarray(shape)
+    lo = np.clip(lo, -4.0, n + 4.0)     # far geometry: no int overflow
+    hi = np.clip(hi, -4.0, n + 4.0)
     k0 = np.maximum(np.ceil(lo - 0.5 - h).astype(np.int64) - 1, 0)
-    k1 = np.minimum(np.floor(hi - 0.5 + h).astype(np.int64) + 1, np.asarray(shape) - 1)
+    k1 = np.minimum(np.floor(hi - 0.5 + h).astype(np.int64) + 1, n - 1)
     return k0, k1
 
 
@@ -73,30 +107,46 @@ def _box_grid(k0, k1):
     return np.stack([ii.ravel(), jj.ravel(), kk.ravel()], axis=1)
 
 
-def _sat_hits(verts, axes, idx, h):
+def _sat_hits(tri, idx, h):
     """Which boxes (centres idx + 0.5, half size h) no axis separates from the
-    convex hull of ``verts`` (closed sets: touching is not separated)."""
+    closed triangle (closed sets: touching is not separated).  float64 with
+    an error bound decides where it can; the rest is decided exactly."""
+    axes = _exact_axes(tri)
     centres = idx + 0.5
-    p = np.einsum("cvk,ak->cva", verts[None, :, :] - centres[:, None, :], axes)
-    r = h * np.abs(axes).sum(axis=1)
-    sep = (p.min(axis=1) > r) | (p.max(axis=1) < -r)
-    return ~sep.any(axis=1)
+    rel = tri[None, :, :] - centres[:, None, :]                       # (C, 3, 3)
+    with np.errstate(all="ignore"):
+        p = np.einsum("cvk,ak->cva", rel, axes)                       # (C, 3, 13)
+        r = float(h) * np.abs(axes).sum(axis=1)
+        # rounding of the axes (exact, then rounded) and of the dot products
+        err = 1e-12 * np.einsum("ck,ak->ca", np.abs(rel).max(axis=1) + 1.0, np.abs(axes)) + 1e-300
+        lo_gap, hi_gap = p.min(axis=1) - r, p.max(axis=1) + r         # (C, 13)
+    sure_sep = ((lo_gap > err) | (hi_gap < -err)).any(axis=1)
+    unsure = ((np.abs(lo_gap) <= err) | (np.abs(hi_gap) <= err) | ~np.isfinite(lo_gap)
+              | ~np.isfinite(hi_gap)).any(axis=1)
+    hit = ~sure_sep
+    todo = np.flatnonzero(~sure_sep & unsure)
+    if todo.size:
+        exact = _ExactTriangle(tri)
+        hf = Fraction(h)
+        for q in todo:
+            hit[q] = exact.hits(idx[q], hf)
+    return hit
 
 
 def conservative(verts, faces, shape, origin, pitch, grow=0.0):
-    """Voxels whose closed box, grown by ``grow`` voxel, meets a closed triangle."""
+    """Voxels whose closed box, grown by ``grow`` voxel, meets a closed
+    triangle; exact (up to the world -> grid units conversion hivox makes too)."""
     u = grid_units(verts, origin, pitch)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     out = np.zeros(tuple(shape), np.bool_)
-    h = 0.5 + grow
+    h = Fraction(1, 2) + Fraction(grow)
     for f in faces:
         tri = u[f]
-        k0, k1 = _candidates(tri.min(axis=0), tri.max(axis=0), h, shape)
+        k0, k1 = _candidates(tri.min(axis=0), tri.max(axis=0), float(h), shape)
         if np.any(k0 > k1):
             continue
         idx = _box_grid(k0, k1)
-        hit = _sat_hits(tri, _exact_axes(tri), idx, h)
-        sel = idx[hit]
+        sel = idx[_sat_hits(tri, idx, h)]
         out[sel[:, 0], sel[:, 1], sel[:, 2]] = True
     return out
 
@@ -109,23 +159,12 @@ def conservative_bounds(verts, faces, shape, origin, pitch, tol=TOLERANCE):
 
 
 def segments(segs, shape, origin, pitch, grow=0.0):
-    """Voxels whose closed box (grown by ``grow``) meets a closed segment:
-    SAT with the box normals and the 3 cross products d x unit_k."""
+    """Voxels whose closed box (grown by ``grow``) meets a closed segment: the
+    triangle test of the degenerate triangle (a, b, b), whose 13 axes reduce
+    to the segment's: the box normals and d x unit_k (its normal is zero)."""
     s = np.asarray(segs, dtype=np.float64).reshape(-1, 2, 3)
-    out = np.zeros(tuple(shape), np.bool_)
-    h = 0.5 + grow
-    for a, b in grid_units(s.reshape(-1, 3), origin, pitch).reshape(-1, 2, 3):
-        d = [float(Fraction(float(y)) - Fraction(float(x))) for x, y in zip(a, b)]
-        axes = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0],
-                         [0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
-        seg = np.stack([a, b])
-        k0, k1 = _candidates(seg.min(axis=0), seg.max(axis=0), h, shape)
-        if np.any(k0 > k1):
-            continue
-        idx = _box_grid(k0, k1)
-        sel = idx[_sat_hits(seg, axes, idx, h)]
-        out[sel[:, 0], sel[:, 1], sel[:, 2]] = True
-    return out
+    verts = s[:, [0, 1, 1]].reshape(-1, 3)
+    return conservative(verts, np.arange(len(verts)).reshape(-1, 3), shape, origin, pitch, grow)
 
 
 # --------------------------------------------------------------- points
@@ -154,6 +193,13 @@ def points(pts, shape, origin, pitch):
 
 
 # ------------------------------------------------------------- sampling
+
+def _to_float(x):
+    try:
+        return float(x)
+    except OverflowError:
+        return math.inf if x > 0 else -math.inf
+
 
 def _exact_edge(xa, ya, xb, yb, px, py):
     F = Fraction
@@ -200,7 +246,7 @@ def _fragments(tri, shape, proj, tol):
     area_x = (F(xb) - F(xa)) * (F(yc) - F(ya)) - (F(yb) - F(ya)) * (F(xc) - F(xa))
     if area_x == 0:
         return empty
-    area = float(area_x)
+    area = _to_float(area_x)
     # pixels whose centre can be in the triangle's projected bounding box
     ia0 = max(int(np.floor(min(xa, xb, xc) - tol)) - 1, 0)
     ia1 = min(int(np.floor(max(xa, xb, xc) + tol)) + 1, na - 1)
@@ -220,7 +266,7 @@ def _fragments(tri, shape, proj, tol):
         unsure = np.abs(e) <= 1e-12 * scale
         for q in np.flatnonzero(unsure):
             ex = _exact_edge(x0, y0, x1, y1, float(px[q]), float(py[q]))
-            e[q] = 0.0 if ex == 0 else (1.0 if ex > 0 else -1.0) * max(abs(float(ex)), 1e-300)
+            e[q] = 0.0 if ex == 0 else (1.0 if ex > 0 else -1.0) * max(abs(_to_float(ex)), 1e-300)
         es.append(e)
         length = float(np.hypot(x1 - x0, y1 - y0))
         # signed distance to the edge's line, positive towards the inside
@@ -232,7 +278,10 @@ def _fragments(tri, shape, proj, tol):
     depth = wa * za + wb * zb + wc * zc
     kc = floor_index(depth, nc)
     # depths float64 cannot floor with certainty: exact barycentric depth
-    near = inside & (np.abs(depth - np.round(depth)) <= 1e-9 * (1.0 + np.abs(depth)))
+    # (all of them for far vertices, where the float interpolation cancels)
+    far = max(abs(c) for c in (xa, ya, za, xb, yb, zb, xc, yc, zc)) > 1e4
+    near = (inside | (margin >= -tol)) & (
+        (np.abs(depth - np.round(depth)) <= 1e-9 * (1.0 + np.abs(depth))) | ~np.isfinite(depth) | far)
     for q in np.flatnonzero(near):
         P, Q = float(px[q]), float(py[q])
         E0 = _exact_edge(xa, ya, xb, yb, P, Q)
@@ -240,6 +289,7 @@ def _fragments(tri, shape, proj, tol):
         E2 = _exact_edge(xc, yc, xa, ya, P, Q)
         d = (E1 * F(za) + E2 * F(zb) + E0 * F(zc)) / area_x
         kc[q] = -1 if (d < 0 or d > nc) else min(math.floor(d), nc - 1)
+        depth[q] = _to_float(d)
     w = np.stack([wa, wb, wc], axis=1)
     if tol == 0.0:
         return ia[inside], ib[inside], kc[inside], kc[inside], np.ones(int(inside.sum()), bool), w[inside]

@@ -83,8 +83,11 @@ def test_parity_centres_on_the_surface_follow_the_documented_perturbation():
     want = np.zeros((5, 5, 5), bool)
     want[0:3, 0:3, 1:4] = True
     np.testing.assert_array_equal(got, want)
-    for axis_fill in ("vote",):
-        assert F.interior(v, f, like=BitGrid.empty((5, 5, 5)), fill=axis_fill).count() > 0
+    # vote: each axis has its own perturbation, so only the centres off the
+    # surface are fixed; none outside the closed box is ever set
+    vote = F.interior(v, f, like=BitGrid.empty((5, 5, 5)), fill="vote").to_dense()
+    assert vote[1:3, 1:3, 1:3].all() and not vote[4].any() and not vote[:, 4].any()
+    assert not vote[:, :, 4].any()
 
 
 def test_parity_pole_vertex_on_a_column_centre():

@@ -51,9 +51,18 @@ def run(verts, faces, shape, origin, pitch, method, **kw):
     return ref.dense(g)
 
 
-def assert_conservative_ok(d, verts, faces, shape, origin, pitch):
+def tolerance(verts, faces, origin, pitch):
+    """1e-6 voxel, scaled up for coordinates beyond 1000 voxels from the
+    origin: float64 rounding grows with the magnitude (far vertices are
+    tested for clipping, not for 1e-6 voxel accuracy)."""
+    u = np.abs(ref.grid_units(verts, origin, pitch)[np.asarray(faces, np.int64).ravel()])
+    return ref.TOLERANCE * max(1.0, float(u.max(initial=0.0)) / 1000.0)
+
+
+def assert_conservative_ok(d, verts, faces, shape, origin, pitch, tol=None):
     """Implementation between the shrunk and grown reference (1e-6 voxel)."""
-    lo, hi = ref.conservative_bounds(verts, faces, shape, origin, pitch)
+    tol = tolerance(verts, faces, origin, pitch) if tol is None else tol
+    lo, hi = ref.conservative_bounds(verts, faces, shape, origin, pitch, tol=tol)
     missing = np.argwhere(lo & ~d)
     extra = np.argwhere(d & ~hi)
     assert missing.size == 0 and extra.size == 0, (
@@ -62,11 +71,13 @@ def assert_conservative_ok(d, verts, faces, shape, origin, pitch):
         f"triangles in grid units {ref.grid_units(verts, origin, pitch)[np.asarray(faces)].tolist()}")
 
 
-def assert_sampled_ok(d, verts, faces, shape, origin, pitch, method, **alpha):
+def assert_sampled_ok(d, verts, faces, shape, origin, pitch, method, tol=None, **alpha):
     """Implementation between the certain and possible fragments (rounding
     below 1e-6 voxel); returns the count of voxels that differ from the exact
     reference (ties decided the other way)."""
-    certain, possible = ref.sampled_bounds(verts, faces, shape, origin, pitch, method, **alpha)
+    tol = tolerance(verts, faces, origin, pitch) if tol is None else tol
+    certain, possible = ref.sampled_bounds(verts, faces, shape, origin, pitch, method, tol=tol,
+                                           **alpha)
     missing = np.argwhere(certain & ~d)
     extra = np.argwhere(d & ~possible)
     assert missing.size == 0 and extra.size == 0, (
@@ -98,6 +109,7 @@ def coord(n):
         st.integers(-2, n + 2).map(float),
         st.integers(-4, 2 * n + 4).map(lambda k: k / 2.0),
         st.tuples(st.integers(0, n), st.sampled_from([-1e-7, 1e-7, -1e-12, 1e-12, 4e-16])).map(sum),
+        st.sampled_from([-1e9, 1e9, -1e6, 1e6]),          # far: clipped exactly
     )
 
 
@@ -274,6 +286,9 @@ REGRESSIONS = [
     # rejected the row its fragments belong to (rounding at the slab face)
     ("paper", (3, 1, 1), [[3.0, 0.0, 0.0], [3.0, -2.0, 0.0], [3.0, 2.00001, 1.0]]),
     ("paper", (5, 4, 6), [[2.0, 0.3, 0.1], [2.0, 3.9, 1.4], [2.0, 1.1, 5.7]]),
+    # a row the triangle misses gives the empty interval (inf, -inf), and
+    # converting inf to an int (undefined in LLVM) set a stray voxel
+    ("single-axis", (7, 1, 1), [[6.0, 0.0, 0.0], [6.5, -1e-07, 0.0], [6.0, -5.168613567005017e-164, 0.0]]),
 ]
 
 
@@ -285,7 +300,7 @@ def test_regressions(method, shape, tri):
         assert_conservative_ok(d, gu, [[0, 1, 2]], shape, o, p)
     else:
         assert_sampled_ok(d, gu, [[0, 1, 2]], shape, o, p, method)
-    assert d.any()
+    assert d.any() == (shape != (7, 1, 1))      # the last case is empty
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -325,6 +340,32 @@ def test_huge_triangle_spanning_many_work_items(method):
         assert_conservative_ok(d, v, [[0, 1, 2]], shape, o, p)
     else:
         assert assert_sampled_ok(d, v, [[0, 1, 2]], shape, o, p, method) <= 1e-4 * d.size
+
+
+FAR_AND_HUGE = {   # grid units; far past int64 once converted to voxel indices
+    "far": [[1e25, 1e25, 1e25], [2e25, 1e25, 1e25], [1e25, 2e25, 1e25]],
+    "far_negative": [[-1e25, -1e25, 3.0], [-2e25, -1e25, 3.0], [-1e25, -2e25, 3.0]],
+    "huge_ground_plane": [[-1e22, -1e22, 3.3], [3e22, -1e22, 3.3], [-1e22, 3e22, 3.3]],
+    "huge_wall": [[4.3, -1e20, -1e20], [4.3, 3e20, -1e20], [4.3, -1e20, 3e20]],
+    "huge_tilted": [[-1e20, -1e20, -1e20], [3e20, -1e20, 1e20], [-1e20, 3e20, 2e20]],
+    "large_ground_plane": [[-1e12, -1e12, 3.3], [3e12, -1e12, 3.3], [-1e12, 3e12, 3.3]],
+}
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("name", sorted(FAR_AND_HUGE))
+def test_far_and_huge_triangles(method, name):
+    """Valid input whose voxel indices overflow int64: clipped exactly, a
+    huge ground plane still fills its layer (float -> int of such values is
+    undefined, so it must be clamped before the conversion)."""
+    tri, shape, o, p = np.array(FAR_AND_HUGE[name]), (8, 9, 40), np.zeros(3), np.ones(3)
+    d = run(tri, [[0, 1, 2]], shape, o, p, method)
+    if method == "conservative":
+        assert_conservative_ok(d, tri, [[0, 1, 2]], shape, o, p, tol=ref.TOLERANCE)
+    else:
+        assert_sampled_ok(d, tri, [[0, 1, 2]], shape, o, p, method, tol=ref.TOLERANCE)
+    if name == "huge_ground_plane":
+        assert d[:, :, 3].all() and d.sum() == 72
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -512,6 +553,28 @@ def test_subset_chain_random(case):
     # ... and in the implementation's own conservative set, but for face ties
     lo, _ = ref.conservative_bounds(verts, faces, shape, origin, pitch, tol=1e-9)
     assert not (p & ~c & lo).any()
+
+
+SLIVERS = [  # near-collinear triangles whose pixel centres lie on the long edge
+    [[0.5, 0.5, 1.1227315004354124], [7.5, 7.5, 25.545116281025546],
+     [4.674100283197158, 4.674100283197156, 15.685800533151303]],
+    [[0.5, 0.5, 0.8261231308442313], [7.5, 7.5, 28.37085831238534],
+     [3.5785561287478997, 3.578556128747902, 12.940125031968707]],
+]
+
+
+@pytest.mark.parametrize("method", ["paper", "single-axis"])
+@pytest.mark.parametrize("tri", SLIVERS)
+def test_sliver_fragments_stay_on_the_triangle(method, tri):
+    """A fragment is a point of the triangle, so paper and single-axis stay
+    inside conservative also for slivers, whose plane float64 cannot
+    interpolate: extrapolating it put fragments voxels away from the triangle."""
+    shape, o, p = (8, 8, 32), np.zeros(3), np.ones(3)
+    tri = np.array(tri)
+    d = run(tri, [[0, 1, 2]], shape, o, p, method)
+    _, hi = ref.conservative_bounds(tri, [[0, 1, 2]], shape, o, p)
+    assert d.any()
+    assert not (d & ~hi).any(), np.argwhere(d & ~hi).tolist()
 
 
 def _outside_component(solid):

@@ -137,8 +137,8 @@ def _visible_surface(scene, seed, max_pixels=None):
     pixels = np.flatnonzero(keys != EMPTY_KEY)
     if max_pixels is not None and pixels.size > max_pixels:
         pixels = pixels[np.linspace(0, pixels.size - 1, int(max_pixels)).astype(np.int64)]
-    pixels, points, normals, _, _, _ = scene.shadow_rays(keys, 1, seed, pixels)
-    return keys, pixels, points, normals
+    rows = scene.shadow_rays(keys, 1, seed, pixels)   # (pixels, points, normals, ...), world
+    return keys, rows[0], rows[1], rows[2]
 
 
 def _max_distance(scene, max_distance):

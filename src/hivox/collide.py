@@ -25,7 +25,7 @@ import numpy as np
 from .grid import BitGrid
 from .hierarchy import Hierarchy
 
-START_ITEMS = 1 << 15       # a work item per node of the finest level with at most this many
+START_ITEMS = 1 << 12       # a work item per node of the finest level with at most this many
 
 
 class Collision:

@@ -34,6 +34,8 @@ SURFACES = ("faces", "marching_cubes")
 
 class RepairWarning(UserWarning):
     """The repaired solid is probably not what was meant (nothing enclosed)."""
+
+
 PAD = 2           # empty voxels around the mesh (plus ``close``), so the outside is connected
 
 
@@ -59,10 +61,9 @@ def well_composed(solid):
     while True:
         changed = 0
         for a, b in ((0, 1), (0, 2), (1, 2)):
-            sl = [slice(None)] * 3
-
-            def q(da, db):
-                idx = list(sl)
+            def q(da, db, a=a, b=b):
+                """The 2x2 corner (da, db) of every square in the (a, b) planes."""
+                idx = [slice(None)] * 3
                 idx[a] = slice(da, s.shape[a] - 1 + da)
                 idx[b] = slice(db, s.shape[b] - 1 + db)
                 return tuple(idx)

@@ -324,6 +324,19 @@ def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
     return n, hits
 
 
+@jit
+def _collide_same_serial(abuf, bbuf, table, ls, items, stack, found, contacts):
+    """The yes/no same-placement query on one thread (stops at the first
+    contact; see _collide_rigid_serial)."""
+    n = 0
+    for item in range(items):
+        I, J, K = KC.start_node(item, table, ls)
+        n += KC.descend_same(abuf, bbuf, table, ls, I, J, K, stack, 0, found, False, contacts)
+        if found[0] != 0:
+            break
+    return n
+
+
 @pjit
 def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
                    pairs, n_pairs, lanes, stack_len, found, want, acontacts, bcontacts, counts):
@@ -337,6 +350,22 @@ def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch,
                                   R, t, slack, pairs, item, stack, 0, found, want, acontacts,
                                   bcontacts)
         counts[lane] = n
+
+
+@jit
+def _collide_rigid_serial(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
+                          slack, pairs, n_pairs, stack, found, want, acontacts, bcontacts):
+    """The yes/no query's depth-first walks on one thread: the first contact
+    ends it, and no thread team is woken for a query that is often over in
+    microseconds."""
+    n = 0
+    for item in range(n_pairs):
+        n += KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch,
+                              R, t, slack, pairs, item, stack, 0, found, want, acontacts,
+                              bcontacts)
+        if found[0] != 0 and not want:
+            break
+    return n
 
 
 def pack_octree(octree):
@@ -365,9 +394,13 @@ def collide_same(a_octree, b_octree, ls, want, words_shape):
     found = np.zeros(1, np.int32)
     contacts = np.zeros(words_shape if want else (1, 1, 1), np.uint32)
     counts = np.zeros(lanes, np.int64)
-    _collide_same(abuf, bbuf, table, ls, items, lanes, 8 * (8 * (ls + 1) + 1), found, want,
-                  contacts, counts)
-    return bool(found[0]), int(counts.sum()), (contacts if want else None)
+    stack_len = 8 * (8 * (ls + 1) + 1)
+    if not want:
+        n = _collide_same_serial(abuf, bbuf, table, ls, items, np.empty(stack_len, np.int64),
+                                 found, contacts)
+        return bool(found[0]), int(n), None
+    _collide_same(abuf, bbuf, table, ls, items, lanes, stack_len, found, want, contacts, counts)
+    return bool(found[0]), int(counts.sum()), contacts
 
 
 def collide_rigid(a, b, R, t, slack, ls, want):
@@ -384,7 +417,9 @@ def collide_rigid(a, b, R, t, slack, ls, want):
     acontacts = np.zeros(aw, np.uint32)
     bcontacts = np.zeros(bw, np.uint32)
     args = (abuf, atable, a[1], a[2], bbuf, btable, b[1], b[2], R, t, slack)
-    target = RIGID_FRONTIER or 64 * numba.get_num_threads()
+    # yes/no: few breadth-first rounds, then one serial depth-first walk (the
+    # first contact ends it); contacts: enough pairs for every thread
+    target = RIGID_FRONTIER or (8 if not want else 64 * numba.get_num_threads())
     frontier = np.array([la0, 0, 0, 0, lb0, 0, 0, 0], np.int64)
     n, pairs = 1, 0
     if not (a[0][-1].words[0, 0, 0] & 1 and b[0][-1].words[0, 0, 0] & 1):
@@ -394,10 +429,13 @@ def collide_rigid(a, b, R, t, slack, ls, want):
         n, hits = _rigid_bfs(*args, frontier, n, nxt, found, want, acontacts, bcontacts)
         pairs += hits
         frontier = nxt
-    if n and not (found[0] and not want):
+    stack_len = KC.FIELDS * (7 * (la0 + lb0) + 2)
+    if n and not want and not found[0]:
+        pairs += _collide_rigid_serial(*args, frontier, n, np.empty(stack_len, np.int64), found,
+                                       want, acontacts, bcontacts)
+    elif n and want:
         lanes = _lanes(n)
         counts = np.zeros(lanes, np.int64)
-        stack_len = KC.FIELDS * (7 * (la0 + lb0) + 2)
         _collide_rigid(*args, frontier, n, lanes, stack_len, found, want, acontacts, bcontacts,
                        counts)
         pairs += int(counts.sum())

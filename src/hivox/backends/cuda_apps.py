@@ -29,6 +29,9 @@ from .cuda import DeviceWords  # noqa: E402
 
 BLOCK = K.BLOCK
 STACK_ENTRIES = 184          # collision DFS stack: 7 * (levels of a + levels of b) + 1
+# local-array sizes must be plain constants for numba-cuda (KC.FIELDS = 8 values per pair)
+STACK_WORDS = 184 * 8
+KIDS_WORDS = 8 * 8
 SCRATCH_BYTES = 1 << 30      # distance-transform line scratch per batch
 
 
@@ -45,6 +48,7 @@ def _register_atomic_xor():
 if not K.SIMULATOR:
     # the simulator runs plain Python: atomic_xor's own body (under a lock)
     _register_atomic_xor()
+assert STACK_WORDS == STACK_ENTRIES * KC.FIELDS and KIDS_WORDS == 8 * KC.FIELDS
 
 
 def _index(device_or_words):
@@ -374,7 +378,7 @@ def distance_field(words, shape, pitch, signed, max_distance, step):
 
 @cuda.jit
 def _collide_same(abuf, bbuf, table, ls, items, found, want, contacts, count):
-    stack = cuda.local.array(STACK_ENTRIES * KC.FIELDS, int32)
+    stack = cuda.local.array(STACK_WORDS, int32)
     for item in range(cuda.grid(1), items, cuda.gridsize(1)):
         if not want and found[0] != 0:
             return
@@ -389,7 +393,7 @@ def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
                src, n_src, dst, n_dst, found, want, acontacts, bcontacts, count):
     """One breadth-first round: each thread steps one frontier pair and
     appends its children to ``dst`` (slots reserved with an atomic add)."""
-    kids = cuda.local.array(8 * KC.FIELDS, int32)
+    kids = cuda.local.array(KIDS_WORDS, int32)
     for s in range(cuda.grid(1), n_src, cuda.gridsize(1)):
         if not want and found[0] != 0:
             return
@@ -411,7 +415,7 @@ def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
 @cuda.jit
 def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
                    pairs, n_pairs, found, want, acontacts, bcontacts, count):
-    stack = cuda.local.array(STACK_ENTRIES * KC.FIELDS, int32)
+    stack = cuda.local.array(STACK_WORDS, int32)
     for item in range(cuda.grid(1), n_pairs, cuda.gridsize(1)):
         if not want and found[0] != 0:
             return
@@ -460,7 +464,8 @@ def collide_same(a_octree, b_octree, ls, want, words_shape):
     return hit, pairs, (_wrap(contacts, index) if want else None)
 
 
-FRONTIER = 1 << 15           # pairs before the depth-first walks take over
+FRONTIER = 1 << 15           # pairs before the depth-first walks take over (contacts)
+FRONTIER_YES_NO = 1 << 11    # the same for a yes/no query: fewer rounds, earlier exit
 
 
 def collide_rigid(a, b, R, t, slack, ls, want):
@@ -488,7 +493,8 @@ def collide_rigid(a, b, R, t, slack, ls, want):
         frontier = to(np.array([la0, 0, 0, 0, lb0, 0, 0, 0], np.int32))
         n_dst = cuda.to_device(np.zeros(1, np.int64))
         zero = np.zeros(1, np.int64)
-        while 0 < n < FRONTIER:
+        limit = FRONTIER if want else min(FRONTIER, FRONTIER_YES_NO)
+        while 0 < n < limit:
             if not want and found.copy_to_host()[0]:
                 break
             nxt = rt.alloc(dev, (KC.FIELDS * 8 * n,), np.int32, what="the collision frontier")

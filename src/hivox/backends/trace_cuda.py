@@ -69,7 +69,13 @@ def _strict_fp():
     import os
     if os.environ.get("NUMBA_ENABLE_CUDASIM", "0") not in ("", "0"):
         return
-    from .cuda_kernels import install_strict_fp
+    try:
+        from .cuda_kernels import install_strict_fp
+    except Exception as exc:  # noqa: BLE001 - keep the queries usable, say what is lost
+        import warnings
+        warnings.warn(f"hivox could not switch off FMA contraction ({exc}); CUDA ray answers may "
+                      "differ from the CPU's for rays within rounding of a tie", RuntimeWarning)
+        return
     install_strict_fp()
 
 
