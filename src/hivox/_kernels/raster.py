@@ -126,6 +126,7 @@ def texel_alpha(alpha, u, v):
 # [lo + slope * pc, hi + slope * pc].
 
 QMAX = 16777216.0   # 2^24 grid units: no grid axis is longer
+TIE_PAD = 1e-9      # grid units every separating-axis term is widened by (ties count as touching)
 TERM = 5
 
 
@@ -136,7 +137,9 @@ def edge_term(mp, mq, ta, tb, tc, hp, hq):
     box of half-widths (hp, hq) centred at (pc, qc) is not separated along m
     iff mp*pc + mq*qc lies in [min t - r, max t + r], r = hp|mp| + hq|mq|
     (hp = hq = 0: the point (pc, qc) is inside the closed triangle)."""
-    r = hp * abs(mp) + hq * abs(mq)
+    # TIE_PAD: a box exactly touching the triangle (on a voxel face, the
+    # grid's max face) must not be lost to the rounding of t and r
+    r = hp * abs(mp) + hq * abs(mq) + TIE_PAD * (abs(mp) + abs(mq))
     lo = min(ta, min(tb, tc)) - r
     hi = max(ta, max(tb, tc)) + r
     if abs(mq) > 1e-12 * abs(mp):
@@ -204,14 +207,21 @@ def plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, hx, hy, hz):
     nz = ux * vy - uy * vx
     if nx == 0.0 and ny == 0.0 and nz == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 2
-    d = nx * ax + ny * ay + nz * az
-    r = hx * abs(nx) + hy * abs(ny) + hz * abs(nz)
+    # project all three vertices: for a (nearly) degenerate triangle the
+    # computed n is rounding noise and n . A, n . B, n . C differ, but the
+    # test stays a valid separating-axis test for whatever axis n is
+    ta = nx * ax + ny * ay + nz * az
+    tb = nx * bx + ny * by + nz * bz
+    tc = nx * cx + ny * cy + nz * cz
+    tmin = min(ta, min(tb, tc))
+    tmax = max(ta, max(tb, tc))
+    r = hx * abs(nx) + hy * abs(ny) + hz * abs(nz) + TIE_PAD * (abs(nx) + abs(ny) + abs(nz))
     if abs(nz) > 1e-12 * (abs(nx) + abs(ny)):
         inv = 1.0 / nz
         if nz > 0.0:
-            return (d - r) * inv, (d + r) * inv, -nx * inv, -ny * inv, 1
-        return (d + r) * inv, (d - r) * inv, -nx * inv, -ny * inv, 1
-    return d, r + abs(nz) * QMAX, nx, ny, 0
+            return (tmin - r) * inv, (tmax + r) * inv, -nx * inv, -ny * inv, 1
+        return (tmax + r) * inv, (tmin - r) * inv, -nx * inv, -ny * inv, 1
+    return 0.5 * (tmin + tmax), 0.5 * (tmax - tmin) + r + abs(nz) * QMAX, nx, ny, 0
 
 
 @jit

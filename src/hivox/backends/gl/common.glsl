@@ -13,6 +13,7 @@
 
 // Stands for the CPU's inf (grid coordinates are far below it).
 const double INF = 1.0e300LF;
+const double TIE_PAD = 1.0e-9LF;    // raster.TIE_PAD
 const double QMAX = 16777216.0LF;   // raster.QMAX: 2^24 grid units, no axis is longer
 
 // Axes (a, b, c) of projection p, as indices into (x, y, z):
@@ -87,7 +88,7 @@ struct Term {
 // ta, tb, tc the vertices' projections on it, boxes of half-widths (hp, hq).
 Term edge_term(double mp, double mq, double ta, double tb, double tc, double hp, double hq)
 {
-    precise double r = hp * abs(mp) + hq * abs(mq);
+    precise double r = hp * abs(mp) + hq * abs(mq) + TIE_PAD * (abs(mp) + abs(mq));
     precise double lo = min(ta, min(tb, tc)) - r;
     precise double hi = max(ta, max(tb, tc)) + r;
     if (abs(mq) > 1.0e-12LF * abs(mp)) {
@@ -178,19 +179,24 @@ int plane_term(dvec3 A, dvec3 B, dvec3 C, dvec3 h, out dvec4 t)
     t = dvec4(0.0);
     if (nx == 0.0 && ny == 0.0 && nz == 0.0)
         return 2;
-    precise double d = nx * A.x + ny * A.y + nz * A.z;
-    precise double r = h.x * abs(nx) + h.y * abs(ny) + h.z * abs(nz);
+    // all three vertices projected (raster.plane_term: n may be rounding noise)
+    precise double ta = nx * A.x + ny * A.y + nz * A.z;
+    precise double tb = nx * B.x + ny * B.y + nz * B.z;
+    precise double tc = nx * C.x + ny * C.y + nz * C.z;
+    precise double tmin = min(ta, min(tb, tc));
+    precise double tmax = max(ta, max(tb, tc));
+    precise double r = h.x * abs(nx) + h.y * abs(ny) + h.z * abs(nz) + TIE_PAD * (abs(nx) + abs(ny) + abs(nz));
     if (abs(nz) > 1.0e-12LF * (abs(nx) + abs(ny))) {
         precise double inv = 1.0 / nz;
-        precise double lo = (d - r) * inv;
-        precise double hi = (d + r) * inv;
+        precise double lo = (tmin - r) * inv;
+        precise double hi = (tmax + r) * inv;
         precise double sx = -nx * inv;
         precise double sy = -ny * inv;
         t = nz > 0.0 ? dvec4(lo, hi, sx, sy) : dvec4(hi, lo, sx, sy);
         return 1;
     }
-    precise double w = r + abs(nz) * QMAX;
-    t = dvec4(d, w, nx, ny);
+    precise double w = 0.5 * (tmax - tmin) + r + abs(nz) * QMAX;
+    t = dvec4(0.5 * (tmin + tmax), w, nx, ny);
     return 0;
 }
 
