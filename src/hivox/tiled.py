@@ -87,7 +87,9 @@ def require_zarr(what="tiled grids"):
 # the same primitives in the same order on the same absolute grid-unit
 # numbers, with the j and k spans intersected with the window and the writes
 # shifted into the tile's words.  The window (i0, j0, k0) is the tile's first
-# voxel; k0 is a multiple of 32.
+# voxel; k0 is a multiple of 32.  An empty interval (lo > hi, the +-inf of a
+# failed term) is skipped before centre_span: converting inf to an integer is
+# undefined in compiled code (garbage loop bounds), and it sets no voxel.
 
 @jit
 def _conservative_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0):
@@ -106,13 +108,15 @@ def _conservative_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, 
         xc = i + 0.5
         y0, y1 = R.apply_terms(txy, xc, ylo, yhi)
         z0, z1 = R.apply_terms(txz, xc, zlo, zhi)
-        if y0 > y1 or z0 > z1:
+        if not (y0 <= y1 and z0 <= z1):
             continue
         ja, jb = R.centre_span(y0, y1, ny)
         for j in range(max(ja, j0), min(jb, jw1) + 1):
             yc = j + 0.5
             q0, q1 = R.apply_terms(tyz, yc, z0, z1)
             q0, q1 = R.apply_plane(q0, q1, plo, phi, psx, psy, pkind, xc, yc)
+            if not q0 <= q1:    # empty (or NaN): centre_span would convert +-inf to int
+                continue
             ka, kb = R.centre_span(q0, q1, nz)
             ka = max(ka, k0)
             kb = min(kb, kw1)
@@ -140,6 +144,8 @@ def _zproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0,
         if xc < xmin or xc > xmax:
             continue
         lo, hi = R.apply_terms(pxy, xc, ymin, ymax)
+        if not lo <= hi:
+            continue
         ja, jb = R.centre_span(lo, hi, ny)
         for j in range(max(ja, j0), min(jb, jw1) + 1):
             yc = j + 0.5
@@ -167,6 +173,8 @@ def _yproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0,
         if xc < xmin or xc > xmax:
             continue
         lo, hi = R.apply_terms(pxz, xc, zmin, zmax)
+        if not lo <= hi:
+            continue
         ka, kb = R.centre_span(lo, hi, nz)
         for k in range(max(ka, k0), min(kb, kw1) + 1):
             zc = k + 0.5
@@ -197,7 +205,7 @@ def _xproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz,
         xc = i + 0.5
         ylo, yhi = R.apply_terms(sxy, xc, ymin, ymax)
         zs0, zs1 = R.apply_terms(sxz, xc, zmin, zmax)
-        if ylo > yhi or zs0 > zs1:
+        if not (ylo <= yhi and zs0 <= zs1):
             continue
         ja, jb = R.centre_span(ylo - pad, yhi + pad, ny)
         for j in range(max(ja, j0), min(jb, jw1) + 1):
@@ -205,6 +213,8 @@ def _xproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz,
             lo, hi = R.apply_plane(zs0 - pad, zs1 + pad, plo - pad, phi + pad, psx, psy, pkind,
                                    xc, yc)
             lo, hi = R.apply_terms(pyz, yc, max(lo, zmin), min(hi, zmax))
+            if not lo <= hi:
+                continue
             ka, kb = R.centre_span(lo, hi, nz)
             for k in range(max(ka, k0), min(kb, kw1) + 1):
                 zc = k + 0.5

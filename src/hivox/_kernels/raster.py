@@ -237,7 +237,13 @@ def apply_plane(lo, hi, plo, phi, psx, psy, pkind, xc, yc):
 
 @jit
 def centre_span(lo, hi, n):
-    """Cells c (0 <= c < n) whose centre c + 0.5 lies in [lo, hi]."""
+    """Cells c (0 <= c < n) whose centre c + 0.5 lies in [lo, hi]; (0, -1)
+    when none.  Bounds are clamped before the int conversion: converting an
+    infinity (an empty or unbounded interval) to int is undefined behaviour."""
+    lo = max(lo, -1.0)
+    hi = min(hi, n + 1.0)
+    if not lo <= hi:
+        return 0, -1
     return max(int(math.ceil(lo - 0.5)), 0), min(int(math.floor(hi - 0.5)), n - 1)
 
 
