@@ -1,4 +1,4 @@
-"""Slow, obviously-correct float64 NumPy oracles for hivox's kernels.
+"""Slow, obviously-correct NumPy oracles (float64, exact where it matters) for hivox's kernels.
 
 Every function returns a DENSE bool ``(nx, ny, nz)`` array for a grid placed
 by ``shape``, ``origin``, ``pitch`` (the convention of :mod:`hivox.grid`), and
@@ -9,23 +9,28 @@ the same floats.  Nothing here shares code with ``hivox._kernels``.
 ``conservative``
     Per voxel, the 13-axis separating-axis test of the closed triangle against
     the closed box ``[i, i+1] x [j, j+1] x [k, k+1]`` grown by ``grow`` voxel
-    on every side (``grow < 0`` shrinks it).  The axes are built from edges
-    and a normal computed EXACTLY (``fractions.Fraction``) and then rounded,
-    so the test is accurate to ~1e-13 voxel even for sliver triangles; a
-    zero axis never separates, which makes degenerate triangles (segments,
-    points) come out right with the same 13 axes.
-``sampled``
+    on every side (``grow < 0`` shrinks it).  EXACT: float64 (axes from edges
+    and a normal computed with fractions, then rounded) decides every voxel
+    it can under a rigorous error bound, and the rest is decided in integer
+    arithmetic (every float is m * 2^-E).  A zero axis never separates, which
+    makes degenerate triangles (segments, points) come out right with the
+    same 13 axes.  ``conservative_bounds``: boxes shrunk and grown by 1e-6
+    voxel, the sets an implementation must lie between.
+``sampled`` / ``sampled_bounds``
     The paper's fragment rule, projection by projection: every pixel centre
     tested against the closed projected triangle with the three edge
     functions, the depth by barycentric interpolation, the voxel
     ``floor(depth)`` (a depth exactly on the grid's max face belongs to the
     last voxel).  Edge-function signs and depth floors that float64 cannot
-    decide (near zero / near an integer) are recomputed exactly with
-    fractions.  A projection of zero area produces nothing.  Optional alpha
-    test (nearest texel, repeat wrap, v up, row 0 at the top).
+    decide (near zero, near an integer, far vertices) are recomputed exactly
+    with fractions.  A projection of zero area produces nothing.  Optional
+    alpha test (nearest texel, repeat wrap, v up, row 0 at the top).
+    ``sampled_bounds(tol)``: the fragments certain, and possible, when
+    rounding below ``tol`` voxel moves pixel centres across edges and depths
+    across faces (a sliver's ill-conditioned plane: any of its depths).
 ``points``, ``segments``
-    The floor rule with the closed max face; the segment / closed-box
-    separating-axis test (6 axes).
+    The floor rule with the closed max face; a segment as the degenerate
+    triangle (a, b, b), whose 13 axes reduce to the segment/box test.
 ``mip_levels``, ``octree_levels``
     The two OR pyramids by OR-reducing the dense grid over 2x2 (xy) or 2x2x2
     blocks, odd sizes padded with zeros.

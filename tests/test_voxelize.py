@@ -202,6 +202,23 @@ def test_reference_against_linear_programming():
     assert checked == 6 * 216
 
 
+def test_reference_float_filter_agrees_with_exact_arithmetic():
+    """The oracle's float64 fast path and its exact integer fallback give the
+    same answer on every candidate voxel (ties and slivers included)."""
+    from fractions import Fraction
+    rng = np.random.default_rng(12)
+    shape = (7, 6, 9)
+    tris = [rng.uniform(-1, 8, (3, 3)) for _ in range(6)]
+    tris += [np.round(rng.uniform(-1, 8, (3, 3)) * 2) / 2 for _ in range(6)]   # ties
+    tris += [np.array([[0.5, 0.5, 1.1], [6.5, 5.5, 8.3], [3.5, 3.0, 4.7 + 1e-13]])]  # sliver
+    for tri in tris:
+        for h in (Fraction(1, 2), Fraction(1, 2) + Fraction(1e-6), Fraction(1, 2) - Fraction(1e-6)):
+            idx = ref._box_grid(np.zeros(3, np.int64), np.array(shape) - 1)
+            fast = ref._sat_hits(tri, idx, h)
+            exact = ref._ExactTriangle(tri)
+            np.testing.assert_array_equal(fast, [exact.hits(q, h) for q in idx])
+
+
 def test_reference_detects_wrong_answers():
     """The comparisons fail on a deliberately wrong answer."""
     rng = np.random.default_rng(3)
@@ -352,9 +369,30 @@ FAR_AND_HUGE = {   # grid units; far past int64 once converted to voxel indices
 }
 
 
-# Known open bug (see the session note): triangles far larger than the grid
-# (huge_ground_plane, huge_wall) lose voxels: the edge-term thresholds and
-# TIE_PAD are absolute/relative to |m|, not to the coordinates' magnitude.
+@pytest.mark.xfail(reason="known bug: float -> int of huge/infinite bounds is undefined "
+                          "(LLVM fptosi); clamp before converting", strict=False)
+def test_interval_helpers_clamp_before_int_conversion():
+    """The root cause of the huge-triangle losses: the interval -> index
+    helpers converted unclamped floats to int (undefined beyond int64, and for
+    the empty interval (inf, -inf)); an interval covering the grid came out
+    empty."""
+    import math
+    from hivox._kernels import raster as R
+    assert R.centre_span(-1e30, 1e30, 5) == (0, 4)
+    assert R.centre_span(-1e30, 2.2, 5) == (0, 1)
+    j0, j1 = R.centre_span(1e30, 2e30, 5)
+    assert j0 > j1
+    for lo, hi in ((math.inf, -math.inf), (math.nan, math.nan)):
+        j0, j1 = R.centre_span(lo, hi, 5)
+        assert j0 > j1 and j1 >= -1      # empty, and no garbage index
+    assert R.triangle_row_span(-1e22, 3e22, -1e22, 8) == (0, 7)
+    r0, r1 = R.triangle_row_span(1e25, 2e25, 1e25, 8)
+    assert r0 > r1
+
+
+# Known open bug: triangles far larger than the grid (huge_ground_plane,
+# huge_wall) lose voxels: row and cell indices are converted from floats past
+# int64 without clamping (see test_interval_helpers_clamp_before_int_conversion).
 KNOWN_HUGE = {"huge_ground_plane", "huge_wall"}
 
 

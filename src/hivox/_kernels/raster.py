@@ -89,8 +89,9 @@ def word_mask(w, k0, k1):
 @jit
 def triangle_row_span(ax, bx, cx, n):
     """Rows (x indices) a triangle can touch, closed cells: ``(r0, r1)``."""
-    lo = min(ax, min(bx, cx))
-    hi = max(ax, max(bx, cx))
+    # clamped before the int conversion (huge or infinite coordinates)
+    lo = max(min(ax, min(bx, cx)), -1.0)
+    hi = min(max(ax, max(bx, cx)), n + 1.0)
     r0 = max(closed_first(lo), 0)
     r1 = min(int(math.floor(hi)), n - 1)
     return r0, r1
