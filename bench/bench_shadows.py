@@ -66,7 +66,7 @@ def device_name(device):
     if device == "cpu":
         return f"{platform.processor() or platform.machine()} ({os.cpu_count()} threads)"
     from numba import cuda
-    name = cuda.get_current_device().name
+    name = getattr(cuda.get_current_device(), "name", "CUDA simulator")
     return name.decode() if isinstance(name, bytes) else str(name)
 
 
@@ -114,7 +114,7 @@ def time_cuda(scene, keys, spp, repeats, warmup=2):
             scene.shade(keys, spp, 0, image=image, visible=visible)
             b.record()
             b.synchronize()
-            ms.append(cuda.event_elapsed_time(a, b))
+            ms.append(a.elapsed_time(b))
         return float(np.median(ms)) / 1e3, visible.copy_to_host()
 
 

@@ -5,12 +5,16 @@
 #   bash bench/gpu_run.sh bench     # the full CUDA / GL / shadows benchmarks
 # Logs and JSON go to $OUT (or ./gpu-out when run elsewhere).
 set -u
-out=${OUT:-gpu-out}; mkdir -p "$out"
+# Logs and JSON are written to a scratch folder and appended, step by step, to
+# one tar under $OUT (the device tool brings back at most 8 files).
+dest=${OUT:-gpu-out}; mkdir -p "$dest"
+out=$(mktemp -d); trap 'tar -C "$out" -rf "$dest/gpu.tar" .' EXIT
 export HIVOX_JIT_CACHE=0 PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 step() {  # step SECONDS NAME CMD...
   local t=$1 name=$2; shift 2
   echo "=== $name"; timeout "$t" "$@" > "$out/$name.log" 2>&1; echo "rc=$?" >> "$out/$name.log"; tail -n 40 "$out/$name.log"
+  tar -C "$out" -rf "$dest/gpu.tar" .
 }
 case "${1:-all}" in
   all)  # everything that matters in one ~9.5-minute command
@@ -20,6 +24,12 @@ case "${1:-all}" in
     step 50 gl_bench python bench/bench_gl.py --quick --json "$out/gl.json"
     # the CPU benchmark on two cores of this (quiet) host, as a stand-in for a 2-core CI machine
     NUMBA_NUM_THREADS=2 step 110 cpu_bench taskset -c 0,1 python bench/bench_cpu.py --resolutions 128 256 --repeat 7 --peer-budget 8 --json "$out/cpu.json"
+    ;;
+  once)  # ~4.5 minutes: the numbers that matter, most important first, when device time is short
+    step 110 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy --repeat 10 --json "$out/cuda.json"
+    step 70 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"
+    step 50 cuda_tests python -m pytest tests -m cuda -v -rs -p no:cacheprovider
+    step 30 gl_bench python bench/bench_gl.py --quick --json "$out/gl.json"
     ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs

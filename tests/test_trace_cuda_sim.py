@@ -42,7 +42,8 @@ def test_cuda_kernels_compile_to_ptx():
     res = subprocess.run([sys.executable, os.path.abspath(__file__), "--ptx"], env=env,
                          capture_output=True, text=True, timeout=900)
     if "NO NVVM" in res.stdout:
-        pytest.skip("numba-cuda cannot find libNVVM here")
+        pytest.skip("numba-cuda cannot find its NVVM/NVRTC libraries here "
+                    "(pip install 'hivox[cuda]')")
     assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-4000:]
     assert "ALL OK" in res.stdout
 
@@ -80,8 +81,9 @@ def _ptx_child():
     for name, (fn, sig) in sigs.items():
         try:
             ptx, _ = cuda.compile_ptx(fn, sig, cc=(9, 0))
-        except Exception as exc:  # noqa: BLE001 - tell a missing NVVM from a real failure
-            if "NVVM" in str(exc) or "nvvm" in str(exc):
+        except Exception as exc:  # noqa: BLE001 - tell a missing toolchain from a real failure
+            text = f"{type(exc).__name__} {exc}".lower()
+            if any(key in text for key in ("nvvm", "nvrtc", "dynamiclibnotfound")):
                 print("NO NVVM", exc)
                 return
             raise

@@ -369,13 +369,11 @@ FAR_AND_HUGE = {   # grid units; far past int64 once converted to voxel indices
 }
 
 
-@pytest.mark.xfail(reason="known bug: float -> int of huge/infinite bounds is undefined "
-                          "(LLVM fptosi); clamp before converting", strict=False)
 def test_interval_helpers_clamp_before_int_conversion():
-    """The root cause of the huge-triangle losses: the interval -> index
-    helpers converted unclamped floats to int (undefined beyond int64, and for
-    the empty interval (inf, -inf)); an interval covering the grid came out
-    empty."""
+    """The interval -> index helpers clamp before converting to int: a float
+    past int64, or the empty interval (inf, -inf), is undefined behaviour in
+    compiled code (LLVM fptosi), and an interval covering the grid once came
+    out empty."""
     import math
     from hivox._kernels import raster as R
     assert R.centre_span(-1e30, 1e30, 5) == (0, 4)
@@ -390,18 +388,9 @@ def test_interval_helpers_clamp_before_int_conversion():
     assert r0 > r1
 
 
-# Known open bug: triangles far larger than the grid (huge_ground_plane,
-# huge_wall) lose voxels: row and cell indices are converted from floats past
-# int64 without clamping (see test_interval_helpers_clamp_before_int_conversion).
-KNOWN_HUGE = {"huge_ground_plane", "huge_wall"}
-
-
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("name", sorted(FAR_AND_HUGE))
-def test_far_and_huge_triangles(method, name, request):
-    if name in KNOWN_HUGE:
-        request.applymarker(pytest.mark.xfail(reason="known bug: huge triangles lose voxels "
-                                                     "to rounding in the edge terms", strict=False))
+def test_far_and_huge_triangles(method, name):
     """Valid input whose voxel indices overflow int64: clipped exactly, a
     huge ground plane still fills its layer (float -> int of such values is
     undefined, so it must be clamped before the conversion)."""
@@ -610,14 +599,13 @@ SLIVERS = [  # near-collinear triangles whose pixel centres lie on the long edge
 ]
 
 
-@pytest.mark.xfail(reason="known bug: a sliver's fragment depth from the plane of a "
-                          "near-degenerate projection can leave the triangle's voxels", strict=False)
 @pytest.mark.parametrize("method", ["paper", "single-axis"])
 @pytest.mark.parametrize("tri", SLIVERS)
 def test_sliver_fragments_stay_on_the_triangle(method, tri):
     """A fragment is a point of the triangle, so paper and single-axis stay
     inside conservative also for slivers, whose plane float64 cannot
-    interpolate: extrapolating it put fragments voxels away from the triangle."""
+    interpolate: extrapolating it put fragments voxels away from the triangle
+    (fixed by interpolating along the pixel row's span, raster.span_depth)."""
     shape, o, p = (8, 8, 32), np.zeros(3), np.ones(3)
     tri = np.array(tri)
     d = run(tri, [[0, 1, 2]], shape, o, p, method)

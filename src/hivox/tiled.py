@@ -82,171 +82,10 @@ def require_zarr(what="tiled grids"):
 
 # =============================================================== tile kernel
 #
-# The per-row steps of hivox._kernels.raster (conservative_triangle,
-# zproj_rows, yproj_rows, xproj_rows) restricted to a window of the grid:
-# the same primitives in the same order on the same absolute grid-unit
-# numbers, with the j and k spans intersected with the window and the writes
-# shifted into the tile's words.  The window (i0, j0, k0) is the tile's first
-# voxel; k0 is a multiple of 32.  An empty interval (lo > hi, the +-inf of a
-# failed term) is skipped before centre_span: converting inf to an integer is
-# undefined in compiled code (garbage loop bounds), and it sets no voxel.
-
-@jit
-def _conservative_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0):
-    jw1 = j0 + words.shape[1] - 1
-    kw1 = min(k0 + WORD_BITS * words.shape[2], nz) - 1
-    w0 = k0 >> 5
-    txy = R.projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.5)
-    txz = R.projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.5)
-    tyz = R.projection_terms(ay, az, by, bz, cy, cz, 0.5, 0.5)
-    plo, phi, psx, psy, pkind = R.plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.5, 0.5)
-    ylo = min(ay, min(by, cy)) - 0.5
-    yhi = max(ay, max(by, cy)) + 0.5
-    zlo = min(az, min(bz, cz)) - 0.5
-    zhi = max(az, max(bz, cz)) + 0.5
-    for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        y0, y1 = R.apply_terms(txy, xc, ylo, yhi)
-        z0, z1 = R.apply_terms(txz, xc, zlo, zhi)
-        if not (y0 <= y1 and z0 <= z1):
-            continue
-        ja, jb = R.centre_span(y0, y1, ny)
-        for j in range(max(ja, j0), min(jb, jw1) + 1):
-            yc = j + 0.5
-            q0, q1 = R.apply_terms(tyz, yc, z0, z1)
-            q0, q1 = R.apply_plane(q0, q1, plo, phi, psx, psy, pkind, xc, yc)
-            if not q0 <= q1:    # empty (or NaN): centre_span would convert +-inf to int
-                continue
-            ka, kb = R.centre_span(q0, q1, nz)
-            ka = max(ka, k0)
-            kb = min(kb, kw1)
-            if ka > kb:
-                continue
-            for w in range(ka >> 5, (kb >> 5) + 1):
-                R.or_bits(words, i - i0, j - j0, w - w0, R.word_mask(w, ka, kb))
-
-
-@jit
-def _zproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0,
-                  uv, alpha, threshold, use_alpha, f):
-    z0, sx, sy, area = R.depth_plane(ax, ay, az, bx, by, bz, cx, cy, cz)
-    if area == 0.0:
-        return
-    jw1 = j0 + words.shape[1] - 1
-    kw1 = min(k0 + WORD_BITS * words.shape[2], nz) - 1
-    w0 = k0 >> 5
-    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
-    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
-    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
-    pxy = R.projection_terms(ax, ay, bx, by, cx, cy, 0.0, 0.0)
-    for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        if xc < xmin or xc > xmax:
-            continue
-        lo, hi = R.apply_terms(pxy, xc, ymin, ymax)
-        if not lo <= hi:
-            continue
-        ja, jb = R.centre_span(lo, hi, ny)
-        for j in range(max(ja, j0), min(jb, jw1) + 1):
-            yc = j + 0.5
-            k = R.depth_index(min(max(z0 + sx * xc + sy * yc, zmin), zmax), nz)
-            if k >= k0 and k <= kw1 and (not use_alpha or R.alpha_at(
-                    ax, ay, bx, by, cx, cy, area, xc, yc, uv, alpha, threshold, f)):
-                R.or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
-
-
-@jit
-def _yproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0,
-                  uv, alpha, threshold, use_alpha, f):
-    y0, sx, sz, area = R.depth_plane(ax, az, ay, bx, bz, by, cx, cz, cy)
-    if area == 0.0:
-        return
-    jw1 = j0 + words.shape[1] - 1
-    kw1 = min(k0 + WORD_BITS * words.shape[2], nz) - 1
-    w0 = k0 >> 5
-    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
-    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
-    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
-    pxz = R.projection_terms(ax, az, bx, bz, cx, cz, 0.0, 0.0)
-    for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        if xc < xmin or xc > xmax:
-            continue
-        lo, hi = R.apply_terms(pxz, xc, zmin, zmax)
-        if not lo <= hi:
-            continue
-        ka, kb = R.centre_span(lo, hi, nz)
-        for k in range(max(ka, k0), min(kb, kw1) + 1):
-            zc = k + 0.5
-            j = R.depth_index(min(max(y0 + sx * xc + sz * zc, ymin), ymax), ny)
-            if j >= j0 and j <= jw1 and (not use_alpha or R.alpha_at(
-                    ax, az, bx, bz, cx, cz, area, xc, zc, uv, alpha, threshold, f)):
-                R.or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
-
-
-@jit
-def _xproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
-                  uv, alpha, threshold, use_alpha, f):
-    x0, sy, sz, area = R.depth_plane(ay, az, ax, by, bz, bx, cy, cz, cx)
-    if area == 0.0:
-        return
-    jw1 = j0 + words.shape[1] - 1
-    kw1 = min(k0 + WORD_BITS * words.shape[2], nz) - 1
-    w0 = k0 >> 5
-    pad = R.PIXEL_PAD
-    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
-    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
-    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
-    pyz = R.projection_terms(ay, az, by, bz, cy, cz, 0.0, 0.0)
-    sxy = R.projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.0)
-    sxz = R.projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.0)
-    plo, phi, psx, psy, pkind = R.plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.0, 0.0)
-    for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        ylo, yhi = R.apply_terms(sxy, xc, ymin, ymax)
-        zs0, zs1 = R.apply_terms(sxz, xc, zmin, zmax)
-        if not (ylo <= yhi and zs0 <= zs1):
-            continue
-        ja, jb = R.centre_span(ylo - pad, yhi + pad, ny)
-        for j in range(max(ja, j0), min(jb, jw1) + 1):
-            yc = j + 0.5
-            lo, hi = R.apply_plane(zs0 - pad, zs1 + pad, plo - pad, phi + pad, psx, psy, pkind,
-                                   xc, yc)
-            lo, hi = R.apply_terms(pyz, yc, max(lo, zmin), min(hi, zmax))
-            if not lo <= hi:
-                continue
-            ka, kb = R.centre_span(lo, hi, nz)
-            for k in range(max(ka, k0), min(kb, kw1) + 1):
-                zc = k + 0.5
-                d = R.depth_index(min(max(x0 + sy * yc + sz * zc, xmin), xmax), nx)
-                if d == i and (not use_alpha or R.alpha_at(ay, az, by, bz, cy, cz, area, yc, zc,
-                                                           uv, alpha, threshold, f)):
-                    R.or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
-
-
-@jit
-def window_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
-                    uv, alpha, threshold, use_alpha):
-    """Rows r0..r1 (absolute, inside the window) of triangle f (vertices in
-    the whole grid's units) into the tile ``words`` whose first voxel is
-    (i0, j0, k0) of an (nx, ny, nz) grid: the voxels
-    :func:`hivox._kernels.raster.voxelize_triangle` sets there."""
-    a = faces[f, 0]
-    b = faces[f, 1]
-    c = faces[f, 2]
-    ax, ay, az = verts[a, 0], verts[a, 1], verts[a, 2]
-    bx, by, bz = verts[b, 0], verts[b, 1], verts[b, 2]
-    cx, cy, cz = verts[c, 0], verts[c, 1], verts[c, 2]
-    if method == 0:
-        _conservative_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0)
-        return
-    _zproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0,
-                  uv, alpha, threshold, use_alpha, f)
-    if method == 1:
-        _yproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0,
-                      uv, alpha, threshold, use_alpha, f)
-        _xproj_window(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
-                      uv, alpha, threshold, use_alpha, f)
+# A tile is a window of the grid: hivox._kernels.raster.voxelize_triangle
+# writes into it directly (the window (i0, j0, k0) is the tile's first voxel,
+# k0 a multiple of 32), on the same absolute grid-unit numbers as the whole
+# grid, so a tiled grid holds exactly the voxels of the untiled one.
 
 
 @jit
@@ -279,8 +118,8 @@ def _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny
             r0, r1 = window_rows(verts, faces, f, nx, i0, i1)
             r0 += item_piece[t] * ROWS_PER_ITEM
             r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
-            window_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
-                            uv, alpha, threshold, use_alpha)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                                method, uv, alpha, threshold, use_alpha)
 
 
 @pjit
@@ -514,7 +353,7 @@ cuda = None   # numba.cuda once a CUDA tile runs (see _cuda_window_kernel)
 
 def _cuda_window_kernel():
     """The CUDA driver of the tile kernel: one thread per work item, the same
-    ``window_triangle`` body as the CPU (compiled without FMA contraction by
+    ``raster.voxelize_triangle`` body as the CPU (compiled without FMA contraction by
     the CUDA backend, so the GPU's words equal the CPU's bit for bit)."""
     if _CUDA["kernel"] is None:
         from .backends import cuda as hcuda
@@ -534,8 +373,8 @@ def _cuda_window_kernel():
             r0, r1 = window_rows(verts, faces, f, nx, i0, i0 + words.shape[0] - 1)
             r0 += item_piece[t] * ROWS_PER_ITEM
             r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
-            window_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
-                            uv, alpha, threshold, use_alpha)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                                method, uv, alpha, threshold, use_alpha)
 
         _CUDA["kernel"] = window_items
     return _CUDA["kernel"]

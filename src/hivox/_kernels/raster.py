@@ -12,7 +12,8 @@ All coordinates are GRID UNITS: ``u = (world - origin) / pitch``, so voxel
 :mod:`hivox.grid` for the convention).  Functions take the coordinates of a
 triangle already permuted into the axis order they work in (``a``/``b`` are the
 two "pixel" axes, ``c`` the depth axis), which is how one body serves the
-three projections of the paper.
+three projections of the paper.  The row loops write into a window of the
+grid (the whole grid, or one tile of a tiled grid: see ``voxelize_triangle``).
 
 Guarantees
 ----------
@@ -23,8 +24,10 @@ Guarantees
 ``sampled_triangle``
     The paper's fragment rule: a pixel centre inside the closed projected
     triangle (edge functions, on-edge counts) gives one fragment whose depth is
-    the barycentric interpolation of the vertices' depths, and the voxel
-    ``floor(depth)`` (closed max face, :func:`depth_index`).  Triangles whose
+    the triangle's depth there (interpolated along the segment where the
+    pixel row's line crosses the triangle, so always a point of the triangle,
+    slivers included), and the voxel ``floor(depth)`` (closed max face,
+    :func:`depth_index`).  Triangles whose
     projection has zero area produce no fragment (the rasterizer's rule).
     Candidate pixels come from the same interval machinery, padded by
     ``PIXEL_PAD``; the fragment test alone decides.
@@ -90,8 +93,8 @@ def word_mask(w, k0, k1):
 def triangle_row_span(ax, bx, cx, n):
     """Rows (x indices) a triangle can touch, closed cells: ``(r0, r1)``."""
     # clamped before the int conversion (huge or infinite coordinates)
-    lo = max(min(ax, min(bx, cx)), -1.0)
-    hi = min(max(ax, max(bx, cx)), n + 1.0)
+    lo = min(max(min(ax, min(bx, cx)), -1.0), n + 1.0)
+    hi = min(max(max(ax, max(bx, cx)), -1.0), n + 1.0)
     r0 = max(closed_first(lo), 0)
     r1 = min(int(math.floor(hi)), n - 1)
     return r0, r1
@@ -265,28 +268,48 @@ def or_bits(words, i, j, w, mask):
         atomic_or(words, i, j, w, mask)
 
 
+# ---- the per-work-item body, into the whole grid or a window of it ---------
+#
+# Every row loop below writes into ``words``, a WINDOW of an (nx, ny, nz)
+# grid whose first voxel is (i0, j0, k0) (k0 a multiple of 32): voxel
+# (i, j, k) of the grid is bit k - k0 of words[i - i0, j - j0, (k - k0) // 32].
+# The whole grid is the window (0, 0, 0) of its own size; tiled grids
+# (hivox.tiled) voxelize one tile at a time through the same code.  Rows are
+# absolute; the caller keeps r0..r1 inside the window's rows.
+
+
 @jit
-def voxelize_triangle(verts, faces, f, r0, r1, words, nz, method, uv, alpha, threshold, use_alpha):
-    """Voxelize rows r0..r1 of triangle f (vertices in grid units) into
-    ``words`` with method 0 (conservative), 1 (paper) or 2 (single-axis).
-    The one body every backend runs per work item."""
+def voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
+                      uv, alpha, threshold, use_alpha):
+    """Voxelize rows r0..r1 of triangle f (vertices in grid units) into the
+    window ``words`` (see above) with method 0 (conservative), 1 (paper) or
+    2 (single-axis).  The one body every backend runs per work item."""
     a = faces[f, 0]
     b = faces[f, 1]
     c = faces[f, 2]
+    ax, ay, az = verts[a, 0], verts[a, 1], verts[a, 2]
+    bx, by, bz = verts[b, 0], verts[b, 1], verts[b, 2]
+    cx, cy, cz = verts[c, 0], verts[c, 1], verts[c, 2]
     if method == 0:
-        conservative_triangle(verts[a, 0], verts[a, 1], verts[a, 2], verts[b, 0], verts[b, 1],
-                              verts[b, 2], verts[c, 0], verts[c, 1], verts[c, 2], r0, r1, words, nz)
+        conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz,
+                              i0, j0, k0)
     else:
-        sampled_triangle(verts[a, 0], verts[a, 1], verts[a, 2], verts[b, 0], verts[b, 1],
-                         verts[b, 2], verts[c, 0], verts[c, 1], verts[c, 2], r0, r1, words, nz,
-                         method == 1, uv, alpha, threshold, use_alpha, f)
+        sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz,
+                         i0, j0, k0, method == 1, uv, alpha, threshold, use_alpha, f)
 
 
 @jit
-def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz):
+def window_last(words, ny, nz, j0, k0):
+    """Last column j and last voxel k of the window (inclusive)."""
+    return min(j0 + words.shape[1], ny) - 1, min(k0 + 32 * words.shape[2], nz) - 1
+
+
+@jit
+def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0):
     """Rows r0..r1 of the conservative voxelization of one triangle: every
     voxel whose closed box meets the closed triangle."""
-    ny = words.shape[1]
+    jw1, kw1 = window_last(words, ny, nz, j0, k0)
+    w0 = k0 >> 5
     # per-triangle constants of the separating-axis test (see above)
     txy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.5)
     txz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.5)
@@ -303,35 +326,80 @@ def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz)
         z0, z1 = apply_terms(txz, xc, zlo, zhi)
         if y0 > y1 or z0 > z1:
             continue
-        j0, j1 = centre_span(y0, y1, ny)
-        for j in range(j0, j1 + 1):
+        ja, jb = centre_span(y0, y1, ny)
+        for j in range(max(ja, j0), min(jb, jw1) + 1):
             yc = j + 0.5
             q0, q1 = apply_terms(tyz, yc, z0, z1)
             q0, q1 = apply_plane(q0, q1, plo, phi, psx, psy, pkind, xc, yc)
-            k0, k1 = centre_span(q0, q1, nz)
-            for w in range(k0 >> 5, (k1 >> 5) + 1):
-                or_bits(words, i, j, w, word_mask(w, k0, k1))
+            ka, kb = centre_span(q0, q1, nz)
+            ka = max(ka, k0)
+            kb = min(kb, kw1)
+            if ka > kb:
+                continue
+            for w in range(ka >> 5, (kb >> 5) + 1):
+                or_bits(words, i - i0, j - j0, w - w0, word_mask(w, ka, kb))
 
 
 PIXEL_PAD = 1e-6  # row-membership candidates of the -x projection are padded by this
 
 
 @jit
-def depth_plane(pa, qa, ra, pb, qb, rb, pc, qc, rc):
-    """Depth r over the projection plane (p, q) of the triangle's plane as
-    (r0, sp, sq) with r = r0 + sp*p + sq*q, and the projected doubled area
-    (0: the projection is degenerate and produces no fragment)."""
-    up, uq, ur = pb - pa, qb - qa, rb - ra
-    vp, vq, vr = pc - pa, qc - qa, rc - ra
-    area = up * vq - uq * vp
-    if area == 0.0:
-        return 0.0, 0.0, 0.0, area
-    # normal (np, nq, area) = u x v; plane np*p + nq*q + area*r = const
-    n_p = uq * vr - ur * vq
-    n_q = ur * vp - up * vr
-    sp = -n_p / area
-    sq = -n_q / area
-    return ra - sp * pa - sq * qa, sp, sq, area
+def projected_area(pa, qa, pb, qb, pc, qc):
+    """Doubled signed area of the triangle projected on (p, q); 0: the
+    projection is degenerate and produces no fragment."""
+    return (pb - pa) * (qc - qa) - (qb - qa) * (pc - pa)
+
+
+@jit
+def _span_edge(pa, pb, pc, qa, qb, qc, x, b0, c0, b1, c1):
+    """Fold the point(s) where edge p-q, as (a, b, depth c), meets the line
+    a = x into the span (b0, c0)-(b1, c1) (b0 <= b1 once non-empty)."""
+    if pa == qa:
+        if pa == x:            # the edge lies on the line: both ends
+            if pb < b0:
+                b0, c0 = pb, pc
+            if pb > b1:
+                b1, c1 = pb, pc
+            if qb < b0:
+                b0, c0 = qb, qc
+            if qb > b1:
+                b1, c1 = qb, qc
+        return b0, c0, b1, c1
+    if x < min(pa, qa) or x > max(pa, qa):
+        return b0, c0, b1, c1
+    t = (x - pa) / (qa - pa)
+    b = pb + t * (qb - pb)
+    c = pc + t * (qc - pc)
+    if b < b0:
+        b0, c0 = b, c
+    if b > b1:
+        b1, c1 = b, c
+    return b0, c0, b1, c1
+
+
+@jit
+def line_span(aa, ab, ac, ba, bb, bc, ca, cb, cc, x):
+    """Where the line a = x of the projection plane (a, b) crosses the closed
+    triangle: its end points (b0, c0), (b1, c1) with depths c, b0 <= b1;
+    b0 > b1 when the line misses the triangle."""
+    b0, c0, b1, c1 = INF, 0.0, -INF, 0.0
+    b0, c0, b1, c1 = _span_edge(aa, ab, ac, ba, bb, bc, x, b0, c0, b1, c1)
+    b0, c0, b1, c1 = _span_edge(ba, bb, bc, ca, cb, cc, x, b0, c0, b1, c1)
+    return _span_edge(ca, cb, cc, aa, ab, ac, x, b0, c0, b1, c1)
+
+
+@jit
+def span_depth(b0, c0, b1, c1, b):
+    """Depth at b along the span (linear: the triangle's plane meets the
+    line in a line), clamped to the span, so a fragment is always a point of
+    the triangle, even for a sliver whose plane float64 cannot extrapolate;
+    NaN when the span is empty (depth_index then rejects the fragment)."""
+    if b0 > b1:
+        return math.nan
+    if b1 == b0:
+        return c0
+    t = min(max((b - b0) / (b1 - b0), 0.0), 1.0)
+    return c0 + t * (c1 - c0)
 
 
 @jit
@@ -342,89 +410,71 @@ def alpha_at(ap, aq, bp, bq, cp, cq, area, pp, pq, uv, alpha, threshold, f):
 
 
 @jit
-def sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, three_axes,
-                     uv, alpha, threshold, use_alpha, f):
+def sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                     three_axes, uv, alpha, threshold, use_alpha, f):
     """Rows r0..r1 of the sampling methods for triangle f: the -z projection,
     and with ``three_axes`` (the paper's method) the -y and -x ones too.
 
     A pixel row's fragments are the pixel centres in the exact interval where
     the row crosses the closed projected triangle (the edge terms with zero
-    half-width); each fragment's depth is the triangle's plane there, clamped
-    to the triangle's own depth range (a near-degenerate projection cannot
-    throw a fragment off the triangle), and picks voxel ``floor(depth)``."""
-    zproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
-               use_alpha, f)
+    half-width); each fragment's depth is interpolated along the segment
+    where the row's line crosses the triangle (:func:`span_depth`, always a
+    point of the triangle) and picks voxel ``floor(depth)``."""
+    jw1, kw1 = window_last(words, ny, nz, j0, k0)
+    # -z: pixels (x, y), depth z; -y: pixels (x, z), depth y
+    column_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, j0, jw1, k0, kw1,
+                i0, j0, k0, False, uv, alpha, threshold, use_alpha, f)
     if three_axes:
-        yproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
-                   use_alpha, f)
-        xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
-                   use_alpha, f)
+        column_rows(ax, az, ay, bx, bz, by, cx, cz, cy, r0, r1, words, nz, ny, k0, kw1, j0, jw1,
+                    i0, j0, k0, True, uv, alpha, threshold, use_alpha, f)
+        xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                   jw1, kw1, uv, alpha, threshold, use_alpha, f)
 
 
 @jit
-def zproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
-               use_alpha, f):
-    """-z projection: pixels (x, y), depth z."""
-    z0, sx, sy, area = depth_plane(ax, ay, az, bx, by, bz, cx, cy, cz)
+def column_rows(ax, ab, ac, bx, bb, bc, cx, cb, cc, r0, r1, words, nb, nc, b_lo, b_hi, c_lo, c_hi,
+                i0, j0, k0, depth_is_y, uv, alpha, threshold, use_alpha, f):
+    """The -z or -y projection, rows r0..r1: pixels (x, b), depth c, where
+    (b, c) = (y, z) or, with ``depth_is_y``, (z, y).  Pixels b and depth
+    voxels c outside [b_lo, b_hi] and [c_lo, c_hi] (the window) are skipped."""
+    area = projected_area(ax, ab, bx, bb, cx, cb)
     if area == 0.0:
         return
-    ny = words.shape[1]
     xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
-    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
-    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
-    pxy = projection_terms(ax, ay, bx, by, cx, cy, 0.0, 0.0)
+    bmin, bmax = min(ab, min(bb, cb)), max(ab, max(bb, cb))
+    terms = projection_terms(ax, ab, bx, bb, cx, cb, 0.0, 0.0)
+    w0 = k0 >> 5
     for i in range(r0, r1 + 1):
         xc = i + 0.5
         if xc < xmin or xc > xmax:
             continue
-        lo, hi = apply_terms(pxy, xc, ymin, ymax)
-        j0, j1 = centre_span(lo, hi, ny)
-        for j in range(j0, j1 + 1):
-            yc = j + 0.5
-            k = depth_index(min(max(z0 + sx * xc + sy * yc, zmin), zmax), nz)
-            if k >= 0 and (not use_alpha or alpha_at(ax, ay, bx, by, cx, cy, area, xc, yc,
-                                                     uv, alpha, threshold, f)):
-                or_bits(words, i, j, k >> 5, 1 << (k & 31))
+        lo, hi = apply_terms(terms, xc, bmin, bmax)
+        qa, qb = centre_span(lo, hi, nb)
+        s0, d0, s1, d1 = line_span(ax, ab, ac, bx, bb, bc, cx, cb, cc, xc)
+        for q in range(max(qa, b_lo), min(qb, b_hi) + 1):
+            qc = q + 0.5
+            d = depth_index(span_depth(s0, d0, s1, d1, qc), nc)
+            if d < c_lo or d > c_hi:
+                continue
+            if use_alpha and not alpha_at(ax, ab, bx, bb, cx, cb, area, xc, qc,
+                                          uv, alpha, threshold, f):
+                continue
+            if depth_is_y:
+                or_bits(words, i - i0, d - j0, (q >> 5) - w0, 1 << (q & 31))
+            else:
+                or_bits(words, i - i0, q - j0, (d >> 5) - w0, 1 << (d & 31))
 
 
 @jit
-def yproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
-               use_alpha, f):
-    """-y projection: pixels (x, z), depth y."""
-    y0, sx, sz, area = depth_plane(ax, az, ay, bx, bz, by, cx, cz, cy)
-    if area == 0.0:
-        return
-    ny = words.shape[1]
-    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
-    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
-    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
-    pxz = projection_terms(ax, az, bx, bz, cx, cz, 0.0, 0.0)
-    for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        if xc < xmin or xc > xmax:
-            continue
-        lo, hi = apply_terms(pxz, xc, zmin, zmax)
-        k0, k1 = centre_span(lo, hi, nz)
-        for k in range(k0, k1 + 1):
-            zc = k + 0.5
-            j = depth_index(min(max(y0 + sx * xc + sz * zc, ymin), ymax), ny)
-            if j >= 0 and (not use_alpha or alpha_at(ax, az, bx, bz, cx, cz, area, xc, zc,
-                                                     uv, alpha, threshold, f)):
-                or_bits(words, i, j, k >> 5, 1 << (k & 31))
-
-
-@jit
-def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha, threshold,
-               use_alpha, f):
+def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
+               jw1, kw1, uv, alpha, threshold, use_alpha, f):
     """-x projection: pixels (y, z), depth x.  Row i keeps the fragments whose
     depth falls in it; its candidate pixels are those of the triangle's part
     inside the row's slab (padded by PIXEL_PAD), the depth decides."""
-    x0, sy, sz, area = depth_plane(ay, az, ax, by, bz, bx, cy, cz, cx)
+    area = projected_area(ay, az, by, bz, cy, cz)
     if area == 0.0:
         return
-    nx = words.shape[0]
-    ny = words.shape[1]
-    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
+    w0 = k0 >> 5
     ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
     zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
     pyz = projection_terms(ay, az, by, bz, cy, cz, 0.0, 0.0)
@@ -444,18 +494,23 @@ def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nz, uv, alpha,
         zs0, zs1 = apply_terms(sxz, xc, zmin, zmax)
         if ylo > yhi or zs0 > zs1:
             continue
-        j0, j1 = centre_span(ylo - PIXEL_PAD, yhi + PIXEL_PAD, ny)
-        for j in range(j0, j1 + 1):
+        ja, jb = centre_span(ylo - PIXEL_PAD, yhi + PIXEL_PAD, ny)
+        for j in range(max(ja, j0), min(jb, jw1) + 1):
             yc = j + 0.5
             lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plo, phi, psx, psy, pkind, xc, yc)
             lo, hi = apply_terms(pyz, yc, max(lo, zmin), min(hi, zmax))
-            k0, k1 = centre_span(lo, hi, nz)
-            for k in range(k0, k1 + 1):
+            ka, kb = centre_span(lo, hi, nz)
+            ka = max(ka, k0)
+            kb = min(kb, kw1)
+            if ka > kb:
+                continue
+            s0, d0, s1, d1 = line_span(ay, az, ax, by, bz, bx, cy, cz, cx, yc)
+            for k in range(ka, kb + 1):
                 zc = k + 0.5
-                d = depth_index(min(max(x0 + sy * yc + sz * zc, xmin), xmax), nx)
+                d = depth_index(span_depth(s0, d0, s1, d1, zc), nx)
                 if d == i and (not use_alpha or alpha_at(ay, az, by, bz, cy, cz, area, yc, zc,
                                                          uv, alpha, threshold, f)):
-                    or_bits(words, i, j, k >> 5, 1 << (k & 31))
+                    or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
 
 
 @jit

@@ -66,8 +66,8 @@ def _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, 
                                          verts[faces[f, 2], 0], nx)
             r0 += item_piece[t] * ROWS_PER_ITEM
             r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
-            R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, method,
-                                uv, alpha, threshold, use_alpha)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, words.shape[1], nz, 0, 0, 0,
+                                method, uv, alpha, threshold, use_alpha)
 
 
 @pjit

@@ -228,8 +228,8 @@ def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None
                 big_face[s] = f
                 big_start[s] = packed & ITEM_MASK
         if n == 1:
-            R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, METHOD, uv, alpha,
-                                threshold, USE_ALPHA)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, words.shape[1], nz, 0, 0, 0,
+                                METHOD, uv, alpha, threshold, USE_ALPHA)
 
     @jit
     def items(verts, faces, words, nz, uv, alpha, threshold, counter, slot, big_face, big_start):
@@ -258,8 +258,8 @@ def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None
             rows = rows_per_item(verts, faces, f)
             r0 += piece * rows
             r1 = min(r1, r0 + rows - 1)
-            R.voxelize_triangle(verts, faces, f, r0, r1, words, nz, METHOD, uv, alpha,
-                                threshold, USE_ALPHA)
+            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, words.shape[1], nz, 0, 0, 0,
+                                METHOD, uv, alpha, threshold, USE_ALPHA)
 
     _TRIANGLE_KERNELS[key] = (triangles, items)
     return triangles, items

@@ -245,11 +245,44 @@ dvec4 depth_plane(dvec3 A, dvec3 B, dvec3 C)
     return dvec4(r0, sp, sq, area);
 }
 
+// raster._span_edge: fold where edge PQ (as (a, b, depth)) meets the line
+// a = x into the span s = (b0, c0, b1, c1).
+void span_edge(dvec3 P, dvec3 Q, double x, inout dvec4 s)
+{
+    if (P.x == Q.x) {
+        if (P.x == x) {
+            if (P.y < s.x) s.xy = P.yz;
+            if (P.y > s.z) s.zw = P.yz;
+            if (Q.y < s.x) s.xy = Q.yz;
+            if (Q.y > s.z) s.zw = Q.yz;
+        }
+        return;
+    }
+    if (x < min(P.x, Q.x) || x > max(P.x, Q.x))
+        return;
+    precise double t = (x - P.x) / (Q.x - P.x);
+    precise double b = P.y + t * (Q.y - P.y);
+    precise double c = P.z + t * (Q.z - P.z);
+    if (b < s.x) s.xy = dvec2(b, c);
+    if (b > s.z) s.zw = dvec2(b, c);
+}
+
+// raster.line_span: where the line a = x crosses the closed triangle ABC,
+// (b0, c0, b1, c1); b0 > b1 when it misses.
+dvec4 line_span(dvec3 A, dvec3 B, dvec3 C, double x)
+{
+    dvec4 s = dvec4(INF, 0.0, -INF, 0.0);
+    span_edge(A, B, x, s);
+    span_edge(B, C, x, s);
+    span_edge(C, A, x, s);
+    return s;
+}
+
 // The paper's fragment rule at pixel (pi, qi) of the projection of the
-// permuted triangle ABC (raster.zproj_rows / yproj_rows / xproj_rows): the
-// pixel centre in the exact interval where its row crosses the closed
-// projected triangle, depth on the triangle's plane clamped to its depth
-// range, voxel by depth_index.  Returns the voxel index along c (-1: no
+// permuted triangle ABC (raster.column_rows / xproj_rows): the pixel centre
+// in the exact interval where its row crosses the closed projected
+// triangle, depth interpolated along the row's span (raster.span_depth),
+// voxel by depth_index.  Returns the voxel index along c (-1: no
 // fragment or outside the grid); `row_range` adds the rows' explicit
 // [amin, amax] test of the -z and -y projections.
 int sampled_fragment(dvec3 A, dvec3 B, dvec3 C, int pi, int qi, int n, bool row_range)
@@ -266,8 +299,13 @@ int sampled_fragment(dvec3 A, dvec3 B, dvec3 C, int pi, int qi, int n, bool row_
     dvec2 r = apply_terms(t0, t1, t2, pc, dvec2(min(A.y, min(B.y, C.y)), max(A.y, max(B.y, C.y))));
     if (!centre_in(r, qi))
         return -1;
-    precise double d = pl.x + pl.y * pc + pl.z * qc;
-    d = min(max(d, min(A.z, min(B.z, C.z))), max(A.z, max(B.z, C.z)));
+    dvec4 s = line_span(A, B, C, pc);
+    if (s.x > s.z)
+        return -1;
+    if (s.x == s.z)
+        return depth_index(s.y, n);
+    precise double t = min(max((qc - s.x) / (s.z - s.x), 0.0), 1.0);
+    precise double d = s.y + t * (s.w - s.y);
     return depth_index(d, n);
 }
 
