@@ -391,19 +391,22 @@ def _add_render(sub):
 def _cmd_render(args):
     import hivox
     from hivox.io.png import write_png
-    from hivox.render import DEFAULT_COLOR, render
+    from hivox.render import DEFAULT_COLOR
     if len(args.size) not in (1, 2):
         raise UsageError("--size takes 1 or 2 integers")
     g = hivox.load(args.file)
     t0 = time.perf_counter()
     if getattr(args, "ao", False):  # hivox/ao.py: the traced picture, darkened by AO
         from hivox.ao import render_grid_ao
-        render = lambda g, method, **kw: render_grid_ao(  # noqa: E731
-            g, rays=args.ao_rays, max_distance=args.ao_distance, **kw)
-    img = render(g, azimuth=args.azimuth, elevation=args.elevation,
-                 size=args.size[0] if len(args.size) == 1 else tuple(args.size), up=args.up,
-                 level=args.level, pyramid=args.pyramid, method=args.method,
-                 color=tuple(args.color) if args.color else DEFAULT_COLOR)
+
+        def draw(g, method, **kw):
+            return render_grid_ao(g, rays=args.ao_rays, max_distance=args.ao_distance, **kw)
+    else:
+        from hivox.render import render as draw
+    img = draw(g, azimuth=args.azimuth, elevation=args.elevation,
+               size=args.size[0] if len(args.size) == 1 else tuple(args.size), up=args.up,
+               level=args.level, pyramid=args.pyramid, method=args.method,
+               color=tuple(args.color) if args.color else DEFAULT_COLOR)
     write_png(args.output, img)
     print(f"{args.file} -> {args.output} ({img.shape[1]}x{img.shape[0]}, "
           f"{time.perf_counter() - t0:.2f} s)")

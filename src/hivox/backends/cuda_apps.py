@@ -14,7 +14,7 @@ the CPU.  Imported only when a CUDA grid is used.
 """
 
 import numpy as np
-from numba import cuda, int32, uint32
+from numba import cuda, int32
 
 from . import cuda as _cuda_backend
 from .._kernels import collide as KC
@@ -23,7 +23,7 @@ from .._kernels import fill as KF
 from .._kernels import ops as KO
 
 _cuda_backend._runtime()                  # a clear error when numba-cuda or the GPU is missing
-from . import cuda_kernels as K  # noqa: E402  (registers atomic_or, strict fp)
+from . import cuda_kernels as K  # noqa: E402  (registers the atomics, strict fp)
 from . import cuda_runtime as rt  # noqa: E402
 from .cuda import DeviceWords  # noqa: E402
 
@@ -35,19 +35,6 @@ KIDS_WORDS = 8 * 8
 SCRATCH_BYTES = 1 << 30      # distance-transform line scratch per batch
 
 
-def _register_atomic_xor():
-    from numba.extending import overload
-
-    @overload(KF.atomic_xor, target="cuda")
-    def _atomic_xor_cuda(words, i, j, w, mask):
-        def impl(words, i, j, w, mask):
-            return cuda.atomic.xor(words, (i, j, w), uint32(mask))
-        return impl
-
-
-if not K.SIMULATOR:
-    # the simulator runs plain Python: atomic_xor's own body (under a lock)
-    _register_atomic_xor()
 assert STACK_WORDS == STACK_ENTRIES * KC.FIELDS and KIDS_WORDS == 8 * KC.FIELDS
 
 

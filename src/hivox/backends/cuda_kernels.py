@@ -38,10 +38,10 @@ import math
 import os
 import threading
 
-from numba import cuda, float64, int32, int64, uint32, uint64
+from numba import cuda, float64, int32, int64, uint64
 
 from .._kernels import raster as R
-from .._kernels.atomics import atomic_or
+from .._kernels.atomics import atomic_or, register_cuda as register_cuda_atomics
 from .._kernels.bits import (column_or_2x2, compress_pair, octree_word, pair_or_compress,
                              popcount32)
 
@@ -125,22 +125,12 @@ def install_strict_fp():
     nvvm.compile_ir = compile_ir
 
 
-# ------------------------------------------------------------------- atomic_or
-
-def _register_atomic_or():
-    from numba.extending import overload
-
-    @overload(atomic_or, target="cuda")
-    def _atomic_or_cuda(words, i, j, w, mask):
-        def impl(words, i, j, w, mask):
-            return cuda.atomic.or_(words, (i, j, w), uint32(mask))
-        return impl
-
+# ------------------------------------------------------------ atomic OR / XOR
 
 if not SIMULATOR:
-    # the simulator runs plain Python: atomic_or's own body (under a lock)
+    # the simulator runs plain Python: the atomics' own bodies (under a lock)
     install_strict_fp()
-    _register_atomic_or()
+    register_cuda_atomics()
 
 
 # ------------------------------------------------------------ triangle kernels
