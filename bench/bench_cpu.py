@@ -92,14 +92,14 @@ def bench_hivox(name, v, f, uv, tex, res, repeat, results):
           f"{med_re * 1e3:.2f} ms rebuild in place", flush=True)
 
 
-def bench_trimesh(name, v, f, res, repeat, budget, results):
+def bench_trimesh(name, v, f, res, repeat, budget, results, methods=("subdivide", "ray")):
     try:
         import trimesh
     except ImportError:
         print("  trimesh not installed: peer skipped")
         return
     pitch = float((v.max(axis=0) - v.min(axis=0)).max()) / res
-    for method in ("subdivide", "ray"):
+    for method in methods:
         def run():
             m = trimesh.Trimesh(v, f, process=False)
             return m.voxelized(pitch, method=method)
@@ -143,6 +143,10 @@ def main(argv=None):
     p.add_argument("--scenes", nargs="+", default=["spheres", "knot", "tree"])
     p.add_argument("--no-peers", action="store_true")
     p.add_argument("--peer-budget", type=float, default=60.0, help="seconds per trimesh case")
+    p.add_argument("--peer-resolutions", type=int, nargs="+", default=None,
+                   help="resolutions at which trimesh runs (default: all)")
+    p.add_argument("--peer-methods", nargs="+", default=["subdivide", "ray"],
+                   choices=["subdivide", "ray"], help="trimesh voxelized() methods to time")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     if args.quick:
@@ -159,15 +163,16 @@ def main(argv=None):
         print(f"{name}: {len(f)} triangles")
         for res in args.resolutions:
             bench_hivox(name, v, f, uv, tex, res, args.repeat, results)
-            if not args.no_peers:
-                bench_trimesh(name, v, f, res, 3, args.peer_budget, results)
+            if not args.no_peers and (args.peer_resolutions is None or res in args.peer_resolutions):
+                bench_trimesh(name, v, f, res, 3, args.peer_budget, results, args.peer_methods)
     rr = ratios(results)
     if rr:
         print("\nspeed-up of hivox conservative over trimesh (same run):")
         for r in rr:
             print(f"  {r['scene']:>7s} {r['resolution']:4d}^3  {r['peer']:>18s}  {r['speedup']:8.1f}x")
     if args.json:
-        with open(args.json, "w") as fh:
+        from hivox.io.atomic import atomic_open
+        with atomic_open(args.json, "w") as fh:
             json.dump(dict(machine=info, results=results, ratios=rr), fh, indent=1)
     return 0
 
