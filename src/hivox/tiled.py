@@ -108,18 +108,26 @@ def _window_item_counts(verts, faces, nx, i0, i1, counts):
 
 
 @jit
+def _window_item(t, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                 method, uv, alpha, threshold, use_alpha):
+    """Work item t of a window (CPU and CUDA): its triangle on its
+    ``ROWS_PER_ITEM`` rows of the window's x range."""
+    f = item_face[t]
+    r0, r1 = window_rows(verts, faces, f, nx, i0, i0 + words.shape[0] - 1)
+    r0 += item_piece[t] * ROWS_PER_ITEM
+    r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
+    R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                        method, uv, alpha, threshold, use_alpha)
+
+
+@jit
 def _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
                  method, uv, alpha, threshold, use_alpha):
     n = item_face.shape[0]
-    i1 = i0 + words.shape[0] - 1
     for blk in range(lane, (n + BLOCK - 1) // BLOCK, lanes):
         for t in range(blk * BLOCK, min((blk + 1) * BLOCK, n)):
-            f = item_face[t]
-            r0, r1 = window_rows(verts, faces, f, nx, i0, i1)
-            r0 += item_piece[t] * ROWS_PER_ITEM
-            r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
-            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0,
-                                method, uv, alpha, threshold, use_alpha)
+            _window_item(t, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                         method, uv, alpha, threshold, use_alpha)
 
 
 @pjit
@@ -130,6 +138,32 @@ def _window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0
                      i0, j0, k0, method, uv, alpha, threshold, use_alpha)
 
 
+def _window_work(verts, faces, nx, i0, size):
+    """Zero words of a ``size`` window from x row i0 and its work items
+    ``(words, item_face, item_piece)``: piece p of triangle f is its rows
+    ``ROWS_PER_ITEM * p`` onward within the window (no items without faces)."""
+    words = np.zeros(words_shape(size), np.uint32)
+    if faces.shape[0] == 0:
+        empty = np.zeros(0, np.int64)
+        return words, empty, empty
+    counts = np.empty(faces.shape[0], np.int64)
+    _window_item_counts(verts, faces, nx, i0, i0 + int(size[0]) - 1, counts)
+    item_face = np.repeat(np.arange(faces.shape[0], dtype=np.int64), counts)
+    starts = np.cumsum(counts) - counts
+    item_piece = np.arange(item_face.shape[0], dtype=np.int64) - np.repeat(starts, counts)
+    return words, item_face, item_piece
+
+
+def _alpha_inputs(uv, alpha):
+    """``(uv, alpha, use_alpha)`` for the kernels: 1-texel stand-ins without
+    an alpha texture."""
+    use_alpha = alpha is not None
+    if not use_alpha:
+        uv = np.zeros((1, 3, 2), np.float64)
+        alpha = np.ones((1, 1), np.float32)
+    return uv, alpha, use_alpha
+
+
 def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=None, threshold=0.5):
     """Words (size[0], size[1], ceil(size[2]/32)) of the window of an
     ``shape`` grid starting at voxel ``start`` (start[2] a multiple of 32),
@@ -137,18 +171,10 @@ def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=Non
     import numba
     nx, ny, nz = (int(s) for s in shape)
     i0, j0, k0 = (int(s) for s in start)
-    words = np.zeros(words_shape(size), np.uint32)
-    if faces.shape[0] == 0:
+    words, item_face, item_piece = _window_work(verts, faces, nx, i0, size)
+    if item_face.shape[0] == 0:
         return words
-    counts = np.empty(faces.shape[0], np.int64)
-    _window_item_counts(verts, faces, nx, i0, i0 + int(size[0]) - 1, counts)
-    item_face = np.repeat(np.arange(faces.shape[0], dtype=np.int64), counts)
-    starts = np.cumsum(counts) - counts
-    item_piece = np.arange(item_face.shape[0], dtype=np.int64) - np.repeat(starts, counts)
-    use_alpha = alpha is not None
-    if not use_alpha:
-        uv = np.zeros((1, 3, 2), np.float64)
-        alpha = np.ones((1, 1), np.float32)
+    uv, alpha, use_alpha = _alpha_inputs(uv, alpha)
     lanes = 8 * numba.get_num_threads()
     _window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0, method,
                   uv, alpha, np.float32(threshold), use_alpha, lanes)
@@ -369,12 +395,8 @@ def _cuda_window_kernel():
             t = cuda.grid(1)
             if t >= item_face.shape[0]:
                 return
-            f = item_face[t]
-            r0, r1 = window_rows(verts, faces, f, nx, i0, i0 + words.shape[0] - 1)
-            r0 += item_piece[t] * ROWS_PER_ITEM
-            r1 = min(r1, r0 + ROWS_PER_ITEM - 1)
-            R.voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0,
-                                method, uv, alpha, threshold, use_alpha)
+            _window_item(t, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                         method, uv, alpha, threshold, use_alpha)
 
         _CUDA["kernel"] = window_items
     return _CUDA["kernel"]
@@ -401,20 +423,10 @@ def _voxelize_window_cuda(verts, faces, shape, start, size, method, uv, alpha, t
     index = int(_devices.normalize(device).split(":")[1])
     nx, ny, nz = (int(s) for s in shape)
     i0, j0, k0 = (int(s) for s in start)
-    words = np.zeros(words_shape(size), np.uint32)
-    if faces.shape[0] == 0:
-        return words
-    counts = np.empty(faces.shape[0], np.int64)
-    _window_item_counts(verts, faces, nx, i0, i0 + int(size[0]) - 1, counts)
-    item_face = np.repeat(np.arange(faces.shape[0], dtype=np.int64), counts)
+    words, item_face, item_piece = _window_work(verts, faces, nx, i0, size)
     if item_face.shape[0] == 0:
         return words
-    starts = np.cumsum(counts) - counts
-    item_piece = np.arange(item_face.shape[0], dtype=np.int64) - np.repeat(starts, counts)
-    use_alpha = alpha is not None
-    if not use_alpha:
-        uv = np.zeros((1, 3, 2), np.float64)
-        alpha = np.ones((1, 1), np.float32)
+    uv, alpha, use_alpha = _alpha_inputs(uv, alpha)
     with cuda.gpus[index]:
         d_words = cuda.to_device(words)
         threads = 128
@@ -818,12 +830,9 @@ class TiledGrid:
         """:func:`hivox.occluded` on the tiled grid: whether each closed
         segment meets a set voxel.  Tiles are read front to back along the
         segments, and a segment stops reading once it is occluded."""
+        from .trace import as_ray_pair
         from .trace import occluded as trace_occluded
-        from .voxelize import as_points
-        o = as_points(origins, "origins")
-        e = as_points(ends, "ends")
-        if o.shape != e.shape:
-            raise ValueError(f"`origins` and `ends` must have the same shape, got {o.shape} and {e.shape}")
+        o, e = as_ray_pair(origins, ends, "ends")
         out = np.zeros(o.shape[0], np.bool_)
         q0, qd = self._rays_in_tile_units(o, e - o)
 
@@ -838,20 +847,10 @@ class TiledGrid:
         first set voxel along each ray (voxel indices of the whole grid).
         Tiles are read in the order the rays enter them; a ray stops once it
         has a hit before the next tile's entry."""
+        from .trace import as_ray_pair, as_t_max
         from .trace import first_hit as trace_first_hit
-        from .voxelize import as_points
-        o = as_points(origins, "origins")
-        d = as_points(directions, "directions")
-        if o.shape != d.shape:
-            raise ValueError(f"`origins` and `directions` must have the same shape, "
-                             f"got {o.shape} and {d.shape}")
-        tm = np.asarray(t_max, dtype=np.float64)
-        if tm.ndim == 0:
-            tm = np.full(o.shape[0], float(tm))
-        if tm.shape != (o.shape[0],):
-            raise ValueError(f"`t_max` must be a number or have shape ({o.shape[0]},), got {tm.shape}")
-        if np.any(np.isnan(tm)) or np.any(tm < 0):
-            raise ValueError("`t_max` must be >= 0 (inf allowed), got a negative or NaN value")
+        o, d = as_ray_pair(origins, directions, "directions")
+        tm = as_t_max(t_max, o.shape[0])
         best_t = np.full(o.shape[0], np.inf)
         best_v = np.full((o.shape[0], 3), -1, np.int64)
         q0, qd = self._rays_in_tile_units(o, d)

@@ -115,6 +115,29 @@ def _as_rays(a, name):
     return as_points(a, name)
 
 
+def as_ray_pair(origins, other, other_name):
+    """Validated ``(origins, other)`` ray arrays (``other`` the ends or the
+    directions, called ``other_name`` in errors) of the same shape."""
+    o = _as_rays(origins, "origins")
+    e = _as_rays(other, other_name)
+    if o.shape != e.shape:
+        raise ValueError(f"`origins` and `{other_name}` must have the same shape, "
+                         f"got {o.shape} and {e.shape}")
+    return o, e
+
+
+def as_t_max(t_max, n):
+    """``t_max`` (a number or n numbers, each >= 0, inf allowed) as (n,) floats."""
+    tm = np.asarray(t_max, dtype=np.float64)
+    if tm.ndim == 0:
+        tm = np.full(n, float(tm))
+    if tm.shape != (n,):
+        raise ValueError(f"`t_max` must be a number or have shape ({n},), got {tm.shape}")
+    if np.any(np.isnan(tm)) or np.any(tm < 0):
+        raise ValueError("`t_max` must be >= 0 (inf allowed), got a negative or NaN value")
+    return tm
+
+
 def _backend(device):
     if device == "cpu":
         from .backends import trace_cpu
@@ -146,11 +169,7 @@ def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
         True where some set voxel's closed box meets the closed segment.
     """
     _check_h(h)
-    o = _as_rays(origins, "origins")
-    e = _as_rays(ends, "ends")
-    if o.shape != e.shape:
-        raise ValueError(f"`origins` and `ends` must have the same shape, "
-                         f"got {o.shape} and {e.shape}")
+    o, e = as_ray_pair(origins, ends, "ends")
     _check_traversal(traversal)
     p = pack(h, traversal, device)
     return _backend(p.device).occluded(p, o, e)
@@ -182,19 +201,8 @@ def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="h
         ``t``); -1 where none.
     """
     _check_h(h)
-    o = _as_rays(origins, "origins")
-    d = _as_rays(directions, "directions")
-    if o.shape != d.shape:
-        raise ValueError(f"`origins` and `directions` must have the same shape, "
-                         f"got {o.shape} and {d.shape}")
-    tm = np.asarray(t_max, dtype=np.float64)
-    if tm.ndim == 0:
-        tm = np.full(o.shape[0], float(tm))
-    if tm.shape != (o.shape[0],):
-        raise ValueError(f"`t_max` must be a number or have shape ({o.shape[0]},), got {tm.shape}")
-    if np.any(np.isnan(tm)) or np.any(tm < 0):
-        raise ValueError("`t_max` must be >= 0 (inf allowed), got a negative or NaN value")
-    tm = np.ascontiguousarray(tm)
+    o, d = as_ray_pair(origins, directions, "directions")
+    tm = np.ascontiguousarray(as_t_max(t_max, o.shape[0]))
     _check_traversal(traversal)
     p = pack(h, traversal, device)
     return _backend(p.device).first_hit(p, o, d, tm)

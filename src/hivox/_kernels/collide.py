@@ -46,6 +46,23 @@ def node_set(buf, table, l, I, J, K):
 
 
 @jit
+def put_node(stack, e, l, I, J, K):
+    """Store node (l, I, J, K) in the 4 fields at ``stack[e]``."""
+    stack[e] = l
+    stack[e + 1] = I
+    stack[e + 2] = J
+    stack[e + 3] = K
+
+
+@jit
+def put_pair(dst, e, la, Ia, Ja, Ka, lb, Ib, Jb, Kb):
+    """Store the node pair (la, Ia, Ja, Ka), (lb, Ib, Jb, Kb) in the 8 fields
+    at ``dst[e]``."""
+    put_node(dst, e, la, Ia, Ja, Ka)
+    put_node(dst, e + 4, lb, Ib, Jb, Kb)
+
+
+@jit
 def mark(contacts, I, J, K):
     k = int(K)
     atomic_or(contacts, I, J, k >> 5, 1 << (k & 31))
@@ -61,10 +78,7 @@ def descend_same(abuf, bbuf, table, l0, I0, J0, K0, stack, base, found, want_con
         return 0
     n = 0
     top = 0
-    stack[base] = l0
-    stack[base + 1] = I0
-    stack[base + 2] = J0
-    stack[base + 3] = K0
+    put_node(stack, base, l0, I0, J0, K0)
     top = 1
     while top > 0:
         if not want_contacts and found[0] != 0:
@@ -87,11 +101,7 @@ def descend_same(abuf, bbuf, table, l0, I0, J0, K0, stack, base, found, want_con
             cj = 2 * J + ((c >> 1) & 1)
             ck = 2 * K + ((c >> 2) & 1)
             if node_set(abuf, table, l - 1, ci, cj, ck) and node_set(bbuf, table, l - 1, ci, cj, ck):
-                e = base + FIELDS * top
-                stack[e] = l - 1
-                stack[e + 1] = ci
-                stack[e + 2] = cj
-                stack[e + 3] = ck
+                put_node(stack, base + FIELDS * top, l - 1, ci, cj, ck)
                 top += 1
     return n
 
@@ -115,6 +125,40 @@ def node_box(table, origin, pitch, l, I, J, K):
 
 
 @jit
+def face_a_separated(R, i, di, ahi, bh0, bh1, bh2, slack):
+    """Whether face axis e_i of box A separates the boxes (``di`` = d[i],
+    ``ahi`` = ah[i]; see :func:`boxes_overlap`)."""
+    return abs(di) > ahi + abs(R[i, 0]) * bh0 + abs(R[i, 1]) * bh1 + abs(R[i, 2]) * bh2 + slack
+
+
+@jit
+def face_b_separated(R, j, d0, d1, d2, ah0, ah1, ah2, bhj, slack):
+    """Whether face axis R e_j of box B separates the boxes (``bhj`` = bh[j])."""
+    return (abs(R[0, j] * d0 + R[1, j] * d1 + R[2, j] * d2)
+            > abs(R[0, j]) * ah0 + abs(R[1, j]) * ah1 + abs(R[2, j]) * ah2 + bhj + slack)
+
+
+@jit
+def edge_axis_separated(R, i, p, q, j, r, u, dp, dq, ahp, ahq, bhr, bhu, slack):
+    """Whether edge-edge axis e_i x (R e_j) separates the boxes; p < q are
+    the two axes other than i, r < u the two other than j, ``dp`` = d[p]
+    and so on.  (|d[q] R[p, j] - d[p] R[q, j]| is the same number as the
+    cyclic |d[i2] R[i1, j] - d[i1] R[i2, j]|: a - b is exactly -(b - a).)"""
+    return (abs(dq * R[p, j] - dp * R[q, j])
+            > ahp * abs(R[q, j]) + ahq * abs(R[p, j]) + bhr * abs(R[i, u])
+            + bhu * abs(R[i, r]) + slack)
+
+
+@jit
+def edge_axes_separated(R, i, p, q, dp, dq, ahp, ahq, bh0, bh1, bh2, slack):
+    """Whether one of the 3 edge-edge axes e_i x (R e_j), j = 0, 1, 2,
+    separates the boxes (p < q the two axes other than i)."""
+    return (edge_axis_separated(R, i, p, q, 0, 1, 2, dp, dq, ahp, ahq, bh1, bh2, slack)
+            or edge_axis_separated(R, i, p, q, 1, 0, 2, dp, dq, ahp, ahq, bh0, bh2, slack)
+            or edge_axis_separated(R, i, p, q, 2, 0, 1, dp, dq, ahp, ahq, bh0, bh1, slack))
+
+
+@jit
 def boxes_overlap(ac0, ac1, ac2, ah0, ah1, ah2, bc0, bc1, bc2, bh0, bh1, bh2, R, t, slack,
                   edges):
     """Closed box A (axis aligned, centre ac, half extents ah) against closed
@@ -125,51 +169,30 @@ def boxes_overlap(ac0, ac1, ac2, ah0, ah1, ah2, bc0, bc1, bc2, bh0, bh1, bh2, R,
     d0 = R[0, 0] * bc0 + R[0, 1] * bc1 + R[0, 2] * bc2 + t[0] - ac0
     d1 = R[1, 0] * bc0 + R[1, 1] * bc1 + R[1, 2] * bc2 + t[1] - ac1
     d2 = R[2, 0] * bc0 + R[2, 1] * bc1 + R[2, 2] * bc2 + t[2] - ac2
-    a00 = abs(R[0, 0])
-    a01 = abs(R[0, 1])
-    a02 = abs(R[0, 2])
-    a10 = abs(R[1, 0])
-    a11 = abs(R[1, 1])
-    a12 = abs(R[1, 2])
-    a20 = abs(R[2, 0])
-    a21 = abs(R[2, 1])
-    a22 = abs(R[2, 2])
     # faces of A
-    if abs(d0) > ah0 + a00 * bh0 + a01 * bh1 + a02 * bh2 + slack:
+    if face_a_separated(R, 0, d0, ah0, bh0, bh1, bh2, slack):
         return False
-    if abs(d1) > ah1 + a10 * bh0 + a11 * bh1 + a12 * bh2 + slack:
+    if face_a_separated(R, 1, d1, ah1, bh0, bh1, bh2, slack):
         return False
-    if abs(d2) > ah2 + a20 * bh0 + a21 * bh1 + a22 * bh2 + slack:
+    if face_a_separated(R, 2, d2, ah2, bh0, bh1, bh2, slack):
         return False
     # faces of B (its axes are the columns of R)
-    if abs(R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2) > a00 * ah0 + a10 * ah1 + a20 * ah2 + bh0 + slack:
+    if face_b_separated(R, 0, d0, d1, d2, ah0, ah1, ah2, bh0, slack):
         return False
-    if abs(R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2) > a01 * ah0 + a11 * ah1 + a21 * ah2 + bh1 + slack:
+    if face_b_separated(R, 1, d0, d1, d2, ah0, ah1, ah2, bh1, slack):
         return False
-    if abs(R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2) > a02 * ah0 + a12 * ah1 + a22 * ah2 + bh2 + slack:
+    if face_b_separated(R, 2, d0, d1, d2, ah0, ah1, ah2, bh2, slack):
         return False
     if not edges:
         return True
     # edge-edge axes e_i x (R e_j) (Gottschalk, Lin and Manocha 1996); for
     # parallel edges the axis is ~0 and the slack keeps the test from
     # separating on rounding noise
-    if abs(d2 * R[1, 0] - d1 * R[2, 0]) > ah1 * a20 + ah2 * a10 + bh1 * a02 + bh2 * a01 + slack:
+    if edge_axes_separated(R, 0, 1, 2, d1, d2, ah1, ah2, bh0, bh1, bh2, slack):
         return False
-    if abs(d2 * R[1, 1] - d1 * R[2, 1]) > ah1 * a21 + ah2 * a11 + bh0 * a02 + bh2 * a00 + slack:
+    if edge_axes_separated(R, 1, 0, 2, d0, d2, ah0, ah2, bh0, bh1, bh2, slack):
         return False
-    if abs(d2 * R[1, 2] - d1 * R[2, 2]) > ah1 * a22 + ah2 * a12 + bh0 * a01 + bh1 * a00 + slack:
-        return False
-    if abs(d0 * R[2, 0] - d2 * R[0, 0]) > ah0 * a20 + ah2 * a00 + bh1 * a12 + bh2 * a11 + slack:
-        return False
-    if abs(d0 * R[2, 1] - d2 * R[0, 1]) > ah0 * a21 + ah2 * a01 + bh0 * a12 + bh2 * a10 + slack:
-        return False
-    if abs(d0 * R[2, 2] - d2 * R[0, 2]) > ah0 * a22 + ah2 * a02 + bh0 * a11 + bh1 * a10 + slack:
-        return False
-    if abs(d1 * R[0, 0] - d0 * R[1, 0]) > ah0 * a10 + ah1 * a00 + bh1 * a22 + bh2 * a21 + slack:
-        return False
-    if abs(d1 * R[0, 1] - d0 * R[1, 1]) > ah0 * a11 + ah1 * a01 + bh0 * a22 + bh2 * a20 + slack:
-        return False
-    if abs(d1 * R[0, 2] - d0 * R[1, 2]) > ah0 * a12 + ah1 * a02 + bh0 * a21 + bh1 * a20 + slack:
+    if edge_axes_separated(R, 2, 0, 1, d0, d1, ah0, ah1, bh0, bh1, bh2, slack):
         return False
     return True
 
@@ -222,28 +245,14 @@ def rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
             ck = 2 * Ka + dk
             if not node_set(abuf, atable, la - 1, ci, cj, ck):
                 continue
-            dst[e] = la - 1
-            dst[e + 1] = ci
-            dst[e + 2] = cj
-            dst[e + 3] = ck
-            dst[e + 4] = lb
-            dst[e + 5] = Ib
-            dst[e + 6] = Jb
-            dst[e + 7] = Kb
+            put_pair(dst, e, la - 1, ci, cj, ck, lb, Ib, Jb, Kb)
         else:
             ci = 2 * Ib + di
             cj = 2 * Jb + dj
             ck = 2 * Kb + dk
             if not node_set(bbuf, btable, lb - 1, ci, cj, ck):
                 continue
-            dst[e] = la
-            dst[e + 1] = Ia
-            dst[e + 2] = Ja
-            dst[e + 3] = Ka
-            dst[e + 4] = lb - 1
-            dst[e + 5] = ci
-            dst[e + 6] = cj
-            dst[e + 7] = ck
+            put_pair(dst, e, la, Ia, Ja, Ka, lb - 1, ci, cj, ck)
         n += 1
     return n
 

@@ -38,6 +38,7 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic, overload
 
 from .._jit import jit
+from .ops import tail_mask
 
 FULL32 = 0xFFFFFFFF
 
@@ -216,17 +217,6 @@ def prefix_xor32(x):
     x ^= (x << 8) & FULL32
     x ^= (x << 16) & FULL32
     return x
-
-
-@jit
-def tail_mask(nz, w):
-    """Mask of the valid bits of word w of a column of nz voxels."""
-    n = nz - 32 * w
-    if n >= 32:
-        return FULL32
-    if n <= 0:
-        return 0
-    return (1 << n) - 1
 
 
 @jit

@@ -213,6 +213,22 @@ def _voxel_entry(t_in, k, oz, dz):
     return t_in
 
 
+@jit(inline="always")
+def _ascend(a, b, sa, lvl, top, s, inv_s):
+    """ASCEND after a step of ``sa`` along column axis a (b the other one):
+    up a level while the step left the parent block.  Returns
+    ``(a, b, lvl, s, inv_s, up)``, ``up`` whether the level changed."""
+    up = False
+    while lvl < top and (a & 1) == (0 if sa > 0 else 1):
+        a >>= 1
+        b >>= 1
+        lvl += 1
+        s *= 2.0
+        inv_s *= 0.5
+        up = True
+    return a, b, lvl, s, inv_s, up
+
+
 @jit
 def _probe(pyr, meta, nz, nw, px, py, z, dz, first):
     """Closed cells of finest column (px, py) at height z: the corner probe.
@@ -283,7 +299,6 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
         # a ray parallel to z has no next column, even when t_hi is infinite
         if t_next > t_hi or t_next == INF:
             return False, INF, -1, -1, -1
-        up = False
         if tx <= ty:
             if tx == ty:
                 # corner probe: the ray passes exactly through a column edge;
@@ -299,13 +314,7 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
             if I < 0 or I >= X:
                 return False, INF, -1, -1, -1
             # ASCEND while the step left the parent block
-            while lvl < top and (I & 1) == (0 if sx > 0 else 1):
-                I >>= 1
-                J >>= 1
-                lvl += 1
-                s *= 2.0
-                inv_s *= 0.5
-                up = True
+            I, J, lvl, s, inv_s, up = _ascend(I, J, sx, lvl, top, s, inv_s)
             tx = _exit(I, s, ox, dx)
             if up:
                 ty = _exit(J, s, oy, dy)
@@ -315,13 +324,7 @@ def walk(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t
             z_in = z_out
             if J < 0 or J >= Y:
                 return False, INF, -1, -1, -1
-            while lvl < top and (J & 1) == (0 if sy > 0 else 1):
-                I >>= 1
-                J >>= 1
-                lvl += 1
-                s *= 2.0
-                inv_s *= 0.5
-                up = True
+            J, I, lvl, s, inv_s, up = _ascend(J, I, sy, lvl, top, s, inv_s)
             ty = _exit(J, s, oy, dy)
             if up:
                 tx = _exit(I, s, ox, dx)

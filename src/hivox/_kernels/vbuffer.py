@@ -48,19 +48,22 @@ def pixel_dir(cam, px, py, width, height):
             cam[11] + a * cam[5] + b * cam[8])
 
 
+@jit(inline="always")
+def face_edges(verts, faces, f):
+    """First vertex a of face f and its two edges from it:
+    ``(a, e1x, e1y, e1z, e2x, e2y, e2z)``, e1 = b - a, e2 = c - a."""
+    a = faces[f, 0]
+    b = faces[f, 1]
+    c = faces[f, 2]
+    return (a, verts[b, 0] - verts[a, 0], verts[b, 1] - verts[a, 1], verts[b, 2] - verts[a, 2],
+            verts[c, 0] - verts[a, 0], verts[c, 1] - verts[a, 1], verts[c, 2] - verts[a, 2])
+
+
 @jit
 def ray_triangle(ox, oy, oz, dx, dy, dz, verts, faces, f):
     """Closed Moller-Trumbore test: ``(hit, t, u, v)``, barycentric weights
     ``(1 - u - v, u, v)`` of the face's vertices."""
-    a = faces[f, 0]
-    b = faces[f, 1]
-    c = faces[f, 2]
-    e1x = verts[b, 0] - verts[a, 0]
-    e1y = verts[b, 1] - verts[a, 1]
-    e1z = verts[b, 2] - verts[a, 2]
-    e2x = verts[c, 0] - verts[a, 0]
-    e2y = verts[c, 1] - verts[a, 1]
-    e2z = verts[c, 2] - verts[a, 2]
+    a, e1x, e1y, e1z, e2x, e2y, e2z = face_edges(verts, faces, f)
     px = dy * e2z - dz * e2y
     py = dz * e2x - dx * e2z
     pz = dx * e2y - dy * e2x
@@ -164,15 +167,7 @@ def surface(cam, verts, faces, keys, width, height, q):
     f = key & FACE_MASK
     dx, dy, dz = pixel_dir(cam, q % width, q // width, width, height)
     hit, t, u, v = ray_triangle(cam[0], cam[1], cam[2], dx, dy, dz, verts, faces, f)
-    a = faces[f, 0]
-    b = faces[f, 1]
-    c = faces[f, 2]
-    e1x = verts[b, 0] - verts[a, 0]
-    e1y = verts[b, 1] - verts[a, 1]
-    e1z = verts[b, 2] - verts[a, 2]
-    e2x = verts[c, 0] - verts[a, 0]
-    e2y = verts[c, 1] - verts[a, 1]
-    e2z = verts[c, 2] - verts[a, 2]
+    _, e1x, e1y, e1z, e2x, e2y, e2z = face_edges(verts, faces, f)
     nx = e1y * e2z - e1z * e2y
     ny = e1z * e2x - e1x * e2z
     nz = e1x * e2y - e1y * e2x

@@ -64,25 +64,21 @@ def _prefix_z(words, above, nz, odd):
 
 
 @pjit
-def _prefix_x(words, above, nz, odd):
-    for j in prange(words.shape[1]):
+def _prefix_xy(words, above, nz, odd, axis):
+    """Parity along x (axis 0) or y (axis 1): prefix XOR of the pixel lines
+    of each plane p (p = j along x, i along y), then ``odd[p]`` the number
+    of them crossed an odd number of times."""
+    n = words.shape[1] if axis == 0 else words.shape[0]
+    for p in prange(n):
         for w in range(words.shape[2]):
-            KF.prefix_x(words, j, w)
+            if axis == 0:
+                KF.prefix_x(words, p, w)
+            else:
+                KF.prefix_y(words, p, w)
         s = 0
         for k in range(nz):
-            s += KF.odd_line(words, above, 0, j, k)
-        odd[j] = s
-
-
-@pjit
-def _prefix_y(words, above, nz, odd):
-    for i in prange(words.shape[0]):
-        for w in range(words.shape[2]):
-            KF.prefix_y(words, i, w)
-        s = 0
-        for k in range(nz):
-            s += KF.odd_line(words, above, 1, i, k)
-        odd[i] = s
+            s += KF.odd_line(words, above, axis, p, k)
+        odd[p] = s
 
 
 def parity(verts, faces, shape, axis, device="cpu"):
@@ -96,7 +92,10 @@ def parity(verts, faces, shape, axis, device="cpu"):
         item_face, item_piece = parity_items(verts, faces, axis, na)
         _parity_flips(verts, faces, item_face, item_piece, axis, words, above, na, nb, nc)
     odd = np.zeros(na, np.int64)
-    (_prefix_x, _prefix_y, _prefix_z)[axis](words, above, nz, odd)
+    if axis == 2:
+        _prefix_z(words, above, nz, odd)
+    else:
+        _prefix_xy(words, above, nz, odd, axis)
     return words, int(odd.sum())
 
 
@@ -223,25 +222,18 @@ def _edt_z(words, out, nz, hz, invert):
 
 
 @pjit
-def _edt_y(out, hy):
+def _edt_xy(out, h, axis):
+    """Distance pass along x (axis 0) or y (axis 1), spacing ``h``: the lower
+    envelope of each line of each plane p (p = j along x, i along y)."""
     nx, ny, nz = out.shape
-    for i in prange(nx):
-        v = np.empty(ny, np.int64)
-        z = np.empty(ny + 1, np.float64)
-        f = np.empty(ny, np.float64)
+    planes = ny if axis == 0 else nx
+    n = nx if axis == 0 else ny
+    for p in prange(planes):
+        v = np.empty(n, np.int64)
+        z = np.empty(n + 1, np.float64)
+        f = np.empty(n, np.float64)
         for k in range(nz):
-            KD.envelope_line(out, 1, i, k, ny, hy, v, z, f, 0, 1)
-
-
-@pjit
-def _edt_x(out, hx):
-    nx, ny, nz = out.shape
-    for j in prange(ny):
-        v = np.empty(nx, np.int64)
-        z = np.empty(nx + 1, np.float64)
-        f = np.empty(nx, np.float64)
-        for k in range(nz):
-            KD.envelope_line(out, 0, j, k, nx, hx, v, z, f, 0, 1)
+            KD.envelope_line(out, axis, p, k, n, h, v, z, f, 0, 1)
 
 
 def squared_edt(words, shape, pitch, invert=False):
@@ -249,8 +241,8 @@ def squared_edt(words, shape, pitch, invert=False):
     the nearest set (unset when ``invert``) voxel centre."""
     out = np.empty(shape, np.float32)
     _edt_z(words, out, shape[2], float(pitch[2]), invert)
-    _edt_y(out, float(pitch[1]))
-    _edt_x(out, float(pitch[0]))
+    _edt_xy(out, float(pitch[1]), 1)
+    _edt_xy(out, float(pitch[0]), 0)
     return out
 
 
