@@ -32,55 +32,12 @@ Robustness: watertight counting on shared edges and vertices
 """
 
 import math
-import threading
-
-from numba.core import cgutils, types
-from numba.extending import intrinsic, overload
 
 from .._jit import jit
+from .atomics import atomic_xor
 from .ops import tail_mask
 
 FULL32 = 0xFFFFFFFF
-
-
-# ---------------------------------------------------------------- atomic XOR
-# The same three implementations as ``atomics.atomic_or``: pure Python under a
-# lock (NUMBA_DISABLE_JIT, the CUDA simulator), an LLVM ``atomicrmw xor`` on
-# the CPU, ``cuda.atomic.xor`` (overload registered by backends/cuda_apps.py).
-# Parity needs XOR: two triangles crossing one pixel line flip bits of the
-# same word, and a lost flip would turn a whole column inside out.
-
-_lock = threading.Lock()
-
-
-def atomic_xor(words, i, j, w, mask):
-    """Atomic ``words[i, j, w] ^= mask`` on a uint32 array; returns the old word."""
-    with _lock:
-        old = words[i, j, w]
-        words[i, j, w] = old ^ mask
-    return old
-
-
-@intrinsic
-def _atomic_xor_cpu(typingctx, arr, i, j, w, mask):
-    sig = types.uint32(arr, i, j, w, mask)
-
-    def codegen(context, builder, signature, args):
-        arrty = signature.args[0]
-        ary = context.make_array(arrty)(context, builder, args[0])
-        idx = [context.cast(builder, args[k], signature.args[k], types.intp) for k in (1, 2, 3)]
-        ptr = cgutils.get_item_pointer(context, builder, arrty, ary, idx, wraparound=False)
-        val = context.cast(builder, args[4], signature.args[4], types.uint32)
-        return builder.atomic_rmw("xor", ptr, val, "monotonic")
-
-    return sig, codegen
-
-
-@overload(atomic_xor, target="cpu")
-def _atomic_xor_cpu_overload(words, i, j, w, mask):
-    def impl(words, i, j, w, mask):
-        return _atomic_xor_cpu(words, i, j, w, mask)
-    return impl
 
 
 @jit
