@@ -231,6 +231,8 @@ def table3(args, devices, out):
         for res in args.res:
             cpu_here = "cpu" in devices and res <= args.cpu_max_res
             devs = [d for d in devices if d != "cpu" or cpu_here]
+            if not devs:        # a CPU-only run past --cpu-max-res: nothing to time
+                continue
             frame = Frame(name, res, args.method, args.size, devs, args.traversals)
             paper = PAPER_T3[name][TABLE3_RES.index(res)] if res in TABLE3_RES[:7] else None
             row = measure(frame, name, 1, args, devs, cpu_here, paper)
