@@ -946,3 +946,60 @@ def test_out_reuse_clears_and_keeps_words():
     hivox.voxelize(v, f, method="single-axis", out=g)
     np.testing.assert_array_equal(
         g.words, hivox.voxelize(v, f, method="single-axis", out=fresh).words)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_items_inside_set_voxels_are_skipped_exactly(method):
+    """A work item whose bounding box (or, conservative, a row whose
+    candidate columns) is all set already is skipped (raster.box_already_set,
+    raster.all_set).  The skip must be invisible: a dense soup, where most
+    triangles land inside voxels others set, equals the OR of its triangles
+    voxelized one at a time (where nothing is ever skipped), whatever the
+    face order, and duplicated faces change nothing."""
+    rng = np.random.default_rng(11)
+    shape, o, p = (10, 9, 40), np.zeros(3), np.ones(3)
+    centres = rng.uniform([1, 1, 1], [9, 8, 39], (300, 3))
+    verts = (centres[:, None, :] + rng.normal(scale=0.9, size=(300, 3, 3))).reshape(-1, 3)
+    faces = np.arange(900).reshape(300, 3)
+    alone = np.zeros(shape, bool)
+    for f in faces:
+        alone |= run(verts, f[None], shape, o, p, method)
+    soup = run(verts, faces, shape, o, p, method)
+    np.testing.assert_array_equal(soup, alone)
+    if method == "conservative":
+        assert soup.mean() > 0.3      # dense: the skips really happen
+    np.testing.assert_array_equal(run(verts, faces[::-1], shape, o, p, method), alone)
+    np.testing.assert_array_equal(run(verts, np.concatenate([faces, faces]), shape, o, p, method),
+                                  alone)
+
+
+def test_all_set_helpers_against_dense():
+    """raster.box_already_set / all_set say True exactly when every voxel of
+    the box is set (random boxes over word edges, boxes with one voxel
+    missing), in the whole grid and in a window."""
+    from hivox._kernels import raster as R
+    rng = np.random.default_rng(3)
+    shape = (6, 7, 70)
+    for trial in range(300):
+        dense = np.ones(shape, bool)
+        lo = rng.integers(0, shape, 3)
+        hi = np.minimum(lo + rng.integers(0, 4, 3), np.array(shape) - 1)
+        if trial % 2:
+            dense[tuple(rng.integers(lo, hi + 1))] = False      # one hole in the box
+        dense &= rng.random(shape) < 0.999 if trial % 3 == 0 else True
+        g = BitGrid.from_dense(dense)
+        want = bool(dense[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].all())
+        # a triangle whose closed-cell extents are exactly the box in y and z
+        ys = (lo[1] + 0.5, hi[1] + 0.5, lo[1] + 0.5)
+        zs = (lo[2] + 0.5, lo[2] + 0.5, hi[2] + 0.5)
+        got = R.box_already_set(*ys, *zs, int(lo[0]), int(hi[0]), g.words, shape[1], shape[2], 0, 0, 0)
+        assert got == want, (lo, hi)
+        rows = [R.all_set(g.words, i, int(lo[1]), int(hi[1]), int(lo[2]), int(hi[2]), 0)
+                for i in range(lo[0], hi[0] + 1)]
+        assert all(rows) == want
+        # the same box seen through a window starting at (1, 2, 32)
+        if lo[0] >= 1 and lo[1] >= 2 and lo[2] >= 32:
+            win = g.words[1:, 2:, 1:].copy()
+            got = R.box_already_set(*ys, *zs, int(lo[0]), int(hi[0]), win, shape[1], shape[2],
+                                    1, 2, 32)
+            assert got == want, ("window", lo, hi)
