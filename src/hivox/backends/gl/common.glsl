@@ -19,7 +19,7 @@ const double QMAX = 16777216.0LF;   // raster.QMAX: 2^24 grid units, no axis is 
 // Axes (a, b, c) of projection p, as indices into (x, y, z):
 // 0 = along -z: pixels (x, y), depth z; 1 = -y: pixels (x, z), depth y;
 // 2 = -x: pixels (y, z), depth x (the CPU's argument orders in
-// raster.zproj_rows / yproj_rows / xproj_rows).
+// raster.column_rows (-z, -y) and xproj_rows).
 ivec3 proj_axes(int p)
 {
     return p == 0 ? ivec3(0, 1, 2) : (p == 1 ? ivec3(0, 2, 1) : ivec3(1, 2, 0));
@@ -224,8 +224,10 @@ bool centre_in(dvec2 r, int c)
     return r.x <= r.y && ceil(r.x - 0.5) <= double(c) && floor(r.y - 0.5) >= double(c);
 }
 
-// raster.depth_plane: depth r over (p, q) as r0 + sp p + sq q, and the
-// projected doubled area (0: no fragment) in .w.
+// The depth plane r = r0 + sp p + sq q over (p, q), for the raw hardware
+// path's depth slopes, and the projected doubled area (raster.projected_area;
+// 0: no fragment) in .w.  The exact path interpolates along row spans
+// instead (line_span below), as the CPU does.
 dvec4 depth_plane(dvec3 A, dvec3 B, dvec3 C)
 {
     precise double up = B.x - A.x;

@@ -1,6 +1,6 @@
 #version 450
 // Sampling methods, exact variant: the CPU's fragment rule at this pixel
-// (raster.zproj_rows / yproj_rows / xproj_rows, see sampled_fragment in
+// (raster.column_rows / xproj_rows, see sampled_fragment in
 // common.glsl) in double precision, the alpha test, and the voxel's bit ORed
 // into the words (writer.glsl).
 #include "common.glsl"
