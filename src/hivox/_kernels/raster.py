@@ -381,9 +381,13 @@ def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny,
         # the row's k range (xz terms) holds every column's: a row whose
         # columns are all set already has nothing to add (see box_already_set)
         ra, rb = centre_span(z0, z1, nz)
-        if all_set(words, i - i0, ja - j0, jb - j0, max(ra, k0), min(rb, kw1), w0):
+        ra = max(ra, k0)
+        rb = min(rb, kw1)
+        if all_set(words, i - i0, ja - j0, jb - j0, ra, rb, w0):
             continue
         for j in range(ja, jb + 1):
+            if all_set(words, i - i0, j - j0, j - j0, ra, rb, w0):
+                continue        # ... and so a column (before its interval maths)
             yc = j + 0.5
             q0, q1 = apply_terms(tyz, yc, z0, z1)
             q0, q1 = apply_plane(q0, q1, plo, phi, psx, psy, pkind, xc, yc)
