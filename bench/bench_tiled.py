@@ -84,6 +84,13 @@ def run_tiled(v, f, res, tile, method, store, client, pyramids, repeat):
                     workers=0 if client is None else len(client.scheduler_info()["workers"]))
 
 
+def _warm_worker(v, f, tmp, method):
+    """Compile the tile kernels in a worker, into a store of its own (two
+    workers writing one store would race)."""
+    tiled.voxelize_tiled(v, f, resolution=64, tile=32, method=method, overwrite=True,
+                         store=os.path.join(tmp, f"warm-worker-{os.getpid()}.zarr"))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes (CI smoke run)")
@@ -120,8 +127,7 @@ def main(argv=None):
         import distributed
         cluster = local_cpu_cluster(args.workers)
         client = distributed.Client(cluster)
-        client.run(tiled.voxelize_tiled, v, f, resolution=64, tile=32,
-                   store=os.path.join(tmp, "warm-worker.zarr"), method=args.method, overwrite=True)
+        client.run(_warm_worker, v, f, tmp, args.method)
     try:
         times = []
         g = None
