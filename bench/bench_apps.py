@@ -23,9 +23,7 @@ sizes, few repeats (a smoke run).
 """
 
 import argparse
-import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -34,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
+from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox.collide import collide  # noqa: E402
 from hivox.distance import distance_field  # noqa: E402
@@ -43,29 +42,6 @@ SECTIONS = ("collision", "distance", "fill")
 
 def log(*a):
     print(*a, flush=True)
-
-
-def machine():
-    import numba
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    info = {"cpu": cpu, "threads": numba.get_num_threads(), "python": platform.python_version(),
-            "numba": numba.__version__, "numpy": np.__version__}
-    try:
-        from numba import cuda
-        if cuda.is_available():
-            info["gpu"] = cuda.get_current_device().name.decode() if isinstance(
-                cuda.get_current_device().name, bytes) else str(cuda.get_current_device().name)
-    except Exception:  # noqa: BLE001 - no GPU info is fine
-        pass
-    return info
 
 
 def sync(device):
@@ -258,7 +234,7 @@ def main(argv=None):
     repeat = a.repeat or (2 if a.quick else 5)
     sections = a.sections.split(",")
     out = []
-    info = machine()
+    info = machine(gpu=True)
     log(f"machine: {info}")
     if "collision" in sections:
         bench_collision(devices, 64 if a.quick else 128, 8 if a.quick else 64, repeat, out)
@@ -269,8 +245,7 @@ def main(argv=None):
     if "fill" in sections:
         bench_fill(devices, 64 if a.quick else 256, 16 if a.quick else 32, repeat, out)
     if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(dict(machine=info, results=out), fh, indent=1)
+        write_json(a.json, dict(machine=info, results=out))
         log(f"-> {a.json}")
     return 0
 

@@ -15,7 +15,6 @@ median of ``--repeat`` batches into a fresh output folder.
 """
 
 import argparse
-import json
 import os
 import shutil
 import statistics
@@ -27,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
+from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import batch  # noqa: E402
 
@@ -176,8 +176,7 @@ def main(argv=None):
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(info, fh, indent=2)
+        write_json(args.json, info, indent=2)
     return info
 
 

@@ -11,36 +11,19 @@ repeats when slow, and a time budget per case (skipped beyond it, reported).
 """
 
 import argparse
-import json
 import os
-import platform
 import statistics
 import sys
 import time
 
-import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
+from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox.hierarchy import Hierarchy  # noqa: E402
 
 METHODS = ("conservative", "paper", "single-axis")
-
-
-def machine():
-    import numba
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return {"cpu": cpu, "threads": numba.get_num_threads(), "python": platform.python_version(),
-            "numba": numba.__version__, "numpy": np.__version__}
 
 
 def median_time(fn, repeat, warmup=1, budget=None):
@@ -171,9 +154,7 @@ def main(argv=None):
         for r in rr:
             print(f"  {r['scene']:>7s} {r['resolution']:4d}^3  {r['peer']:>18s}  {r['speedup']:8.1f}x")
     if args.json:
-        from hivox.io.atomic import atomic_open
-        with atomic_open(args.json, "w") as fh:
-            json.dump(dict(machine=info, results=results, ratios=rr), fh, indent=1)
+        write_json(args.json, dict(machine=info, results=results, ratios=rr))
     return 0
 
 

@@ -29,7 +29,6 @@ kept busy; equals the host's issue time when that is the bottleneck).
 """
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -45,6 +44,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 from numba import cuda  # noqa: E402
 
+from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import scenes  # noqa: E402
 from hivox.voxelize import METHODS, _alpha_inputs  # noqa: E402
@@ -511,9 +511,7 @@ def main(argv=None):
     out["total_s"] = time.perf_counter() - t_start
     log(f"total {out['total_s']:.1f} s")
     if args.json:
-        from hivox.io.atomic import atomic_open
-        with atomic_open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1, default=float)
+        write_json(args.json, out, default=float)
         log(f"wrote {args.json}")
     return out
 

@@ -19,7 +19,6 @@ the end); GPU ms per frame from CUDA events around the same frames.
 """
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -31,6 +30,7 @@ os.environ.setdefault("NUMBA_CUDA_LOW_OCCUPANCY_WARNINGS", "0")
 
 from numba import cuda  # noqa: E402  (a module global: the simulator swaps it in kernels)
 
+from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import scenes  # noqa: E402
 
@@ -149,9 +149,7 @@ def main(argv=None):
     log(f"device: {RT.get_device(0).name}")
     out = {"device": RT.get_device(0).name, "dynamic": run(res, frames, log=log, tiny=args.tiny)}
     if args.json:
-        from hivox.io.atomic import atomic_open
-        with atomic_open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+        write_json(args.json, out)
     return out
 
 

@@ -16,7 +16,6 @@ GiB) and are removed afterwards.
 """
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -27,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
+from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import batch, tiled  # noqa: E402
 
@@ -174,8 +174,7 @@ def main(argv=None):
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(info, fh, indent=2)
+        write_json(args.json, info, indent=2)
     return info
 
 

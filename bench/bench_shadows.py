@@ -24,7 +24,6 @@ The visibility buffer and the voxelization are not in the shadow time.
 """
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -34,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
+from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import shadows  # noqa: E402
 
@@ -329,8 +329,7 @@ def main(argv=None):
     if "accuracy" in args.tables and not args.no_embree:
         accuracy(args, devices, out)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+        write_json(args.json, out)
         log(f"wrote {args.json}")
     return 0
 

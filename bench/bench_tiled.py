@@ -19,9 +19,7 @@ default a temporary folder, removed afterwards unless ``--keep``).
 """
 
 import argparse
-import json
 import os
-import platform
 import shutil
 import statistics
 import sys
@@ -32,24 +30,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
+from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import tiled  # noqa: E402
-
-
-def machine():
-    import numba
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "threads": numba.get_num_threads(),
-            "memory_gib": round(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2 ** 30, 1),
-            "python": platform.python_version(), "numba": numba.__version__}
 
 
 def du(path):
@@ -170,8 +153,7 @@ def main(argv=None):
         if not args.keep:
             shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(info, fh, indent=2)
+        write_json(args.json, info, indent=2)
     return info
 
 

@@ -22,20 +22,7 @@ import hivox  # noqa: E402
 
 
 def sphere(radius, centre, slices=48, stacks=32):
-    th = np.pi * np.arange(1, stacks) / stacks
-    ph = 2 * np.pi * np.arange(slices) / slices
-    ring = np.stack([np.sin(th)[:, None] * np.cos(ph), np.sin(th)[:, None] * np.sin(ph),
-                     np.cos(th)[:, None] * np.ones_like(ph)], -1).reshape(-1, 3)
-    v = np.concatenate([[[0, 0, 1.0]], ring, [[0, 0, -1.0]]]) * radius + centre
-    j = np.arange(slices)
-    j1 = (j + 1) % slices
-    f = [np.stack([np.zeros(slices, int), 1 + j, 1 + j1], -1)]
-    for k in range(stacks - 2):
-        up, lo = 1 + k * slices, 1 + (k + 1) * slices
-        f += [np.stack([up + j, lo + j, lo + j1], -1), np.stack([up + j, lo + j1, up + j1], -1)]
-    last = 1 + (stacks - 2) * slices
-    f.append(np.stack([last + j, np.full(slices, len(v) - 1), last + j1], -1))
-    return v, np.concatenate(f).astype(np.int64)
+    return hivox.scenes.uv_sphere(radius, slices, stacks, centre)
 
 
 def run(resolution=96, out="csg.png", mesh=None, size=256, device="cpu", quiet=False):

@@ -124,20 +124,9 @@ def rigid(seed, translation_scale=1.0):
 # ----------------------------------------------------------- analytic shapes
 
 def uv_sphere(radius=1.0, slices=24, stacks=16, centre=(0.0, 0.0, 0.0)):
-    th = np.pi * np.arange(1, stacks) / stacks
-    ph = 2 * np.pi * np.arange(slices) / slices
-    ring = np.stack([np.sin(th)[:, None] * np.cos(ph), np.sin(th)[:, None] * np.sin(ph),
-                     np.cos(th)[:, None] * np.ones_like(ph)], -1).reshape(-1, 3)
-    v = np.concatenate([[[0, 0, 1.0]], ring, [[0, 0, -1.0]]]) * radius + centre
-    j = np.arange(slices)
-    j1 = (j + 1) % slices
-    f = [np.stack([np.zeros(slices, int), 1 + j, 1 + j1], -1)]
-    for k in range(stacks - 2):
-        up, lo = 1 + k * slices, 1 + (k + 1) * slices
-        f += [np.stack([up + j, lo + j, lo + j1], -1), np.stack([up + j, lo + j1, up + j1], -1)]
-    last, south = 1 + (stacks - 2) * slices, len(v) - 1
-    f.append(np.stack([last + j, np.full(slices, south), last + j1], -1))
-    return v, np.concatenate(f).astype(np.int64)
+    """A closed UV sphere mesh (the library's generator: a mesh, not maths under test)."""
+    from hivox.scenes import uv_sphere as make
+    return make(radius, slices, stacks, centre)
 
 
 def torus(R=1.0, r=0.4, nu=48, nv=24):

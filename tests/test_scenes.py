@@ -295,3 +295,20 @@ def test_registry_and_load():
         scenes.load("teapot")
     msg = str(exc.value)
     assert "knot" in msg and "tree" in msg and "teapot" in msg
+
+
+def test_uv_sphere_is_a_closed_outward_sphere():
+    from hivox.scenes import uv_sphere
+    v, f = uv_sphere(2.0, slices=9, stacks=5, centre=(1.0, -2.0, 3.0))
+    assert v.shape == (2 + 4 * 9, 3) and f.shape == (2 * 9 * 4, 3)
+    np.testing.assert_allclose(np.linalg.norm(v - [1.0, -2.0, 3.0], axis=1), 2.0)
+    # every directed edge once, its reverse once: closed and consistently oriented
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    assert len({tuple(x) for x in e}) == len(e)
+    assert {tuple(x) for x in e} == {tuple(x) for x in e[:, ::-1]}
+    # outward: positive signed volume = 4/3 pi r^3 minus the faceting
+    a, b, c = (v[f[:, k]] - [1.0, -2.0, 3.0] for k in range(3))
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6
+    assert 0.5 * (4 / 3 * np.pi * 8) < vol < 4 / 3 * np.pi * 8
+    with pytest.raises(ValueError, match="slices"):
+        uv_sphere(1.0, slices=2)

@@ -49,6 +49,7 @@ import numpy as np
 
 __all__ = [
     "spheres",
+    "uv_sphere",
     "knot",
     "tree",
     "load",
@@ -138,6 +139,16 @@ def _uv_sphere(slices: int, stacks: int) -> tuple[np.ndarray, np.ndarray]:
     last = 1 + (stacks - 2) * slices
     faces.append(np.stack([last + j, np.full(slices, south), last + j1], -1))
     return verts, np.concatenate(faces).astype(np.int64)
+
+
+def uv_sphere(radius=1.0, slices=24, stacks=16, centre=(0.0, 0.0, 0.0)):
+    """A closed, outward-oriented UV sphere mesh ``(vertices, faces)``: one
+    vertex per pole, ``stacks - 1`` rings of ``slices`` vertices (the
+    building block of :func:`spheres`; also handy for solids and CSG)."""
+    if slices < 3 or stacks < 2:
+        raise ValueError(f"`slices` must be >= 3 and `stacks` >= 2, got {slices}, {stacks}")
+    v, f = _uv_sphere(int(slices), int(stacks))
+    return v * float(radius) + np.asarray(centre, np.float64), f
 
 
 def spheres(

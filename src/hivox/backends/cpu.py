@@ -16,7 +16,7 @@ from numba import prange
 from .._jit import jit, pjit
 
 from .._kernels import raster as R
-from .._kernels.bits import pair_or_compress, popcount32
+from .._kernels.bits import column_or_2x2, octree_word, popcount32
 
 # method codes shared with the other backends
 CONSERVATIVE, PAPER, SINGLE_AXIS = 0, 1, 2
@@ -45,7 +45,14 @@ def work_items(verts, faces, nx):
     of ROWS_PER_ITEM (the prefix sum the CUDA backend uses too)."""
     counts = np.empty(faces.shape[0], np.int64)
     _item_counts(verts, faces, nx, counts)
-    offsets = np.zeros(faces.shape[0] + 1, np.int64)
+    return expand_items(counts)
+
+
+def expand_items(counts):
+    """(face, piece) arrays of the work items of per-face ``counts``: face f
+    gives pieces 0..counts[f]-1, in face order (a prefix sum, then a
+    parallel fill)."""
+    offsets = np.zeros(counts.shape[0] + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     item_face = np.empty(offsets[-1], np.int64)
     item_piece = np.empty(offsets[-1], np.int64)
@@ -136,42 +143,20 @@ def voxelize_points(points, words, shape):
 def mip_xy(src, dst):
     """dst column (I, J) = OR of src columns (2I..2I+1, 2J..2J+1): the
     paper's column-preserving mip step (Figure 4a)."""
-    nx, ny, nw = src.shape
     for I in prange(dst.shape[0]):
         for J in range(dst.shape[1]):
-            for w in range(nw):
-                v = src[2 * I, 2 * J, w]
-                if 2 * J + 1 < ny:
-                    v |= src[2 * I, 2 * J + 1, w]
-                if 2 * I + 1 < nx:
-                    v |= src[2 * I + 1, 2 * J, w]
-                    if 2 * J + 1 < ny:
-                        v |= src[2 * I + 1, 2 * J + 1, w]
-                dst[I, J, w] = v
+            for w in range(src.shape[2]):
+                dst[I, J, w] = column_or_2x2(src, I, J, w)
 
 
 @pjit
 def mip_xyz(src, dst):
     """dst voxel (I, J, K) = OR of the 2x2x2 src voxels below it: the xy OR of
     mip_xy followed by OR-ing bit pairs within the words (Figure 4b)."""
-    nx, ny, nw = src.shape
     for I in prange(dst.shape[0]):
         for J in range(dst.shape[1]):
             for W in range(dst.shape[2]):
-                out = 0
-                for half in range(2):
-                    w = 2 * W + half
-                    if w >= nw:
-                        break
-                    v = src[2 * I, 2 * J, w]
-                    if 2 * J + 1 < ny:
-                        v |= src[2 * I, 2 * J + 1, w]
-                    if 2 * I + 1 < nx:
-                        v |= src[2 * I + 1, 2 * J, w]
-                        if 2 * J + 1 < ny:
-                            v |= src[2 * I + 1, 2 * J + 1, w]
-                    out |= pair_or_compress(v) << (16 * half)
-                dst[I, J, W] = out
+                dst[I, J, W] = octree_word(src, I, J, W)
 
 
 # ------------------------------------------------------------ grid queries

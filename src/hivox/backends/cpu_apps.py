@@ -14,6 +14,7 @@ from .._kernels import fill as KF
 from .._kernels import ops as KO
 from .._kernels import distance as KD
 from .._kernels import collide as KC
+from .cpu import expand_items
 
 PARITY_ROWS = 8      # pixel rows per parity work item
 RIGID_FRONTIER = None  # pairs before the depth-first walks take over (None: 64 per thread)
@@ -27,24 +28,11 @@ def _parity_counts(verts, faces, axis, na, counts):
         counts[f] = KF.parity_item_count(verts, faces, f, axis, na, PARITY_ROWS)
 
 
-@pjit
-def _expand(offsets, item_face, item_piece):
-    for f in prange(offsets.shape[0] - 1):
-        for p in range(offsets[f + 1] - offsets[f]):
-            item_face[offsets[f] + p] = f
-            item_piece[offsets[f] + p] = p
-
-
 def parity_items(verts, faces, axis, na):
     """(face, piece) of every parity work item along ``axis``."""
     counts = np.empty(faces.shape[0], np.int64)
     _parity_counts(verts, faces, axis, na, counts)
-    offsets = np.zeros(faces.shape[0] + 1, np.int64)
-    np.cumsum(counts, out=offsets[1:])
-    item_face = np.empty(offsets[-1], np.int64)
-    item_piece = np.empty(offsets[-1], np.int64)
-    _expand(offsets, item_face, item_piece)
-    return item_face, item_piece
+    return expand_items(counts)
 
 
 @pjit
