@@ -25,6 +25,26 @@ case "${1:-all}" in
     # the CPU benchmark on two cores of this (quiet) host, as a stand-in for a 2-core CI machine
     NUMBA_NUM_THREADS=2 step 110 cpu_bench taskset -c 0,1 python bench/bench_cpu.py --resolutions 128 256 --repeat 7 --peer-budget 8 --json "$out/cpu.json"
     ;;
+  first)  # ~8 minutes: correctness first, then the numbers that matter, on a machine never tried before
+    step 120 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider
+    step 110 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy --repeat 10 --json "$out/cuda.json"
+    step 70 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"
+    step 40 gl_bench python bench/bench_gl.py --quick --json "$out/gl.json"
+    step 60 gl_tests python -m pytest tests/test_gl.py -q -rs -p no:cacheprovider
+    step 60 apps_bench python bench/bench_apps.py --quick --devices cuda --json "$out/apps.json"
+    ;;
+  diag)  # ~6 minutes: why the GPU differs from the CPU, what the kernels cost
+    step 150 diag_mismatch python bench/diag_cuda.py --sections mismatch
+    step 120 diag_profile python bench/diag_cuda.py --sections profile --resolutions 128 512
+    step 150 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider --durations=25 --deselect tests/test_cuda.py::test_adversarial_random_meshes_match_cpu
+    ;;
+  diag2)  # ~7 minutes: the FMA evidence and fix, the projections' cost, work-item sizes
+    step 40 diag_ptx python bench/diag_cuda.py --sections ptx
+    step 90 adversarial python -m pytest tests/test_cuda.py -v -rs -p no:cacheprovider -k "adversarial or huge or points or fma"
+    step 60 diag_projections python bench/diag_cuda.py --sections projections
+    step 130 diag_sweep python bench/diag_cuda.py --sections sweep,kernels
+    step 90 cuda_tests_rest python -m pytest tests/test_shadows.py tests/test_tiled.py tests/test_trace.py -m cuda -v -rs -p no:cacheprovider --durations=10
+    ;;
   once)  # ~4.5 minutes: the numbers that matter, most important first, when device time is short
     step 110 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy --repeat 10 --json "$out/cuda.json"
     step 70 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"

@@ -36,6 +36,7 @@ Hierarchy
 import contextlib
 import math
 import os
+import re
 import threading
 
 from numba import cuda, float64, int32, int64, uint64
@@ -118,11 +119,31 @@ def install_strict_fp():
             if getattr(_strict, "on", False) or any(
                     (b"5hivox" if isinstance(m, bytes) else "5hivox") in m for m in modules):
                 options["fma"] = False
-        return original(llvmir, **options)
+        out = original(llvmir, **options)
+        return round_ptx(out) if options.get("fma") is False else out
 
     compile_ir._hivox_strict = True
     compile_ir.__wrapped__ = original
     nvvm.compile_ir = compile_ir
+
+
+# PTX arithmetic without a rounding modifier may be contracted into an FMA by
+# ptxas ("mul/add sequences with no rounding modifiers may be optimized to use
+# fused-multiply-add", PTX ISA): NVVM's ``-fma=0`` alone was seen NOT to be
+# enough on the GPU machine (an H100 result matched the fused rounding, with no
+# fma in the PTX).  Explicit ``.rn`` forbids the contraction, and rounds the
+# same (round to nearest even is the default rounding).
+_UNROUNDED = re.compile(rb"\b(add|sub|mul)((?:\.ftz)?(?:\.sat)?)\.(f32|f64)\b")
+
+
+def round_ptx(ptx):
+    """``ptx`` (bytes or str) with every unrounded add/sub/mul made ``.rn``;
+    anything that is not PTX text (LTO-IR) is returned unchanged."""
+    text = ptx.encode() if isinstance(ptx, str) else ptx
+    if b".version" not in text[:4096] or b".target" not in text[:4096]:
+        return ptx
+    text = _UNROUNDED.sub(rb"\1.rn\2.\3", text)
+    return text.decode() if isinstance(ptx, str) else text
 
 
 # ------------------------------------------------------------ atomic OR / XOR
