@@ -198,6 +198,7 @@ def ptx_evidence():
     of the first mismatching face (trial 3) compiled both ways."""
     from hivox.backends import cuda_kernels as K
     from numba.cuda.cudadrv import nvvm
+    K.install_strict_fp()
     tri = np.array([[17.0, 15.25, 0.75], [17.0, 5.5, 12.0], [4.5, 6.25, 15.75]])
     vox = np.array([[14, 11, 5]])
     hooked = nvvm.compile_ir
@@ -230,6 +231,7 @@ def ptx_evidence():
 def projections(repeat):
     """The three projections of the sampling methods timed alone (one thread
     per triangle, no alpha, tree at 128^3 and 512^3), with their registers."""
+    from hivox.backends import cuda_kernels as K
     sys.path.insert(0, os.path.dirname(__file__))
     import bench_cuda as B
 
