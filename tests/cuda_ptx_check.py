@@ -1,5 +1,6 @@
 """Compile the CUDA kernels to sm_90 PTX without a GPU and check the code:
-no fused multiply-add in float64 (the CPU's IEEE rounding is kept), the
+no fused multiply-add in float64 and every add/sub/mul rounded (``.rn``, which
+ptxas never fuses: the CPU's IEEE rounding is kept), the
 atomics are ``atom.global.or.b32``, no local-memory stack.
 
 Needs numba-cuda with NVVM and NVRTC (``pip install 'hivox[cuda]'``), no
@@ -89,10 +90,14 @@ def main(argv):
             with open(os.path.join(dump, fname), "w") as fh:
                 fh.write(ptx)
         fma = ptx.count("fma.rn.f64")
+        # unrounded add/sub/mul may still be fused by ptxas (PTX ISA)
+        loose = len(re.findall(r"\b(?:add|sub|mul)(?:\.ftz)?(?:\.sat)?\.f(?:32|64)\b", ptx))
         ors = ptx.count("atom.global.or.b32")
         problems = []
         if fma:
             problems.append(f"{fma} fma.rn.f64 (FMA contraction is on)")
+        if loose:
+            problems.append(f"{loose} add/sub/mul without .rn (ptxas may fuse them)")
         if atomics and not ors:
             problems.append("no atom.global.or.b32")
         if ".local" in ptx:

@@ -15,6 +15,7 @@ the kernels compile to PTX without float64 FMA contraction.
 
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 
@@ -192,6 +193,8 @@ def test_compiled_kernels_have_no_fma_contraction():
         for kernel in (tri, items):
             for sig, ptx in kernel.inspect_asm().items():
                 assert "fma.rn.f64" not in ptx, f"{kernel.py_func.__name__}{sig} contracts FMAs"
+                loose = re.findall(r"\b(?:add|sub|mul)(?:\.ftz)?(?:\.sat)?\.f(?:32|64)\b", ptx)
+                assert not loose, f"{kernel.py_func.__name__}{sig}: {len(loose)} unrounded ops"
                 checked += 1
     assert checked >= 3
 
