@@ -286,7 +286,7 @@ def projections(repeat):
                   f"resources {_resources(kern)[:2]}", flush=True)
 
 
-def sweep(repeat):
+def sweep(repeat, combos=None, cases=None):
     """Work-item sizes (ITEM_COST, ITEM_ROWS) against one thread per triangle."""
     sys.path.insert(0, os.path.dirname(__file__))
     import bench_cuda as B
@@ -298,10 +298,15 @@ def sweep(repeat):
     nv = len(knot.v)
     v2 = np.r_[knot.v, ground]
     f2 = cuda.to_device(np.r_[knot.f, [[nv, nv + 1, nv + 2], [nv, nv + 2, nv + 3]]])
-    combos = [None, (64, 8), (1024, 64), (16384, 1024)]
-    cases = [("tree", tree, tree.v, tree.df, 128), ("tree", tree, tree.v, tree.df, 1024),
-             ("knot", knot, knot.v, knot.df, 128), ("knot+ground", None, v2, f2, 1024)]
-    for label, sc, vv, dff, n in cases:
+    combos = combos or [None, (64, 8), (1024, 64), (16384, 1024)]
+    every = {"tree128": ("tree", tree, tree.v, tree.df, 128),
+             "tree1024": ("tree", tree, tree.v, tree.df, 1024),
+             "knot128": ("knot", knot, knot.v, knot.df, 128),
+             "ground1024": ("knot+ground", None, v2, f2, 1024)}
+    from hivox.backends import cuda_kernels as K
+    print(f"HIVOX_CUDA_MAXREG={K.MAX_REGISTERS}")
+    for key in (cases or list(every)):
+        label, sc, vv, dff, n = every[key]
         shape, origin, pitch = hivox.place(vv, resolution=n)
         g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
         gu = cuda.to_device((vv - origin) / pitch)
@@ -356,6 +361,8 @@ def main():
     ap.add_argument("--trials", type=int, default=40)
     ap.add_argument("--resolutions", type=int, nargs="+", default=[128, 512])
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--combos", default=None, help="e.g. none,64x8,1024x64 (sweep)")
+    ap.add_argument("--cases", default=None, help="e.g. tree128,ground1024 (sweep)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     for s in a.sections.split(","):
@@ -369,7 +376,10 @@ def main():
         elif s == "projections":
             projections(a.repeat)
         elif s == "sweep":
-            sweep(a.repeat)
+            combos = None if a.combos is None else [
+                None if c == "none" else tuple(int(x) for x in c.split("x"))
+                for c in a.combos.split(",")]
+            sweep(a.repeat, combos, None if a.cases is None else a.cases.split(","))
         elif s == "profile":
             profile(a.resolutions, a.repeat)
             kernels()

@@ -43,6 +43,8 @@ case "${1:-all}" in
     step 90 adversarial python -m pytest tests/test_cuda.py -v -rs -p no:cacheprovider -k "adversarial or huge or points or fma"
     step 60 diag_projections python bench/diag_cuda.py --sections projections
     step 130 diag_sweep python bench/diag_cuda.py --sections sweep,kernels
+    HIVOX_CUDA_MAXREG=64 step 50 diag_sweep_r64 python bench/diag_cuda.py --sections sweep --combos none,1024x64 --cases tree128,tree1024
+    HIVOX_CUDA_MAXREG=128 step 50 diag_sweep_r128 python bench/diag_cuda.py --sections sweep --combos none,1024x64 --cases tree128,tree1024
     step 90 cuda_tests_rest python -m pytest tests/test_shadows.py tests/test_tiled.py tests/test_trace.py -m cuda -v -rs -p no:cacheprovider --durations=10
     ;;
   once)  # ~4.5 minutes: the numbers that matter, most important first, when device time is short
