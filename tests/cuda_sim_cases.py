@@ -6,8 +6,8 @@ the CPU backend.
 Not collected by a plain ``pytest`` run (the name does not start with
 ``test_``): ``tests/test_cuda_sim.py`` runs this file in a separate process
 with ``NUMBA_ENABLE_CUDASIM=1 NUMBA_DISABLE_JIT=1 HIVOX_CUDA_BLOCK=4
-HIVOX_CUDA_GRID=3``.  Under ``NUMBA_DISABLE_JIT`` both backends run the same
-Python bodies; the compiled GPU parity (no FMA contraction, atomics) is
+HIVOX_CUDA_GRID=3`` and small work items (see ``test_cuda_sim.py``).  Under
+``NUMBA_DISABLE_JIT`` both backends run the same Python bodies; the compiled GPU parity (no FMA contraction, atomics) is
 what ``tests/test_cuda.py -m cuda`` checks on a GPU.
 """
 
@@ -59,6 +59,7 @@ def random_mesh(seed, nv=9, nf=12, scale=1.0):
 
 def test_config_is_tiny():
     assert K.BLOCK == 4 and RT.get_device(0).grid_blocks == 3
+    assert (K.ITEM_ROWS, K.ITEM_COST, K.BIG_COST) == (8, 64, 64)
 
 
 # ------------------------------------------------------------ triangles

@@ -19,7 +19,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
                     reason="numba-cuda is not installed")
 def test_cuda_kernels_in_simulator():
     env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1", NUMBA_DISABLE_JIT="1",
-               HIVOX_CUDA_BLOCK="4", HIVOX_CUDA_GRID="3", HIVOX_JIT_CACHE="0")
+               HIVOX_CUDA_BLOCK="4", HIVOX_CUDA_GRID="3", HIVOX_JIT_CACHE="0",
+               # small work items, so that the tiny meshes take the item path
+               HIVOX_CUDA_ITEM_ROWS="8", HIVOX_CUDA_ITEM_COST="64", HIVOX_CUDA_BIG_COST="64")
     src = os.path.join(os.path.dirname(HERE), "src")
     if os.path.isdir(os.path.join(src, "hivox")):
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")

@@ -389,7 +389,9 @@ def _cuda_window_kernel():
         # the kernel's globals for its own while the kernel runs
         globals()["cuda"] = numba_cuda
 
-        @numba_cuda.jit
+        from .backends.cuda_kernels import kernel_jit
+
+        @kernel_jit
         def window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
                          method, uv, alpha, threshold, use_alpha):
             t = cuda.grid(1)

@@ -282,8 +282,9 @@ def or_bits(words, i, j, w, mask):
 def voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
                       uv, alpha, threshold, use_alpha):
     """Voxelize rows r0..r1 of triangle f (vertices in grid units) into the
-    window ``words`` (see above) with method 0 (conservative), 1 (paper) or
-    2 (single-axis).  The one body every backend runs per work item."""
+    window ``words`` (see above) with method 0 (conservative), 1 (paper),
+    2 (single-axis), or one more projection of the paper's (PROJECTION_Y,
+    PROJECTION_X, below).  The one body every backend runs per work item."""
     a = faces[f, 0]
     b = faces[f, 1]
     c = faces[f, 2]
@@ -295,9 +296,21 @@ def voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, me
     if method == 0:
         conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz,
                               i0, j0, k0)
-    else:
+    elif method <= 2:
         sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz,
                          i0, j0, k0, method == 1, uv, alpha, threshold, use_alpha, f)
+    else:
+        sampled_projection(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz,
+                           i0, j0, k0, method - PROJECTION_Y + 1, uv, alpha, threshold,
+                           use_alpha, f)
+
+
+# Method codes past the three public ones: one projection of the paper's
+# method alone (-y, -x; -z alone is single-axis).  The CUDA backend runs the
+# paper's method as three launches, single-axis + PROJECTION_Y + PROJECTION_X:
+# the same voxels (their union), each kernel with far fewer registers.
+PROJECTION_Y = 3
+PROJECTION_X = 4
 
 
 SKIP_CHECK_WORDS = 64   # largest bounding box (in words) box_already_set scans
@@ -480,13 +493,28 @@ def sampled_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, 
     half-width); each fragment's depth is interpolated along the segment
     where the row's line crosses the triangle (:func:`span_depth`, always a
     point of the triangle) and picks voxel ``floor(depth)``."""
-    jw1, kw1 = window_last(words, ny, nz, j0, k0)
-    # -z: pixels (x, y), depth z; -y: pixels (x, z), depth y
-    column_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, j0, jw1, k0, kw1,
-                i0, j0, k0, False, uv, alpha, threshold, use_alpha, f)
+    # -z: pixels (x, y), depth z; -y: pixels (x, z), depth y; -x: pixels (y, z), depth x
+    sampled_projection(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                       0, uv, alpha, threshold, use_alpha, f)
     if three_axes:
+        for proj in range(1, 3):
+            sampled_projection(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz,
+                               i0, j0, k0, proj, uv, alpha, threshold, use_alpha, f)
+
+
+@jit
+def sampled_projection(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
+                       proj, uv, alpha, threshold, use_alpha, f):
+    """One projection of :func:`sampled_triangle`: 0 the -z, 1 the -y, 2 the
+    -x (the paper's method is the union of the three)."""
+    jw1, kw1 = window_last(words, ny, nz, j0, k0)
+    if proj == 0:
+        column_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, j0, jw1, k0, kw1,
+                    i0, j0, k0, False, uv, alpha, threshold, use_alpha, f)
+    elif proj == 1:
         column_rows(ax, az, ay, bx, bz, by, cx, cz, cy, r0, r1, words, nz, ny, k0, kw1, j0, jw1,
                     i0, j0, k0, True, uv, alpha, threshold, use_alpha, f)
+    else:
         xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
                    jw1, kw1, uv, alpha, threshold, use_alpha, f)
 

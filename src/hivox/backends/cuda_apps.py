@@ -60,14 +60,14 @@ def _zeros(dev, shape, dtype=np.uint32):
 
 # ------------------------------------------------------------------ fill
 
-@cuda.jit
+@K.kernel_jit
 def _parity_flips(verts, faces, item_face, item_piece, rows, axis, words, above, na, nb, nc):
     for t in range(cuda.grid(1), item_face.shape[0], cuda.gridsize(1)):
         KF.parity_rows(verts, faces, item_face[t], item_piece[t], rows, axis, words, above,
                        na, nb, nc)
 
 
-@cuda.jit
+@K.kernel_jit
 def _prefix_z(words, above, nz, odd):
     nx, ny = words.shape[0], words.shape[1]
     for c in range(cuda.grid(1), nx * ny, cuda.gridsize(1)):
@@ -75,21 +75,21 @@ def _prefix_z(words, above, nz, odd):
             cuda.atomic.add(odd, 0, 1)
 
 
-@cuda.jit
+@K.kernel_jit
 def _prefix_x(words):
     ny, nw = words.shape[1], words.shape[2]
     for c in range(cuda.grid(1), ny * nw, cuda.gridsize(1)):
         KF.prefix_x(words, c // nw, c % nw)
 
 
-@cuda.jit
+@K.kernel_jit
 def _prefix_y(words):
     nx, nw = words.shape[0], words.shape[2]
     for c in range(cuda.grid(1), nx * nw, cuda.gridsize(1)):
         KF.prefix_y(words, c // nw, c % nw)
 
 
-@cuda.jit
+@K.kernel_jit
 def _odd_lines(words, above, axis, nq, odd):
     n = above.shape[0] * nq
     for c in range(cuda.grid(1), n, cuda.gridsize(1)):
@@ -127,7 +127,7 @@ def parity(verts, faces, shape, axis, device):
     return _wrap(words, index), n_odd
 
 
-@cuda.jit
+@K.kernel_jit
 def _majority(a, b, c, out):
     for t in range(cuda.grid(1), a.shape[0], cuda.gridsize(1)):
         out[t] = KF.majority3(a[t], b[t], c[t])
@@ -144,7 +144,7 @@ def majority(a, b, c):
     return _wrap(out, index)
 
 
-@cuda.jit
+@K.kernel_jit
 def _winding(verts, faces, words, nz, threshold):
     ny, nw = words.shape[1], words.shape[2]
     for t in range(cuda.grid(1), words.shape[0] * ny * nw, cuda.gridsize(1)):
@@ -166,7 +166,7 @@ def winding(verts, faces, shape, device, threshold=0.5):
     return _wrap(words, index)
 
 
-@cuda.jit
+@K.kernel_jit
 def _flood_sweep(outside, solid, nz, changed):
     nx, ny = outside.shape[0], outside.shape[1]
     for c in range(cuda.grid(1), nx * ny, cuda.gridsize(1)):
@@ -193,7 +193,7 @@ def exterior(solid_words, nz):
     return _wrap(outside, index), sweeps
 
 
-@cuda.jit
+@K.kernel_jit
 def _enclosed(solid, outside, nz, out):
     nw = solid.shape[2]
     for t in range(cuda.grid(1), solid.size, cuda.gridsize(1)):
@@ -216,13 +216,13 @@ def enclosed(solid_words, outside_words, nz):
 
 # ------------------------------------------------------------------ ops
 
-@cuda.jit
+@K.kernel_jit
 def _combine(op, a, b, out):
     for t in range(cuda.grid(1), a.shape[0], cuda.gridsize(1)):
         out[t] = KO.combine(op, a[t], b[t])
 
 
-@cuda.jit
+@K.kernel_jit
 def _invert(a, nz, out):
     nw = a.shape[2]
     for t in range(cuda.grid(1), a.size, cuda.gridsize(1)):
@@ -268,7 +268,7 @@ def copy_words(words):
     return rt.copy(_index(words), words)
 
 
-@cuda.jit
+@K.kernel_jit
 def _resample(src, snz, out, tnz, sx, ox, sy, oy, sz, oz, rule):
     snx, sny = src.shape[0], src.shape[1]
     ny, nw = out.shape[1], out.shape[2]
@@ -296,14 +296,14 @@ def resample(src_words, src_shape, dst_shape, scale, offset, rule):
 
 # ------------------------------------------------------------ distance
 
-@cuda.jit
+@K.kernel_jit
 def _edt_z(words, out, nz, hz, invert):
     nx, ny = words.shape[0], words.shape[1]
     for c in range(cuda.grid(1), nx * ny, cuda.gridsize(1)):
         KD.column_z(words, out, c // ny, c % ny, nz, hz, invert)
 
 
-@cuda.jit
+@K.kernel_jit
 def _edt_lines(out, axis, start, count, nq, n, h, v, z, f):
     """Lines start..start+count-1 of pass y (axis 1: line (i, k)) or x
     (axis 0: line (j, k)); neighbouring threads take neighbouring k, so the
@@ -313,13 +313,13 @@ def _edt_lines(out, axis, start, count, nq, n, h, v, z, f):
         KD.envelope_line(out, axis, g // nq, g % nq, n, h, v, z, f, local, count)
 
 
-@cuda.jit
+@K.kernel_jit
 def _finish(sq_out, sq_in, signed, max_distance):
     for t in range(cuda.grid(1), sq_out.shape[0], cuda.gridsize(1)):
         sq_out[t] = KD.finish(sq_out[t], sq_in[t], signed, max_distance)
 
 
-@cuda.jit
+@K.kernel_jit
 def _quantize(d, step, out):
     for t in range(cuda.grid(1), d.shape[0], cuda.gridsize(1)):
         out[t] = KD.quantize(d[t], step)
@@ -363,7 +363,7 @@ def distance_field(words, shape, pitch, signed, max_distance, step):
 
 # ------------------------------------------------------------ collision
 
-@cuda.jit
+@K.kernel_jit
 def _collide_same(abuf, bbuf, table, ls, items, found, want, contacts, count):
     stack = cuda.local.array(STACK_WORDS, int32)
     for item in range(cuda.grid(1), items, cuda.gridsize(1)):
@@ -375,7 +375,7 @@ def _collide_same(abuf, bbuf, table, ls, items, found, want, contacts, count):
             cuda.atomic.add(count, 0, n)
 
 
-@cuda.jit
+@K.kernel_jit
 def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
                src, n_src, dst, n_dst, found, want, acontacts, bcontacts, count):
     """One breadth-first round: each thread steps one frontier pair and
@@ -399,7 +399,7 @@ def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
                 dst[KC.FIELDS * at + q] = kids[q]
 
 
-@cuda.jit
+@K.kernel_jit
 def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
                    pairs, n_pairs, found, want, acontacts, bcontacts, count):
     stack = cuda.local.array(STACK_WORDS, int32)

@@ -20,6 +20,7 @@ from numba import cuda
 
 from . import cuda_dlpack
 from . import cuda_kernels as K
+from .._kernels import raster as R
 from .cuda import DeviceWords
 
 SIMULATOR = K.SIMULATOR
@@ -434,20 +435,27 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
     if not use_alpha:
         uv, alpha = dev.no_uv, dev.no_alpha
     thr = np.float32(threshold)
-    tri_kernel, item_kernel = K.triangle_kernels(method, use_alpha, balanced, item_cost, item_rows)
     big_face = dev.buffer("big_face", (nf,), np.int32)
     big_start = dev.buffer("big_start", (nf,), np.int64)
     if dev.counter_dirty:   # a previous call stopped between its two launches
         _memset0(dev, dev.counter)
         dev.slot = 0
-    slot = dev.slot
-    args = (verts, faces, words, int(nz), uv, alpha, thr, dev.counter, slot, big_face, big_start)
-    dev.counter_dirty = True
-    launch(dev, tri_kernel, -(-nf // BLOCK), BLOCK, *args)
-    if balanced:
-        launch(dev, item_kernel, dev.grid_blocks, BLOCK, *args)
-        dev.slot = 1 - slot
-    dev.counter_dirty = False
+    # the paper's method as its three projections, one kernel pair each (the
+    # same voxels: their union; a third of the registers each, measured 3x
+    # faster on the tree than one kernel doing all three)
+    codes = (2, R.PROJECTION_Y, R.PROJECTION_X) if method == 1 else (method,)
+    for code in codes:
+        tri_kernel, item_kernel = K.triangle_kernels(code, use_alpha, balanced, item_cost,
+                                                     item_rows)
+        slot = dev.slot
+        args = (verts, faces, words, int(nz), uv, alpha, thr, dev.counter, slot, big_face,
+                big_start)
+        dev.counter_dirty = True
+        launch(dev, tri_kernel, -(-nf // BLOCK), BLOCK, *args)
+        if balanced:
+            launch(dev, item_kernel, dev.grid_blocks, BLOCK, *args)
+            dev.slot = 1 - slot
+        dev.counter_dirty = False
 
 
 def voxelize_host_triangles(grid, verts, faces, method, uv, alpha, threshold, balanced=True):

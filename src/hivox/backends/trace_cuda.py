@@ -157,11 +157,12 @@ def _rays_pixel_k(pyr, meta, top, nz, nw, light_g, params, spp, state, image, vi
 
 @functools.lru_cache(maxsize=None)
 def kernels():
+    from .cuda_kernels import kernel_jit as jit    # LTO off, like every hivox kernel
     kw = {} if MAX_REGISTERS is None else dict(max_registers=int(MAX_REGISTERS))
-    return dict(occluded=cuda.jit(**kw)(_occluded_k), first_hit=cuda.jit(**kw)(_first_hit_k),
-                raster=cuda.jit(_raster_k), setup=cuda.jit(_setup_k),
-                rays=cuda.jit(**kw)(_rays_k), finish=cuda.jit(_finish_k),
-                rays_pixel=cuda.jit(**kw)(_rays_pixel_k))
+    return dict(occluded=jit(**kw)(_occluded_k), first_hit=jit(**kw)(_first_hit_k),
+                raster=jit(_raster_k), setup=jit(_setup_k),
+                rays=jit(**kw)(_rays_k), finish=jit(_finish_k),
+                rays_pixel=jit(**kw)(_rays_pixel_k))
 
 
 def _blocks(n, threads):
