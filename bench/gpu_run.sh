@@ -47,6 +47,10 @@ case "${1:-all}" in
     HIVOX_CUDA_MAXREG=128 step 50 diag_sweep_r128 python bench/diag_cuda.py --sections sweep --combos none,1024x64 --cases tree128,tree1024
     step 90 cuda_tests_rest python -m pytest tests/test_shadows.py tests/test_tiled.py tests/test_trace.py -m cuda -v -rs -p no:cacheprovider --durations=10
     ;;
+  final)  # ~3 minutes: the GPU parity tests and Table 1 after a change to the voxelizer
+    step 110 cuda_tests python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider --durations=8 -k "adversarial or fused or paper_scenes or huge or points"
+    step 70 cuda_bench python bench/bench_cuda.py --sections table1 --repeat 3 --json "$out/cuda.json"
+    ;;
   once)  # ~4.5 minutes: the numbers that matter, most important first, when device time is short
     step 110 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy --repeat 10 --json "$out/cuda.json"
     step 70 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"

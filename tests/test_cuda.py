@@ -226,6 +226,24 @@ def test_adversarial_random_meshes_match_cpu(method):
 
 @pytest.mark.cuda
 @gpu
+def test_fused_rounding_case_matches_cpu():
+    """The first voxel the GPU flipped (H100/H200, numba-cuda 0.30 with LTO):
+    in grid units the row x = 14.5 crosses edge c-a at t = 0.8, and the depth
+    15.75 + t * -15 is 3.75 with two roundings but 3.7499999999999996 fused,
+    which moved a fragment at the voxel boundary z = 6 from voxel 5 to 6."""
+    u = np.array([[17.0, 15.25, 0.75], [17.0, 5.5, 12.0], [4.5, 6.25, 15.75]])
+    v = u * 0.125 - 1.0            # the grid of `bounds` below, 16^3
+    f = np.array([[0, 1, 2]])
+    box = [[-1.0] * 3, [1.0] * 3]
+    for method in ("single-axis", "paper"):
+        a = hivox.voxelize(v, f, bounds=box, resolution=16, method=method)
+        b = hivox.voxelize(v, f, bounds=box, resolution=16, method=method, device="cuda")
+        assert a.to_dense()[14, 11, 5] and not a.to_dense()[14, 11, 6]
+        np.testing.assert_array_equal(b.to("cpu").words, a.words)
+
+
+@pytest.mark.cuda
+@gpu
 def test_huge_triangles_beside_small_ones_match_cpu():
     v, f = scenes.knot()
     ground = np.array([[-1.5, -1.5, -0.6], [1.5, -1.5, -0.6], [1.5, 1.5, -0.45], [-1.5, 1.5, -0.45]])
