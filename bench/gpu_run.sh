@@ -49,7 +49,7 @@ case "${1:-all}" in
     ;;
   final)  # ~3 minutes: the GPU parity tests and Table 1 after a change to the voxelizer
     step 110 cuda_tests python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider --durations=8 -k "adversarial or fused or paper_scenes or huge or points"
-    step 70 cuda_bench python bench/bench_cuda.py --sections table1 --repeat 3 --json "$out/cuda.json"
+    step 80 cuda_bench python bench/bench_cuda.py --sections table1,dynamic --repeat 3 --json "$out/cuda.json"
     ;;
   once)  # ~4.5 minutes: the numbers that matter, most important first, when device time is short
     step 110 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy --repeat 10 --json "$out/cuda.json"
