@@ -97,6 +97,20 @@ def test_huge_triangles_take_the_item_path(method):
     assert used & K.ITEM_MASK >= 3 * 20 // K.ITEM_ROWS
 
 
+@pytest.mark.parametrize("split", [True, False])
+def test_paper_as_one_kernel_or_three_projections(split, monkeypatch):
+    """The paper's method as one kernel (small jobs) or as its three
+    one-projection launches (big jobs): the CPU's voxels either way, and
+    their union is the whole method (each projection alone sets fewer)."""
+    monkeypatch.setattr(K, "PAPER_SPLIT_WORK", 1 if split else 1 << 62)
+    v, f = random_mesh(3, nv=8, nf=10, scale=1.0)
+    a = hivox.voxelize(v, f, resolution=(13, 9, 37), method="paper")
+    b = hivox.voxelize(v, f, resolution=(13, 9, 37), method="paper", device="cuda")
+    assert_same(a, b)
+    single = hivox.voxelize(v, f, resolution=(13, 9, 37), method="single-axis")
+    assert single.count() < a.count()
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_balanced_and_per_triangle_schedules_agree(method):
     v, f = random_mesh(5, nv=6, nf=5, scale=1.0)

@@ -23,7 +23,8 @@ Work balance (triangles)
     thousands of columns is spread over thousands of threads.  No host sync,
     two launches; the counter is reset for the next call by the second
     kernel (two counters used alternately, so the reset never races a read).
-    The paper's method runs as three such pairs, one per projection.
+    The paper's method on big jobs runs as three such pairs, one per
+    projection (``PAPER_SPLIT_WORK``).
 Bit-exact results
     Bits are set with ``atomic_or`` (``cuda.atomic.or_`` on uint32 here); OR is
     commutative, so the words do not depend on the schedule.  Floating point
@@ -79,6 +80,10 @@ GRID_BLOCKS = _env_int("HIVOX_CUDA_GRID", 0)
 ITEM_ROWS = _env_int("HIVOX_CUDA_ITEM_ROWS", 64)
 ITEM_COST = _env_int("HIVOX_CUDA_ITEM_COST", 1024)
 BIG_COST = _env_int("HIVOX_CUDA_BIG_COST", 16384)
+# The paper's method runs as three one-projection launches when triangles x
+# the longest grid side reaches this (the tree at any size, the knot from
+# 512^3); below it, as one kernel (see cuda_runtime.run_triangles).
+PAPER_SPLIT_WORK = _env_int("HIVOX_CUDA_PAPER_SPLIT", 1 << 24)
 SLOT_SHIFT = 36      # packed counter: big-triangle count << 36 | item count
 ITEM_MASK = (1 << SLOT_SHIFT) - 1
 # Register cap of the triangle kernels (0: none).  The conservative body keeps

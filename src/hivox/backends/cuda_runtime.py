@@ -440,10 +440,13 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
     if dev.counter_dirty:   # a previous call stopped between its two launches
         _memset0(dev, dev.counter)
         dev.slot = 0
-    # the paper's method as its three projections, one kernel pair each (the
-    # same voxels: their union; a third of the registers each, measured 3x
-    # faster on the tree than one kernel doing all three)
-    codes = (2, R.PROJECTION_Y, R.PROJECTION_X) if method == 1 else (method,)
+    # The paper's method as its three projections, one kernel pair each (the
+    # same voxels: their union).  One kernel doing all three needs 240
+    # registers (8 warps per SM): on the tree, the three alone took 1.0 ms at
+    # 128^3 and 5.9 ms at 512^3 against 3.2 and 21.5 (H200).  Small jobs keep
+    # the one kernel: there four more launches (~13 us each) would dominate.
+    split = method == 1 and nf * max(words.shape[0], words.shape[1], nz) >= K.PAPER_SPLIT_WORK
+    codes = (2, R.PROJECTION_Y, R.PROJECTION_X) if split else (method,)
     for code in codes:
         tri_kernel, item_kernel = K.triangle_kernels(code, use_alpha, balanced, item_cost,
                                                      item_rows)
