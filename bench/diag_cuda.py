@@ -72,7 +72,7 @@ def probes(tri, shape, voxels):
     cpu_fn = numba.njit(_probe_body)
     dev_fn = cuda.jit(device=True)(_probe_body)
 
-    @cuda.jit
+    @K.kernel_jit
     def kernel(t, vox, nx, ny, nz, out):
         n = cuda.grid(1)
         if n < vox.shape[0]:
@@ -194,38 +194,29 @@ def kernels():
 
 
 def ptx_evidence():
-    """Whether the GPU contracts with and without the .rn rewrite: the probe
-    of the first mismatching face (trial 3) compiled both ways."""
+    """Whether the GPU contracts: the probe of the first mismatching face
+    (trial 3) built as hivox builds its kernels (``kernel_jit``: LTO off) and
+    with numba-cuda's default (LTO on wherever nvJitLink is installed)."""
     from hivox.backends import cuda_kernels as K
-    from numba.cuda.cudadrv import nvvm
     K.install_strict_fp()
     tri = np.array([[17.0, 15.25, 0.75], [17.0, 5.5, 12.0], [4.5, 6.25, 15.75]])
     vox = np.array([[14, 11, 5]])
-    hooked = nvvm.compile_ir
-    for label, rewrite in (("with .rn rewrite", True), ("without .rn rewrite", False)):
-        if not rewrite:
-            def plain(llvmir, **options):   # the hook's option, no PTX rewrite
-                options.setdefault("fma", False)
-                return hooked.__wrapped__(llvmir, **options)
-            nvvm.compile_ir = plain
-        try:
-            dev_fn = cuda.jit(device=True)(_probe_body)
+    for label, jit in (("kernel_jit (LTO off)", K.kernel_jit), ("cuda.jit (default LTO)", cuda.jit)):
+        dev_fn = cuda.jit(device=True)(_probe_body)
 
-            @cuda.jit
-            def kernel(t, vox, nx, ny, nz, out):
-                n = cuda.grid(1)
-                if n < vox.shape[0]:
-                    dev_fn(t, 0, vox[n, 0], vox[n, 1], ny, nz, out[n, 0])
+        @jit
+        def kernel(t, vox, nx, ny, nz, out):
+            n = cuda.grid(1)
+            if n < vox.shape[0]:
+                dev_fn(t, 0, vox[n, 0], vox[n, 1], ny, nz, out[n, 0])
 
-            out = cuda.device_array((1, 1, NOUT))
-            kernel[1, 32](cuda.to_device(tri), cuda.to_device(vox), 16, 16, 16, out)
-            o = out.copy_to_host()[0, 0]
-            ptx = "\n".join(kernel.inspect_asm().values())
-            print(f"probe {label}: s1 {float.hex(o[7])} d1 {float.hex(o[8])} (CPU "
-                  f"0x1.ae66666666666p+3 0x1.e000000000000p+1), PTX f64 ops {_ops(ptx)}, "
-                  f"resources {_resources(kernel)}", flush=True)
-        finally:
-            nvvm.compile_ir = hooked
+        out = cuda.device_array((1, 1, NOUT))
+        kernel[1, 32](cuda.to_device(tri), cuda.to_device(vox), 16, 16, 16, out)
+        o = out.copy_to_host()[0, 0]
+        ptx = "\n".join(kernel.inspect_asm().values())
+        print(f"probe {label}: s1 {float.hex(o[7])} d1 {float.hex(o[8])} (CPU "
+              f"0x1.ae66666666666p+3 0x1.e000000000000p+1), PTX f64 ops {_ops(ptx)}, "
+              f"resources {_resources(kernel)}", flush=True)
 
 
 def projections(repeat):
@@ -236,7 +227,7 @@ def projections(repeat):
     import bench_cuda as B
 
     def make(proj):
-        @cuda.jit
+        @K.kernel_jit
         def k(verts, faces, words, nz, uv, alpha, thr):
             f = cuda.grid(1)
             if f >= faces.shape[0]:

@@ -48,6 +48,7 @@ case "${1:-all}" in
     step 90 cuda_tests_rest python -m pytest tests/test_shadows.py tests/test_tiled.py tests/test_trace.py -m cuda -v -rs -p no:cacheprovider --durations=10
     ;;
   final)  # ~3 minutes: the GPU parity tests and Table 1 after a change to the voxelizer
+    step 30 diag_ptx python bench/diag_cuda.py --sections ptx
     step 110 cuda_tests python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider --durations=8 -k "adversarial or fused or paper_scenes or huge or points"
     step 80 cuda_bench python bench/bench_cuda.py --sections table1,dynamic --repeat 3 --json "$out/cuda.json"
     ;;
