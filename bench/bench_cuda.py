@@ -373,7 +373,8 @@ def bench_item_sweep(scene_objs, n, repeat, knot):
                 r = timed(lambda: RT.voxelize_grid_units(g, gu, dff, code, uv, alpha, 0.5,
                                                          item_cost=cost), repeat)
                 rows.append({"scene": label, "method": method, "resolution": n,
-                             "item_cost": cost, "item_rows": K.ITEM_ROWS, "kernels": r})
+                             "item_cost": cost, "item_rows": K.item_sizes(len(sc.f) if sc else 0)[1],
+                             "kernels": r})
                 line.append(f"{cost}: {r['latency_ms']:.4f}")
             log(f"  items {label:12s} {method:12s} {n}^3 (ITEM_COST: ms)  " + ", ".join(line))
         g = gu = None

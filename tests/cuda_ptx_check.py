@@ -59,7 +59,7 @@ def signatures(everything):
         [(0, False), (1, False), (1, True), (2, False), (2, True)]
     out = []
     for method, alpha in variants:
-        tri, items = K.triangle_kernels(method, alpha, True)
+        tri, items = K.triangle_kernels(method, alpha, True, *K.item_sizes(1 << 20))
         out.append((f"triangles[method={method}, alpha={alpha}]", tri, tri_args, True))
         out.append((f"items[method={method}, alpha={alpha}]", items, tri_args, True))
     out += [

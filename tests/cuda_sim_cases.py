@@ -59,7 +59,7 @@ def random_mesh(seed, nv=9, nf=12, scale=1.0):
 
 def test_config_is_tiny():
     assert K.BLOCK == 4 and RT.get_device(0).grid_blocks == 3
-    assert (K.ITEM_ROWS, K.ITEM_COST, K.BIG_COST) == (8, 64, 64)
+    assert K.item_sizes(10) == K.item_sizes(1 << 20) == (64, 8, 64)
 
 
 # ------------------------------------------------------------ triangles
@@ -94,7 +94,7 @@ def test_huge_triangles_take_the_item_path(method):
     assert counter[dev.slot] == 0
     used = int(counter[slot])
     assert used >> K.SLOT_SHIFT == 3            # three triangles were big
-    assert used & K.ITEM_MASK >= 3 * 20 // K.ITEM_ROWS
+    assert used & K.ITEM_MASK >= 3 * 20 // K.item_sizes(len(f))[1]
 
 
 @pytest.mark.parametrize("split", [True, False])

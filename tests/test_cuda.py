@@ -238,7 +238,8 @@ def test_fused_rounding_case_matches_cpu():
     for method in ("single-axis", "paper"):
         a = hivox.voxelize(v, f, bounds=box, resolution=16, method=method)
         b = hivox.voxelize(v, f, bounds=box, resolution=16, method=method, device="cuda")
-        assert a.to_dense()[14, 11, 5] and not a.to_dense()[14, 11, 6]
+        if method == "single-axis":   # (the paper's other projections set (14, 11, 6) too)
+            assert a.to_dense()[14, 11, 5] and not a.to_dense()[14, 11, 6]
         np.testing.assert_array_equal(b.to("cpu").words, a.words)
 
 

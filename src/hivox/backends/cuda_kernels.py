@@ -9,9 +9,9 @@ Design notes
 ------------
 Work balance (triangles)
     ``triangles`` runs one thread per triangle.  A triangle whose work is
-    at most BIG_COST (every triangle of the paper's scenes up to 2048^3) is
-    voxelized there and then.  A bigger one reserves a contiguous range of
-    work items: a
+    at most ``big`` (see ``item_sizes``: for a mesh of many triangles, every
+    triangle of the tree up to 2048^3) is voxelized there and then.  A
+    bigger one reserves a contiguous range of work items: a
     block-wide scan of the packed values ``1 << 36 | items`` and ONE 64-bit
     atomic add per block on a packed (triangle count, item count) counter --
     a prefix sum computed on the fly, in which slot s (big triangles in order
@@ -70,16 +70,29 @@ if BLOCK < 1 or BLOCK & (BLOCK - 1) or BLOCK > 1024:
 # Blocks of the grid-stride kernels (0: 4 per multiprocessor).
 GRID_BLOCKS = _env_int("HIVOX_CUDA_GRID", 0)
 
-# Work items (defaults; the benchmark sweeps them): a triangle whose work,
-# rows x (y extent + z extent + 2), exceeds BIG_COST is split into items of at
-# most ITEM_ROWS rows and about ITEM_COST of work; any other is one thread's.
-# Measured on an H200 (bench/RESULTS.md): splitting every triangle past 8 rows
-# x 64 made the tree at 1024^3 1.9x (conservative) to 4.4x (paper) slower than
-# one thread per triangle, while one thread per triangle takes 670 ms for a
-# 1024^3 ground quad that the items do in 1.5 ms.
-ITEM_ROWS = _env_int("HIVOX_CUDA_ITEM_ROWS", 64)
-ITEM_COST = _env_int("HIVOX_CUDA_ITEM_COST", 1024)
-BIG_COST = _env_int("HIVOX_CUDA_BIG_COST", 16384)
+# Work items: a triangle whose work, rows x (y extent + z extent + 2), exceeds
+# ``big`` is split into items of at most ``rows`` rows and about ``cost`` of
+# work; any other is one thread's.  Two regimes, measured on an H100
+# (bench/RESULTS.md): a mesh of few triangles needs its triangles split finely
+# to fill the GPU (spheres, 6,804 triangles, at 2048^3: 1.7 ms with (64, 8, 0),
+# 7.8 ms with the other), while a mesh of many small ones is fastest one
+# thread per triangle (the tree, 607,608, at 1024^3: 25.4 ms with (64, 8, 0),
+# 14.3 ms with (1024, 64, 16384)).  Either way a huge triangle is split (a
+# 1024^3 ground quad: 670 ms on one thread, 1.5 ms as items).
+MANY_TRIANGLES = 1 << 17
+ITEMS_FEW = (64, 8, 0)            # (cost, rows, big) below MANY_TRIANGLES triangles
+ITEMS_MANY = (1024, 64, 16384)    # ... and from MANY_TRIANGLES on
+# environment overrides (both regimes; the simulator tests set small ones)
+ITEM_COST = _env_int("HIVOX_CUDA_ITEM_COST", 0) or None
+ITEM_ROWS = _env_int("HIVOX_CUDA_ITEM_ROWS", 0) or None
+BIG_COST = _env_int("HIVOX_CUDA_BIG_COST", -1)
+BIG_COST = None if BIG_COST < 0 else BIG_COST
+
+
+def item_sizes(nf):
+    """(cost, rows, big) of the work items for a mesh of ``nf`` triangles."""
+    cost, rows, big = ITEMS_MANY if nf >= MANY_TRIANGLES else ITEMS_FEW
+    return (ITEM_COST or cost, ITEM_ROWS or rows, big if BIG_COST is None else BIG_COST)
 # The paper's method runs as three one-projection launches when triangles x
 # the longest grid side reaches this (the tree at any size, the knot from
 # 512^3); below it, as one kernel (see cuda_runtime.run_triangles).
@@ -188,14 +201,13 @@ if not SIMULATOR:
 _TRIANGLE_KERNELS = {}
 
 
-def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None):
+def triangle_kernels(method, use_alpha, balanced, item_cost, item_rows, big_cost):
     """The (per-triangle, per-item) kernel pair for one method, with the
     method, the alpha test and the work-item size fixed at compile time
     (dead branches removed: fewer registers, more threads in flight)."""
-    item_cost = int(ITEM_COST if item_cost is None else item_cost)
-    item_rows = int(ITEM_ROWS if item_rows is None else item_rows)
-    key = (int(method), bool(use_alpha), bool(balanced), item_cost, item_rows, MAX_REGISTERS,
-           BIG_COST)
+    item_cost, item_rows, big_cost = int(item_cost), int(item_rows), int(big_cost)
+    key = (int(method), bool(use_alpha), bool(balanced), item_cost, item_rows, big_cost,
+           MAX_REGISTERS)
     if key in _TRIANGLE_KERNELS:
         return _TRIANGLE_KERNELS[key]
     jit = kernel_jit(max_registers=MAX_REGISTERS) if MAX_REGISTERS and not SIMULATOR else kernel_jit
@@ -204,7 +216,7 @@ def triangle_kernels(method, use_alpha, balanced, item_cost=None, item_rows=None
     BALANCED = bool(balanced)
     COST = float(item_cost)
     ROWS = item_rows
-    BIG = float(BIG_COST)
+    BIG = float(big_cost)
 
     @cuda.jit(device=True)
     def row_cost(verts, faces, f):

@@ -423,8 +423,8 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
                   item_cost=None, item_rows=None):
     """OR triangles (device arrays, vertices in grid units) into ``words``
     (a numba device array, already cleared).  Two launches, no host sync.
-    ``item_cost`` / ``item_rows``: work-item size (default
-    ``cuda_kernels.ITEM_COST`` / ``ITEM_ROWS``)."""
+    ``item_cost`` / ``item_rows``: work-item size (default: by the mesh's
+    size, ``cuda_kernels.item_sizes``)."""
     nf = faces.shape[0]
     if nf == 0:
         return
@@ -435,6 +435,9 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
     if not use_alpha:
         uv, alpha = dev.no_uv, dev.no_alpha
     thr = np.float32(threshold)
+    cost, rows, big = K.item_sizes(nf)
+    cost = cost if item_cost is None else item_cost
+    rows = rows if item_rows is None else item_rows
     big_face = dev.buffer("big_face", (nf,), np.int32)
     big_start = dev.buffer("big_start", (nf,), np.int64)
     if dev.counter_dirty:   # a previous call stopped between its two launches
@@ -448,8 +451,7 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, ba
     split = method == 1 and nf * max(words.shape[0], words.shape[1], nz) >= K.PAPER_SPLIT_WORK
     codes = (2, R.PROJECTION_Y, R.PROJECTION_X) if split else (method,)
     for code in codes:
-        tri_kernel, item_kernel = K.triangle_kernels(code, use_alpha, balanced, item_cost,
-                                                     item_rows)
+        tri_kernel, item_kernel = K.triangle_kernels(code, use_alpha, balanced, cost, rows, big)
         slot = dev.slot
         args = (verts, faces, words, int(nz), uv, alpha, thr, dev.counter, slot, big_face,
                 big_start)
