@@ -346,6 +346,26 @@ def profile(resolutions, repeat):
             B.release()
 
 
+def defaults(repeat):
+    """The default schedule on a few cases (a quick check after a change)."""
+    sys.path.insert(0, os.path.dirname(__file__))
+    import bench_cuda as B
+    from hivox.backends import cuda_runtime as RT
+    from hivox.voxelize import METHODS
+    for name, method, n in (("spheres", "conservative", 2048), ("spheres", "paper", 512),
+                            ("knot", "conservative", 128), ("knot", "paper", 512),
+                            ("tree", "conservative", 1024)):
+        sc = B.Scene(name, False)
+        shape, origin, pitch = hivox.place(sc.v, resolution=n)
+        g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
+        gu = cuda.to_device((sc.v - origin) / pitch)
+        r = B.timed(lambda: RT.voxelize_grid_units(g, gu, sc.df, METHODS[method]), repeat)
+        print(f"defaults {name} {method} {n}^3: latency {r['latency_ms']:.4f} ms, pipelined "
+              f"{r['pipelined_ms']:.4f} ms, {g.count()} voxels", flush=True)
+        g = gu = None
+        B.release()
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sections", default="mismatch,kernels,profile")
@@ -362,6 +382,8 @@ def main():
             mismatch(["single-axis", "paper"], a.trials)
         elif s == "kernels":
             kernels()
+        elif s == "defaults":
+            defaults(a.repeat)
         elif s == "ptx":
             ptx_evidence()
         elif s == "projections":
