@@ -93,10 +93,13 @@ def item_sizes(nf):
     """(cost, rows, big) of the work items for a mesh of ``nf`` triangles."""
     cost, rows, big = ITEMS_MANY if nf >= MANY_TRIANGLES else ITEMS_FEW
     return (ITEM_COST or cost, ITEM_ROWS or rows, big if BIG_COST is None else BIG_COST)
+
+
 # The paper's method runs as three one-projection launches when triangles x
 # the longest grid side reaches this (the tree at any size, the knot from
 # 512^3); below it, as one kernel (see cuda_runtime.run_triangles).
 PAPER_SPLIT_WORK = _env_int("HIVOX_CUDA_PAPER_SPLIT", 1 << 24)
+
 SLOT_SHIFT = 36      # packed counter: big-triangle count << 36 | item count
 ITEM_MASK = (1 << SLOT_SHIFT) - 1
 # Register cap of the triangle kernels (0: none).  The conservative body keeps
@@ -157,10 +160,11 @@ def install_strict_fp():
 
 # PTX arithmetic without a rounding modifier may be contracted into an FMA by
 # ptxas ("mul/add sequences with no rounding modifiers may be optimized to use
-# fused-multiply-add", PTX ISA): NVVM's ``-fma=0`` alone was seen NOT to be
-# enough on the GPU machine (an H100 result matched the fused rounding, with no
-# fma in the PTX).  Explicit ``.rn`` forbids the contraction, and rounds the
-# same (round to nearest even is the default rounding).
+# fused-multiply-add", PTX ISA).  NVVM with ``-fma=0`` already writes ``.rn``
+# (checked by tests/cuda_ptx_check.py); the rewrite below is a second guard for
+# NVVM versions that do not, and rounds the same (``.rn`` is the default
+# rounding).  The fused results once seen on the GPU machine came from LTO
+# instead (see kernel_jit).
 _UNROUNDED = re.compile(rb"\b(add|sub|mul)((?:\.ftz)?(?:\.sat)?)\.(f32|f64)\b")
 
 

@@ -422,7 +422,8 @@ def order_for_consumer(index, stream):
 def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, balanced=True,
                   item_cost=None, item_rows=None):
     """OR triangles (device arrays, vertices in grid units) into ``words``
-    (a numba device array, already cleared).  Two launches, no host sync.
+    (a numba device array, already cleared).  Two launches per pass (three
+    passes for the paper's method on big jobs), no host sync.
     ``item_cost`` / ``item_rows``: work-item size (default: by the mesh's
     size, ``cuda_kernels.item_sizes``)."""
     nf = faces.shape[0]
