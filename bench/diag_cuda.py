@@ -99,20 +99,10 @@ def probes(tri, shape, voxels):
 
 
 def mismatch(methods, trials):
-    rng = np.random.default_rng(2024)
-    box = [[-1.0] * 3, [1.0] * 3]
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+    from adversarial import BOX as box, adversarial_meshes
     reported = 0
-    for trial in range(trials):
-        n = int(rng.integers(3, 40))
-        v = rng.uniform(-1.2, 1.2, (n, 3))
-        if trial % 3 == 0:
-            v = np.round(v * 32) / 32
-        elif trial % 3 == 1:
-            v = np.round(v * 64) / 64
-        if trial % 5 == 0:
-            v[1::3] = v[0::3][: len(v[1::3])] + 1e-9 * rng.standard_normal((len(v[1::3]), 3))
-        f = rng.integers(0, n, (int(rng.integers(1, 80)), 3))
-        res = [(16, 16, 16), (32, 24, 70), (64, 64, 64)][trial % 3]
+    for trial, v, f, res in adversarial_meshes(trials):
         for method in methods:
             a = hivox.voxelize(v, f, bounds=box, resolution=res, method=method)
             b = hivox.voxelize(v, f, bounds=box, resolution=res, method=method, device="cuda")

@@ -55,8 +55,9 @@ def signatures(everything):
     f64_2, i64_2, i32_2, u32_3 = T.float64[:, ::1], T.int64[:, ::1], T.int32[:, ::1], T.uint32[:, :, ::1]
     tri_args = (f64_2, i64_2, u32_3, T.int64, T.float64[:, :, ::1], T.float32[:, ::1], T.float32,
                 T.uint64[::1], T.int64, T.int32[::1], T.int64[::1])
-    variants = [(0, False), (1, True), (2, False)] if not everything else \
-        [(0, False), (1, False), (1, True), (2, False), (2, True)]
+    # 3, 4: the paper's -y and -x projections alone (its big-job schedule)
+    variants = [(0, False), (1, True), (2, False), (3, True), (4, True)] if not everything else \
+        [(0, False), (1, False), (1, True), (2, False), (2, True), (3, True), (4, True)]
     out = []
     for method, alpha in variants:
         tri, items = K.triangle_kernels(method, alpha, True, *K.item_sizes(1 << 20))

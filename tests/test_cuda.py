@@ -25,6 +25,7 @@ import pytest
 import hivox
 from hivox import scenes
 
+from adversarial import BOX, adversarial_meshes
 from conftest import cuda_available
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -206,21 +207,9 @@ def test_adversarial_random_meshes_match_cpu(method):
     """Vertices snapped to voxel faces and half-voxels, repeated indices
     (degenerate triangles, segments, points), slivers, huge triangles: where
     any difference in rounding (FMA contraction) would flip voxels."""
-    rng = np.random.default_rng(2024)
-    box = [[-1.0] * 3, [1.0] * 3]
-    for trial in range(40):
-        n = int(rng.integers(3, 40))
-        v = rng.uniform(-1.2, 1.2, (n, 3))
-        if trial % 3 == 0:
-            v = np.round(v * 32) / 32
-        elif trial % 3 == 1:
-            v = np.round(v * 64) / 64
-        if trial % 5 == 0:   # slivers: nearly collinear vertices
-            v[1::3] = v[0::3][: len(v[1::3])] + 1e-9 * rng.standard_normal((len(v[1::3]), 3))
-        f = rng.integers(0, n, (int(rng.integers(1, 80)), 3))
-        res = [(16, 16, 16), (32, 24, 70), (64, 64, 64)][trial % 3]
-        a = hivox.voxelize(v, f, bounds=box, resolution=res, method=method)
-        b = hivox.voxelize(v, f, bounds=box, resolution=res, method=method, device="cuda")
+    for trial, v, f, res in adversarial_meshes():
+        a = hivox.voxelize(v, f, bounds=BOX, resolution=res, method=method)
+        b = hivox.voxelize(v, f, bounds=BOX, resolution=res, method=method, device="cuda")
         np.testing.assert_array_equal(b.to("cpu").words, a.words, err_msg=f"trial {trial}")
 
 

@@ -164,17 +164,22 @@ def _alpha_inputs(uv, alpha):
     return uv, alpha, use_alpha
 
 
-def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=None, threshold=0.5):
+def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=None, threshold=0.5,
+                    device="cpu"):
     """Words (size[0], size[1], ceil(size[2]/32)) of the window of an
     ``shape`` grid starting at voxel ``start`` (start[2] a multiple of 32),
-    from triangles with vertices in the whole grid's units (CPU)."""
-    import numba
+    from triangles with vertices in the whole grid's units, on the CPU or
+    (``device`` "cuda" / "cuda:N") a GPU: the same work items either way."""
     nx, ny, nz = (int(s) for s in shape)
     i0, j0, k0 = (int(s) for s in start)
     words, item_face, item_piece = _window_work(verts, faces, nx, i0, size)
     if item_face.shape[0] == 0:
         return words
     uv, alpha, use_alpha = _alpha_inputs(uv, alpha)
+    if str(device).startswith("cuda"):
+        return _window_items_cuda(verts, faces, item_face, item_piece, words, nx, ny, nz,
+                                  i0, j0, k0, method, uv, alpha, threshold, use_alpha, device)
+    import numba
     lanes = 8 * numba.get_num_threads()
     _window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0, method,
                   uv, alpha, np.float32(threshold), use_alpha, lanes)
@@ -331,11 +336,7 @@ def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=No
     from .batch import limit_threads
     limit_threads()
     start, size = tile_window(index, shape, tile)
-    if str(device).startswith("cuda"):
-        words = _voxelize_window_cuda(verts, faces, shape, start, size, method, uv, alpha,
-                                      threshold, device)
-    else:
-        words = voxelize_window(verts, faces, shape, start, size, method, uv, alpha, threshold)
+    words = voxelize_window(verts, faces, shape, start, size, method, uv, alpha, threshold, device)
     from .backends import cpu
     voxels = cpu.count(words)
     if voxels == 0:
@@ -416,19 +417,14 @@ def _device_verts(nc, verts, index):
     return d
 
 
-def _voxelize_window_cuda(verts, faces, shape, start, size, method, uv, alpha, threshold, device):
-    """:func:`voxelize_window` on a GPU (``device`` "cuda" or "cuda:N")."""
+def _window_items_cuda(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                       method, uv, alpha, threshold, use_alpha, device):
+    """The work items of :func:`voxelize_window` on a GPU (``device`` "cuda" or "cuda:N")."""
     from numba import cuda
 
     from . import _devices
     kernel = _cuda_window_kernel()
     index = int(_devices.normalize(device).split(":")[1])
-    nx, ny, nz = (int(s) for s in shape)
-    i0, j0, k0 = (int(s) for s in start)
-    words, item_face, item_piece = _window_work(verts, faces, nx, i0, size)
-    if item_face.shape[0] == 0:
-        return words
-    uv, alpha, use_alpha = _alpha_inputs(uv, alpha)
     with cuda.gpus[index]:
         d_words = cuda.to_device(words)
         threads = 128

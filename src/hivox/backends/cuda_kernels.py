@@ -41,7 +41,6 @@ Hierarchy
 import contextlib
 import math
 import os
-import re
 import threading
 
 from numba import cuda, float64, int32, int64, uint64
@@ -150,32 +149,11 @@ def install_strict_fp():
             if getattr(_strict, "on", False) or any(
                     (b"5hivox" if isinstance(m, bytes) else "5hivox") in m for m in modules):
                 options["fma"] = False
-        out = original(llvmir, **options)
-        return round_ptx(out) if options.get("fma") is False else out
+        return original(llvmir, **options)
 
     compile_ir._hivox_strict = True
     compile_ir.__wrapped__ = original
     nvvm.compile_ir = compile_ir
-
-
-# PTX arithmetic without a rounding modifier may be contracted into an FMA by
-# ptxas ("mul/add sequences with no rounding modifiers may be optimized to use
-# fused-multiply-add", PTX ISA).  NVVM with ``-fma=0`` already writes ``.rn``
-# (checked by tests/cuda_ptx_check.py); the rewrite below is a second guard for
-# NVVM versions that do not, and rounds the same (``.rn`` is the default
-# rounding).  The fused results once seen on the GPU machine came from LTO
-# instead (see kernel_jit).
-_UNROUNDED = re.compile(rb"\b(add|sub|mul)((?:\.ftz)?(?:\.sat)?)\.(f32|f64)\b")
-
-
-def round_ptx(ptx):
-    """``ptx`` (bytes or str) with every unrounded add/sub/mul made ``.rn``;
-    anything that is not PTX text (LTO-IR) is returned unchanged."""
-    text = ptx.encode() if isinstance(ptx, str) else ptx
-    if b".version" not in text[:4096] or b".target" not in text[:4096]:
-        return ptx
-    text = _UNROUNDED.sub(rb"\1.rn\2.\3", text)
-    return text.decode() if isinstance(ptx, str) else text
 
 
 def kernel_jit(fn=None, **kw):
