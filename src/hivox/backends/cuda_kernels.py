@@ -76,8 +76,8 @@ GRID_BLOCKS = _env_int("HIVOX_CUDA_GRID", 0)
 # to fill the GPU (spheres, 6,804 triangles, at 2048^3: 1.7 ms with (64, 8, 0),
 # 7.8 ms with the other), while a mesh of many small ones is fastest one
 # thread per triangle (the tree, 607,608, at 1024^3: 25.4 ms with (64, 8, 0),
-# 14.3 ms with (1024, 64, 16384)).  Either way a huge triangle is split (a
-# 1024^3 ground quad: 670 ms on one thread, 1.5 ms as items).
+# 14.3 ms with (1024, 64, 16384)).  Either way a huge triangle is split (the
+# knot beside a 1024^3 ground quad, H200: 670 ms on one thread, 1.5 ms as items).
 MANY_TRIANGLES = 1 << 17
 ITEMS_FEW = (64, 8, 0)            # (cost, rows, big) below MANY_TRIANGLES triangles
 ITEMS_MANY = (1024, 64, 16384)    # ... and from MANY_TRIANGLES on
