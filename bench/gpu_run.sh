@@ -58,6 +58,11 @@ case "${1:-all}" in
     step 50 cuda_tests python -m pytest tests -m cuda -v -rs -p no:cacheprovider
     step 30 gl_bench python bench/bench_gl.py --quick --json "$out/gl.json"
     ;;
+  verify)  # ~8 minutes: the whole GPU test suite and the CUDA benchmark with the current schedule
+    step 260 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider --durations=15
+    step 230 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy,balance,dynamic --repeat 10 --json "$out/cuda.json"
+    (which ncu nsys nvdisasm; ls /usr/local/cuda*/bin | head -50) > "$out/tools.txt" 2>&1
+    ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs
     step 150 gl_tests python -m pytest tests/test_gl.py -q -rs
