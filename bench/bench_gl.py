@@ -47,8 +47,17 @@ def device():
             "python": platform.python_version(), "numpy": np.__version__}
 
 
-def variants(method, nv):
-    """(label, voxelize_to_texture keywords) of the variants of a method."""
+MAIN_VARIANTS = ("nv", "dilate", "exact", "raster", "exact+empty-fs", "raster+empty-fs")
+
+
+def variants(method, nv, only=None):
+    """(label, voxelize_to_texture keywords) of the variants of a method
+    (``only``: the labels to keep)."""
+    out = _variants(method, nv)
+    return [x for x in out if only is None or x[0] in only]
+
+
+def _variants(method, nv):
     if method == "conservative":
         out = [("dilate", dict(conservative_raster="dilate")),
                ("dilate+empty-fs", dict(conservative_raster="dilate", empty_fragment=True))]
@@ -66,12 +75,16 @@ def variants(method, nv):
             ("discard", dict(sampling="exact", rasterizer_discard=True))]
 
 
-def gpu_times(fn, repeat, warmup):
+def gpu_times(fn, repeat, warmup, cap_s=None):
     """Median and min of the GPU times (ms; None where the driver gave no
     valid timer query, as Mesa's llvmpipe often does) and median of the
-    host wall times (ms, glFinish before and after) of fn() -> (ns, s)."""
-    for _ in range(warmup):
-        fn()
+    host wall times (ms, glFinish before and after) of fn() -> (ns, s).
+    With ``cap_s``, a first warm-up run longer than that is the only run."""
+    for w in range(warmup):
+        ns, s = fn()
+        if w == 0 and cap_s is not None and s > cap_s:
+            ms = ns / 1e6 if ns is not None else None
+            return ms, ms, s * 1e3
     gpu, wall = [], []
     for _ in range(repeat):
         ns, s = fn()
@@ -105,7 +118,8 @@ def load_scene(name):
     return v, f, None, None
 
 
-def bench_scene(name, sizes, repeat, warmup, e2e_repeat, results, log):
+def bench_scene(name, sizes, repeat, warmup, e2e_repeat, results, log, only=None, cap_s=None,
+                save=None):
     v, f, uv, tex = load_scene(name)
     plain = gl.GLMesh(v, f)
     alpha = gl.GLMesh(v, f, uv=uv, texture=tex) if tex is not None else None
@@ -116,7 +130,7 @@ def bench_scene(name, sizes, repeat, warmup, e2e_repeat, results, log):
             grid = None
             for method in METHODS:
                 mesh = alpha if (alpha is not None and method != "conservative") else plain
-                for label, kw in variants(method, nv):
+                for label, kw in variants(method, nv, only):
                     def run():
                         ctx.finish()
                         t = time.perf_counter()
@@ -125,14 +139,18 @@ def bench_scene(name, sizes, repeat, warmup, e2e_repeat, results, log):
                         return grid.gpu_time_ns, time.perf_counter() - t
                     if grid is None:
                         grid = gl.voxelize_to_texture(mesh, resolution=res, method=method, **kw)
-                    med, best, wall = gpu_times(run, repeat, warmup)
+                    med, best, wall = gpu_times(run, repeat, warmup, cap_s)
+                    runs = 1 if cap_s is not None and wall > 1e3 * cap_s else repeat
                     count = grid.to_bitgrid().count()
                     row = dict(scene=name, triangles=int(len(f)), resolution=res, method=method,
                                variant=label, alpha=mesh is alpha, gpu_ms=med, gpu_min_ms=best,
-                               wall_ms=wall, runs=repeat, voxels=int(count))
+                               wall_ms=wall, runs=runs, voxels=int(count))
                     results.append(row)
                     log(f"{name:8s} {res:5d}^3 {method:12s} {label:17s} gpu {fmt(med)} ms "
-                        f"(min {fmt(best)})  wall {wall:9.3f} ms  {count:>11,d} voxels")
+                        f"(min {fmt(best)})  wall {wall:9.3f} ms  {count:>11,d} voxels"
+                        + (" (one run: over the cap)" if runs == 1 else ""))
+                if not e2e_repeat:
+                    continue
                 # end to end on the host: hivox.voxelize(..., device="gl") (upload, draw, read back)
                 kw_host = dict(uv=uv, texture=tex) if (tex is not None and method != "conservative") else {}
                 ms = host_time(lambda: hivox.voxelize(v, f, resolution=res, method=method, device="gl",
@@ -159,6 +177,8 @@ def bench_scene(name, sizes, repeat, warmup, e2e_repeat, results, log):
             log(f"{name:8s} {res:5d}^3 {'hierarchy':12s} {'compute passes':17s} gpu {fmt(med)} ms "
                 f"(min {fmt(best)})  wall {wall:9.3f} ms")
             grid.release()
+            if save is not None:
+                save()      # after every size: a run cut short keeps what it measured
     finally:
         plain.release()
         if alpha is not None:
@@ -184,7 +204,7 @@ def table1(results):
             geo = get.get((scene, "paper", "discard"))
             if on is not None and off is not None:
                 lines.append(f"  {scene:8s} {samp:6s}  enabled {on:8.3f}  disabled {off:8.3f}  "
-                             f"(ratio {on / off:5.2f}; geometry only {geo:8.3f})")
+                             f"(ratio {on / off:5.2f}; geometry only {fmt(geo)})")
     lines.append("  paper (G80, 128^3): knot 2.5 / 2.5, tree 17.5 / 17.3, spheres 1.5 / 1.4")
     return lines
 
@@ -197,10 +217,18 @@ def main():
     p.add_argument("--repeat", type=int, default=None)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--json", default=None, help="write the results to this JSON file")
+    p.add_argument("--variants", default="all",
+                   help=f"'all', 'main' ({', '.join(MAIN_VARIANTS)}) or a comma list of labels")
+    p.add_argument("--cap", type=float, default=None,
+                   help="seconds: a variant whose first run takes longer is timed once")
+    p.add_argument("--e2e-repeat", type=int, default=None,
+                   help="runs of the end-to-end host timing (0: skip it)")
     args = p.parse_args()
     sizes = args.sizes or ([128, 256] if args.quick else [128, 256, 512, 1024])
     repeat = args.repeat or (5 if args.quick else 15)
-    e2e = 2 if args.quick else 5
+    e2e = args.e2e_repeat if args.e2e_repeat is not None else (2 if args.quick else 5)
+    only = (None if args.variants == "all" else MAIN_VARIANTS if args.variants == "main"
+            else tuple(x.strip() for x in args.variants.split(",")))
 
     reason = gl.unavailable_reason()
     if reason is not None:
@@ -212,17 +240,23 @@ def main():
     print(f"sizes {sizes}, warm-up {args.warmup}, median of {repeat} (GPU timer queries)")
     results = []
     t0 = time.perf_counter()
+    def save():
+        if args.json:
+            from hivox.io.atomic import atomic_open
+            with atomic_open(args.json, "w") as fh:
+                json.dump(dict(device=dev, sizes=sizes, repeat=repeat, warmup=args.warmup,
+                               variants=args.variants, cap_s=args.cap, results=results,
+                               table1=table1(results)), fh, indent=1)
+
     for name in args.scenes:
-        bench_scene(name, sizes, repeat, args.warmup, e2e, results, lambda s: print(s, flush=True))
+        bench_scene(name, sizes, repeat, args.warmup, e2e, results, lambda s: print(s, flush=True),
+                    only, args.cap, save)
+    save()
     print()
     for line in table1(results):
         print(line)
     print(f"\ntotal {time.perf_counter() - t0:.1f} s")
     if args.json:
-        from hivox.io.atomic import atomic_open
-        with atomic_open(args.json, "w") as fh:
-            json.dump(dict(device=dev, sizes=sizes, repeat=repeat, warmup=args.warmup,
-                           results=results, table1=table1(results)), fh, indent=1)
         print(f"wrote {args.json}")
 
 

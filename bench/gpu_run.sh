@@ -63,6 +63,13 @@ case "${1:-all}" in
     step 230 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,hierarchy,balance,dynamic --repeat 10 --json "$out/cuda.json"
     (which ncu nsys nvdisasm; ls /usr/local/cuda*/bin | head -50) > "$out/tools.txt" 2>&1
     ;;
+  apps_gl)  # ~9.5 minutes: the apps on the GPU (tests, full sizes), GL at 512^3 and 1024^3, shadows
+    step 100 apps_tests python -m pytest tests/test_apps_cuda_sim.py -m cuda -q -rs -p no:cacheprovider
+    step 150 apps_bench python bench/bench_apps.py --devices cuda --json "$out/apps.json"
+    step 40 apps_cpu_collision python bench/bench_apps.py --devices cpu --sections collision --json "$out/apps_cpu.json"
+    step 230 gl_bench_big python bench/bench_gl.py --sizes 512 1024 --variants main --repeat 3 --warmup 1 --cap 4 --e2e-repeat 0 --json "$out/gl_big.json"
+    step 50 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"
+    ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs
     step 150 gl_tests python -m pytest tests/test_gl.py -q -rs

@@ -167,6 +167,22 @@ def _collide():
         np.testing.assert_array_equal(host(got.b), host(want.b))
         assert bool(collide(ga, gb, transform=T)) == bool(want)
     cuda_apps.FRONTIER = default
+    # a miss right after a hit: nothing of the hit survives in the cached buffers
+    far = np.eye(4)
+    far[:3, 3] = 1e3
+    assert collide(ga, gb) and not collide(ga, gb, transform=far)
+    assert collide(ga, gb, transform=np.eye(4)) and not collide(ga, gb, transform=far)
+    # a hierarchy assembled by hand (its levels packed per query) answers the same
+    from hivox.hierarchy import Hierarchy
+    ha = ga.hierarchy()
+    hand = Hierarchy(ga, ha.levels, ha.octree)
+    assert collide(hand, gb, contacts=True).pairs == r.pairs
+    # the octree is read in place: a rebuilt hierarchy is seen by the next query
+    hb = gb.hierarchy()
+    ops = hivox._devices.get(gb.device)
+    ops.clear(gb.words)
+    hb.rebuild()
+    assert not collide(ga, gb) and not collide(ga, gb, transform=np.eye(4))
 
 
 if __name__ == "__main__":

@@ -138,3 +138,26 @@ def test_accepts_hierarchies_and_refuses_bad_input():
         collide(a, a, transform=bad)
     with pytest.raises(ValueError, match="`slack`"):
         collide(a, a, transform=np.eye(4), slack=-1.0)
+
+
+def test_octree_read_in_place_and_hand_built_hierarchies():
+    # the queries read h.octree_flat, the levels' own storage: a rebuilt
+    # hierarchy is seen at once; a hierarchy assembled by hand (no flat
+    # storage) has its levels packed per query and answers the same
+    from hivox.hierarchy import Hierarchy
+    rng = np.random.default_rng(5)
+    A = rng.random((20, 9, 70)) < 0.05
+    B = rng.random((20, 9, 70)) < 0.05
+    a, b = BitGrid.from_dense(A), BitGrid.from_dense(B)
+    ha, hb = a.hierarchy(), b.hierarchy()
+    assert all(np.shares_memory(g.words, ha.octree_flat) for g in ha.octree[1:])
+    r = collide(a, b, contacts=True)
+    assert r.pairs == (A & B).sum() > 0
+    hand = Hierarchy(a, ha.levels, ha.octree)
+    assert hand.octree_flat is None
+    assert collide(hand, b, contacts=True).pairs == r.pairs
+    exact = box_pairs(A, a.origin, a.pitch, B, b.origin, b.pitch, np.eye(4))
+    assert collide(hand, hb, transform=np.eye(4), contacts=True).pairs == len(exact)
+    b.words.fill(0)
+    hb.rebuild()
+    assert not collide(a, b) and not collide(a, b, transform=np.eye(4))

@@ -240,5 +240,11 @@ def test_hierarchy_is_cached_and_invalidated():
     g = BitGrid.from_dense(np.ones((4, 4, 4), bool))
     h = g.hierarchy()
     assert g.hierarchy() is h
+    words = [x.words for x in h.levels + h.octree]
+    g.words.fill(0)
     g.invalidate()
-    assert g.hierarchy() is not h
+    # stale: the same object, rebuilt in place into the same buffers
+    assert g.hierarchy() is h
+    assert all(a is x.words for a, x in zip(words, h.levels + h.octree))
+    assert not any(x.words.any() for x in h.levels + h.octree)
+    assert g.hierarchy() is h

@@ -934,8 +934,9 @@ def test_out_reuse_clears_and_keeps_words():
     fresh = hivox.voxelize(v[:100] * 0.5, f[f.max(axis=1) < 100],
                            out=BitGrid.empty(g.shape, g.origin, g.pitch))
     np.testing.assert_array_equal(g.words, fresh.words)
-    # the cached hierarchy was dropped and is rebuilt from the new words
-    assert g.hierarchy() is not h
+    # the cached hierarchy is stale: rebuilt in place (same object, same
+    # buffers) from the new words
+    assert g.hierarchy() is h
     np.testing.assert_array_equal(ref.dense(g.hierarchy().levels[-1]), ref.dense(g).any(axis=(0, 1))[None, None])
     # points and lines reuse too
     hivox.voxelize_points(v[:10], out=g)

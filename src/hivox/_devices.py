@@ -29,6 +29,11 @@ class _Host:
         return np.zeros(shape, np.uint32)
 
     @staticmethod
+    def zeros_levels(shapes):
+        flat = np.zeros(sum(int(np.prod(s)) for s in shapes), np.uint32)
+        return flat, level_views(flat, shapes)
+
+    @staticmethod
     def copy(words):
         return words.copy()
 
@@ -40,6 +45,17 @@ class _Host:
     @staticmethod
     def clear(words):
         words.fill(0)
+
+
+def level_views(flat, shapes):
+    """Views of the 1-D word array ``flat`` as arrays of ``shapes``, back to
+    back from its start (the storage of a hierarchy's levels)."""
+    views, lo = [], 0
+    for s in shapes:
+        n = int(np.prod(s))
+        views.append(flat[lo:lo + n].reshape(tuple(int(x) for x in s)))
+        lo += n
+    return views
 
 
 def get(device):

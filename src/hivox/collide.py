@@ -82,6 +82,31 @@ def _rigid(transform):
     return np.ascontiguousarray(R), np.ascontiguousarray(T[:3, 3])
 
 
+def _octree_arrays(h, apps):
+    """``(w0, buf, table)`` of h's octree for the backend ``apps`` (see
+    ``_kernels/collide.py``): the grid's words, the words of levels 1 and up
+    back to back, and the level table.  For a hierarchy from
+    ``Hierarchy.build`` the buffer is the levels' own storage
+    (``h.octree_flat``), so this is cached on h and never goes stale; a
+    hierarchy assembled by hand has its levels packed into a fresh buffer."""
+    cached = h._packed.get(apps.__name__)
+    if cached is not None:
+        return cached
+    oc = h.octree
+    sizes = [int(np.prod(g.words.shape)) for g in oc]
+    table = np.zeros((len(oc), 5), np.int64)
+    table[2:, 0] = np.cumsum(sizes[1:-1], dtype=np.int64)   # level l at sum(sizes[1:l])
+    for l, g in enumerate(oc):
+        table[l, 1:4] = g.shape
+        table[l, 4] = g.words.shape[2]
+    w0, table = apps.words_array(oc[0].words), apps.table(table, oc[0].words)
+    if h.octree_flat is None:
+        return w0, apps.pack_levels(oc[1:]), table
+    out = w0, apps.words_array(h.octree_flat), table
+    h._packed[apps.__name__] = out
+    return out
+
+
 def _start_level(octree):
     for l, g in enumerate(octree):
         if np.prod(g.shape) <= START_ITEMS:
@@ -130,7 +155,9 @@ def collide(a, b, *, transform=None, contacts=False, slack=None):
     want = bool(contacts)
     if transform is None and ga.same_placement(gb):
         ls = _start_level(ha.octree)
-        hit, pairs, words = apps.collide_same(ha.octree, hb.octree, ls, want, ga.words.shape)
+        items = int(np.prod(ha.octree[ls].shape))
+        hit, pairs, words = apps.collide_same(_octree_arrays(ha, apps), _octree_arrays(hb, apps),
+                                              ls, items, want)
         if not want:
             return Collision(hit, pairs)
         grid = BitGrid(words, ga.shape, ga.origin, ga.pitch, device=ga.device)
@@ -144,9 +171,9 @@ def collide(a, b, *, transform=None, contacts=False, slack=None):
         slack = float(slack)
         if not (slack >= 0.0 and np.isfinite(slack)):
             raise ValueError(f"`slack` must be a non-negative number, got {slack!r}")
-    ls = _start_level(hb.octree)
-    hit, pairs, wa, wb = apps.collide_rigid((ha.octree, ga.origin, ga.pitch),
-                                            (hb.octree, gb.origin, gb.pitch), R, t, slack, ls, want)
+    hit, pairs, wa, wb = apps.collide_rigid(
+        _octree_arrays(ha, apps) + (ga.origin, ga.pitch, len(ha.octree) - 1),
+        _octree_arrays(hb, apps) + (gb.origin, gb.pitch, len(hb.octree) - 1), R, t, slack, want)
     if not want:
         return Collision(hit, pairs)
     return Collision(hit, pairs, BitGrid(wa, ga.shape, ga.origin, ga.pitch, device=ga.device),

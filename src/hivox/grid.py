@@ -110,7 +110,7 @@ class BitGrid:
         Voxel edge lengths; default 1.
     """
 
-    __slots__ = ("words", "shape", "origin", "pitch", "device", "_hierarchy")
+    __slots__ = ("words", "shape", "origin", "pitch", "device", "_hierarchy", "_stale")
 
     def __init__(self, words, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
         shape = tuple(int(s) for s in shape)
@@ -128,6 +128,7 @@ class BitGrid:
         self.pitch = _vec3(pitch, "pitch", positive=True)
         self.device = _devices.normalize(device)
         self._hierarchy = None
+        self._stale = False
 
     # ------------------------------------------------------------ creation
     @classmethod
@@ -210,15 +211,21 @@ class BitGrid:
 
     def hierarchy(self):
         """The OR pyramids over this grid (:class:`hivox.Hierarchy`), built on
-        first use and cached; rebuilt after ``voxelize(..., out=self)``."""
+        first use and cached; after ``voxelize(..., out=self)`` (or
+        :meth:`invalidate`) the same object is rebuilt in place, into the
+        same buffers, on the next call."""
         if self._hierarchy is None:
             from .hierarchy import Hierarchy
             self._hierarchy = Hierarchy.build(self)
+        elif self._stale:
+            self._hierarchy.rebuild()
+        self._stale = False
         return self._hierarchy
 
     def invalidate(self):
-        """Forget cached derived data (call after writing ``words`` in place)."""
-        self._hierarchy = None
+        """Mark cached derived data stale (call after writing ``words`` in
+        place): the next :meth:`hierarchy` rebuilds it."""
+        self._stale = True
 
     # ------------------------------------------------------------ copies
     def copy(self):

@@ -52,6 +52,11 @@ class Hierarchy:
         self.grid = grid
         self.levels = levels
         self.octree = octree
+        # the words of octree[1:], back to back in one buffer (octree[k].words
+        # are views of it), when build() made them: the collision queries
+        # read the whole octree through it without packing a copy
+        self.octree_flat = None
+        self._packed = {}       # per-backend cache of the collision tables
 
     @property
     def device(self):
@@ -70,10 +75,12 @@ class Hierarchy:
             levels.append(BitGrid(ops.zeros(words_shape(s)), s, grid.origin, pitch,
                                   device=grid.device))
         octree = [grid]
-        for k, s in enumerate(_octree_shapes(grid.shape)[1:], start=1):
-            octree.append(BitGrid(ops.zeros(words_shape(s)), s, grid.origin,
-                                  grid.pitch * 2.0 ** k, device=grid.device))
+        shapes = _octree_shapes(grid.shape)[1:]
+        flat, views = ops.zeros_levels([words_shape(s) for s in shapes])
+        for k, (s, w) in enumerate(zip(shapes, views), start=1):
+            octree.append(BitGrid(w, s, grid.origin, grid.pitch * 2.0 ** k, device=grid.device))
         h = cls(grid, levels, octree)
+        h.octree_flat = flat
         h.rebuild()
         return h
 

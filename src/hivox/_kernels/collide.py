@@ -1,9 +1,11 @@
 """Hierarchical collision maths shared by the CPU and CUDA drivers.
 
-The octree levels of a :class:`hivox.Hierarchy` (``h.octree``; level 0 the
-grid) are packed into one flat uint32 buffer, level ``l`` at
-``table[l, 0]`` with shape ``table[l, 1:4]`` (nx, ny, nz) and
-``table[l, 4]`` words per column.  Node ``(l, I, J, K)`` covers the voxels
+An octree (``h.octree`` of a :class:`hivox.Hierarchy`) is read through
+two arrays: ``w0``, the grid's own ``(nx, ny, nw)`` words (level 0), and
+``buf``, the words of levels 1 and up back to back (``h.octree_flat``, the
+levels' own storage, so nothing is packed per query), level ``l >= 1`` at
+``buf[table[l, 0]:]``.  ``table[l, 1:4]`` is level l's shape (nx, ny, nz)
+and ``table[l, 4]`` its words per column.  Node ``(l, I, J, K)`` covers the voxels
 ``[I * 2^l, (I + 1) * 2^l)`` (and so on), clipped to the grid.
 
 Same placement
@@ -33,15 +35,17 @@ FIELDS = 8
 
 
 @jit
-def node_set(buf, table, l, I, J, K):
+def node_set(w0, buf, table, l, I, J, K):
     """Bit of node (l, I, J, K); False outside the level."""
     nx = table[l, 1]
     ny = table[l, 2]
     nz = table[l, 3]
     if I < 0 or J < 0 or K < 0 or I >= nx or J >= ny or K >= nz:
         return False
-    nw = table[l, 4]
-    word = buf[table[l, 0] + (I * ny + J) * nw + (K >> 5)]
+    if l == 0:
+        word = w0[I, J, K >> 5]
+    else:
+        word = buf[table[l, 0] + (I * ny + J) * table[l, 4] + (K >> 5)]
     return (int(word) >> (int(K) & 31)) & 1 == 1
 
 
@@ -69,12 +73,13 @@ def mark(contacts, I, J, K):
 
 
 @jit
-def descend_same(abuf, bbuf, table, l0, I0, J0, K0, stack, base, found, want_contacts,
+def descend_same(a0, abuf, b0, bbuf, table, l0, I0, J0, K0, stack, base, found, want_contacts,
                  contacts):
     """Work item of the same-placement query rooted at node (l0, I0, J0, K0);
     returns the number of contact voxels found (stops at one without
     ``want_contacts``)."""
-    if not (node_set(abuf, table, l0, I0, J0, K0) and node_set(bbuf, table, l0, I0, J0, K0)):
+    if not (node_set(a0, abuf, table, l0, I0, J0, K0)
+            and node_set(b0, bbuf, table, l0, I0, J0, K0)):
         return 0
     n = 0
     top = 0
@@ -100,7 +105,8 @@ def descend_same(abuf, bbuf, table, l0, I0, J0, K0, stack, base, found, want_con
             ci = 2 * I + (c & 1)
             cj = 2 * J + ((c >> 1) & 1)
             ck = 2 * K + ((c >> 2) & 1)
-            if node_set(abuf, table, l - 1, ci, cj, ck) and node_set(bbuf, table, l - 1, ci, cj, ck):
+            if (node_set(a0, abuf, table, l - 1, ci, cj, ck)
+                    and node_set(b0, bbuf, table, l - 1, ci, cj, ck)):
                 put_node(stack, base + FIELDS * top, l - 1, ci, cj, ck)
                 top += 1
     return n
@@ -207,8 +213,8 @@ def pair_overlap(atable, aorigin, apitch, btable, borigin, bpitch, la, Ia, Ja, K
 
 
 @jit
-def rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-               src, s, dst, d):
+def rigid_step(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t,
+               slack, src, s, dst, d):
     """One step of the transformed query on the pair of set nodes stored at
     ``src[s : s + 8]`` (la, Ia, Ja, Ka, lb, Ib, Jb, Kb): -1 when their boxes
     are separated, -2 when they are two voxels in contact, else the number
@@ -243,14 +249,14 @@ def rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
             ci = 2 * Ia + di
             cj = 2 * Ja + dj
             ck = 2 * Ka + dk
-            if not node_set(abuf, atable, la - 1, ci, cj, ck):
+            if not node_set(a0, abuf, atable, la - 1, ci, cj, ck):
                 continue
             put_pair(dst, e, la - 1, ci, cj, ck, lb, Ib, Jb, Kb)
         else:
             ci = 2 * Ib + di
             cj = 2 * Jb + dj
             ck = 2 * Kb + dk
-            if not node_set(bbuf, btable, lb - 1, ci, cj, ck):
+            if not node_set(b0, bbuf, btable, lb - 1, ci, cj, ck):
                 continue
             put_pair(dst, e, la, Ia, Ja, Ka, lb - 1, ci, cj, ck)
         n += 1
@@ -258,8 +264,8 @@ def rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
 
 
 @jit
-def descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-                  pairs, item, stack, base, found, want_contacts, acontacts, bcontacts):
+def descend_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t,
+                  slack, pairs, item, stack, base, found, want_contacts, acontacts, bcontacts):
     """Work item of the transformed query: depth-first below the pair
     ``pairs[8 * item : 8 * item + 8]`` (a frontier pair of set nodes).
     Returns the number of contact voxel pairs found (stops at one without
@@ -273,8 +279,8 @@ def descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, 
             return n
         top -= 1
         e = base + FIELDS * top
-        r = rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
-                       slack, stack, e, stack, e)
+        r = rigid_step(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R,
+                       t, slack, stack, e, stack, e)
         if r == -2:
             n += 1
             found[0] = 1

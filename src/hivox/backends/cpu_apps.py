@@ -268,7 +268,8 @@ def distance_field(words, shape, pitch, signed, max_distance, step):
 # ------------------------------------------------------------ collision
 
 @pjit
-def _collide_same(abuf, bbuf, table, ls, items, lanes, stack_len, found, want, contacts, counts):
+def _collide_same(a0, abuf, b0, bbuf, table, ls, items, lanes, stack_len, found, want, contacts,
+                  counts):
     for lane in prange(lanes):
         stack = np.empty(stack_len, np.int64)
         n = 0
@@ -276,20 +277,21 @@ def _collide_same(abuf, bbuf, table, ls, items, lanes, stack_len, found, want, c
             if not want and found[0] != 0:
                 break
             I, J, K = KC.start_node(item, table, ls)
-            n += KC.descend_same(abuf, bbuf, table, ls, I, J, K, stack, 0, found, want, contacts)
+            n += KC.descend_same(a0, abuf, b0, bbuf, table, ls, I, J, K, stack, 0, found, want,
+                                 contacts)
         counts[lane] = n
 
 
 @jit
-def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
+def _rigid_bfs(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t, slack,
                src, n_src, dst, found, want, acontacts, bcontacts):
     """One breadth-first round of the transformed query (serial: the
     frontier is small); returns (pairs written to dst, contacts found)."""
     n = 0
     hits = 0
     for s in range(n_src):
-        r = KC.rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
-                          slack, src, KC.FIELDS * s, dst, KC.FIELDS * n)
+        r = KC.rigid_step(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch,
+                          R, t, slack, src, KC.FIELDS * s, dst, KC.FIELDS * n)
         if r == -2:
             hits += 1
             found[0] = 1
@@ -305,104 +307,108 @@ def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, 
 
 
 @jit
-def _collide_same_serial(abuf, bbuf, table, ls, items, stack, found, contacts):
+def _collide_same_serial(a0, abuf, b0, bbuf, table, ls, items, stack, found, contacts):
     """The yes/no same-placement query on one thread (stops at the first
     contact; see _collide_rigid_serial)."""
     n = 0
     for item in range(items):
         I, J, K = KC.start_node(item, table, ls)
-        n += KC.descend_same(abuf, bbuf, table, ls, I, J, K, stack, 0, found, False, contacts)
+        n += KC.descend_same(a0, abuf, b0, bbuf, table, ls, I, J, K, stack, 0, found, False,
+                             contacts)
         if found[0] != 0:
             break
     return n
 
 
 @pjit
-def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-                   pairs, n_pairs, lanes, stack_len, found, want, acontacts, bcontacts, counts):
+def _collide_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t,
+                   slack, pairs, n_pairs, lanes, stack_len, found, want, acontacts, bcontacts,
+                   counts):
     for lane in prange(lanes):
         stack = np.empty(stack_len, np.int64)
         n = 0
         for item in range(lane, n_pairs, lanes):
             if not want and found[0] != 0:
                 break
-            n += KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch,
-                                  R, t, slack, pairs, item, stack, 0, found, want, acontacts,
-                                  bcontacts)
+            n += KC.descend_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin,
+                                  bpitch, R, t, slack, pairs, item, stack, 0, found, want,
+                                  acontacts, bcontacts)
         counts[lane] = n
 
 
 @jit
-def _collide_rigid_serial(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
-                          slack, pairs, n_pairs, stack, found, want, acontacts, bcontacts):
+def _collide_rigid_serial(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch,
+                          R, t, slack, pairs, n_pairs, stack, found, want, acontacts, bcontacts):
     """The yes/no query's depth-first walks on one thread: the first contact
     ends it, and no thread team is woken for a query that is often over in
     microseconds."""
     n = 0
     for item in range(n_pairs):
-        n += KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch,
-                              R, t, slack, pairs, item, stack, 0, found, want, acontacts,
-                              bcontacts)
+        n += KC.descend_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin,
+                              bpitch, R, t, slack, pairs, item, stack, 0, found, want,
+                              acontacts, bcontacts)
         if found[0] != 0 and not want:
             break
     return n
 
 
-def pack_octree(octree):
-    """(flat uint32 buffer, (L, 5) int64 table) of a list of octree levels."""
-    sizes = [g.words.size for g in octree]
-    table = np.zeros((len(octree), 5), np.int64)
-    table[1:, 0] = np.cumsum(sizes)[:-1]
-    for l, g in enumerate(octree):
-        table[l, 1:4] = g.shape
-        table[l, 4] = g.words.shape[2]
-    buf = np.empty(sum(sizes), np.uint32)
-    for l, g in enumerate(octree):
-        buf[table[l, 0]:table[l, 0] + sizes[l]] = g.words.reshape(-1)
-    return buf, table
+# the octree arrays of hivox.collide._octree_arrays, for this backend
+
+def words_array(words):
+    return words
+
+
+def table(host_table, words):
+    return host_table
+
+
+def pack_levels(levels):
+    """The words of ``levels`` back to back in a fresh 1-D buffer."""
+    if not levels:
+        return np.zeros(0, np.uint32)
+    return np.concatenate([g.words.reshape(-1) for g in levels])
 
 
 def _lanes(items):
     return max(1, min(items, 8 * numba.get_num_threads()))
 
 
-def collide_same(a_octree, b_octree, ls, want, words_shape):
-    abuf, table = pack_octree(a_octree)
-    bbuf, _ = pack_octree(b_octree)
-    items = int(np.prod(table[ls, 1:4]))
+def collide_same(a, b, ls, items, want):
+    """a, b: (level-0 words, coarse levels, table) of two octrees of the
+    same placement; one work item per node of level ``ls``."""
+    (a0, abuf, tab), (b0, bbuf, _) = a, b
     lanes = _lanes(items)
     found = np.zeros(1, np.int32)
-    contacts = np.zeros(words_shape if want else (1, 1, 1), np.uint32)
+    contacts = np.zeros(a0.shape if want else (1, 1, 1), np.uint32)
     counts = np.zeros(lanes, np.int64)
     stack_len = 8 * (8 * (ls + 1) + 1)
     if not want:
-        n = _collide_same_serial(abuf, bbuf, table, ls, items, np.empty(stack_len, np.int64),
-                                 found, contacts)
+        n = _collide_same_serial(a0, abuf, b0, bbuf, tab, ls, items,
+                                 np.empty(stack_len, np.int64), found, contacts)
         return bool(found[0]), int(n), None
-    _collide_same(abuf, bbuf, table, ls, items, lanes, stack_len, found, want, contacts, counts)
+    _collide_same(a0, abuf, b0, bbuf, tab, ls, items, lanes, stack_len, found, want, contacts,
+                  counts)
     return bool(found[0]), int(counts.sum()), contacts
 
 
-def collide_rigid(a, b, R, t, slack, ls, want):
-    """a, b: (octree levels, origin, pitch).  Breadth-first rounds from the
-    pair of roots until the frontier has enough pairs for the threads
-    (``ls`` is unused here: the frontier adapts to the overlap), then one
-    depth-first work item per frontier pair."""
-    abuf, atable = pack_octree(a[0])
-    bbuf, btable = pack_octree(b[0])
-    la0, lb0 = len(a[0]) - 1, len(b[0]) - 1
+def collide_rigid(a, b, R, t, slack, want):
+    """a, b: (level-0 words, coarse levels, table, origin, pitch, top
+    level).  Breadth-first rounds from the pair of roots until the frontier
+    has enough pairs for the threads, then one depth-first work item per
+    frontier pair."""
+    a0, abuf, atable, aorigin, apitch, la0 = a
+    b0, bbuf, btable, borigin, bpitch, lb0 = b
     found = np.zeros(1, np.int32)
-    aw = a[0][0].words.shape if want else (1, 1, 1)
-    bw = b[0][0].words.shape if want else (1, 1, 1)
-    acontacts = np.zeros(aw, np.uint32)
-    bcontacts = np.zeros(bw, np.uint32)
-    args = (abuf, atable, a[1], a[2], bbuf, btable, b[1], b[2], R, t, slack)
+    acontacts = np.zeros(a0.shape if want else (1, 1, 1), np.uint32)
+    bcontacts = np.zeros(b0.shape if want else (1, 1, 1), np.uint32)
+    args = (a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t, slack)
     # yes/no: few breadth-first rounds, then one serial depth-first walk (the
     # first contact ends it); contacts: enough pairs for every thread
     target = RIGID_FRONTIER or (8 if not want else 64 * numba.get_num_threads())
     frontier = np.array([la0, 0, 0, 0, lb0, 0, 0, 0], np.int64)
     n, pairs = 1, 0
-    if not (a[0][-1].words[0, 0, 0] & 1 and b[0][-1].words[0, 0, 0] & 1):
+    if not (KC.node_set(a0, abuf, atable, la0, 0, 0, 0)
+            and KC.node_set(b0, bbuf, btable, lb0, 0, 0, 0)):
         n = 0                                            # an empty grid touches nothing
     while 0 < n < target and not (found[0] and not want):
         nxt = np.empty(KC.FIELDS * 8 * n, np.int64)

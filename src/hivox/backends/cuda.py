@@ -192,6 +192,12 @@ class DeviceOps:
     def zeros(self, shape):
         return self._rt.zeros(self.index, shape)
 
+    def zeros_levels(self, shapes):
+        """One zeroed buffer for words of several shapes: (flat, views)."""
+        from .._devices import level_views
+        flat = self.zeros((sum(int(np.prod(s)) for s in shapes),))
+        return flat, [DeviceWords(v, self.index) for v in level_views(flat.array, shapes)]
+
     def copy(self, words):
         return self._rt.copy(self.index, words)
 

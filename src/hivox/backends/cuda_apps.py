@@ -14,7 +14,7 @@ the CPU.  Imported only when a CUDA grid is used.
 """
 
 import numpy as np
-from numba import cuda, int32
+from numba import cuda, int32, int64
 
 from . import cuda as _cuda_backend
 from .._kernels import collide as KC
@@ -362,69 +362,165 @@ def distance_field(words, shape, pitch, signed, max_distance, step):
 
 
 # ------------------------------------------------------------ collision
+#
+# A query is: one parameter upload, one or two launches, one read of the
+# (found, count) pair.  The octrees are read in place (``h.octree_flat``, see
+# hivox.collide._octree_arrays), and every buffer a query needs is cached per
+# GPU, so the launches after the first are prepared ones (cuda_runtime).
 
 @K.kernel_jit
-def _collide_same(abuf, bbuf, table, ls, items, found, want, contacts, count):
+def _collide_same(a0, abuf, b0, bbuf, table, ls, items, found, count, want, contacts):
     stack = cuda.local.array(STACK_WORDS, int32)
     for item in range(cuda.grid(1), items, cuda.gridsize(1)):
         if not want and found[0] != 0:
             return
         I, J, K_ = KC.start_node(item, table, ls)
-        n = KC.descend_same(abuf, bbuf, table, ls, I, J, K_, stack, 0, found, want, contacts)
+        n = KC.descend_same(a0, abuf, b0, bbuf, table, ls, I, J, K_, stack, 0, found, want,
+                            contacts)
         if n:
             cuda.atomic.add(count, 0, n)
 
 
 @K.kernel_jit
-def _rigid_bfs(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-               src, n_src, dst, n_dst, found, want, acontacts, bcontacts, count):
-    """One breadth-first round: each thread steps one frontier pair and
-    appends its children to ``dst`` (slots reserved with an atomic add)."""
+def _rigid_frontier(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t,
+                    slack, la0, lb0, fa, fb, limit, state, found, count, want, acontacts,
+                    bcontacts):
+    """ONE block: breadth-first rounds from the pair of roots, in the block,
+    until the frontier holds ``limit`` pairs (or is empty, or, for a yes/no
+    query, a contact is found).  Writes (frontier size, 0 if it is in ``fa``
+    else 1) to ``state``, and zeroes ``found`` / ``count`` first.  A round
+    at most multiplies the frontier by 8, so buffers of 8 * limit pairs
+    never overflow."""
+    tid = cuda.threadIdx.x
+    nth = cuda.blockDim.x
     kids = cuda.local.array(KIDS_WORDS, int32)
-    for s in range(cuda.grid(1), n_src, cuda.gridsize(1)):
-        if not want and found[0] != 0:
-            return
-        r = KC.rigid_step(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
-                          slack, src, KC.FIELDS * s, kids, 0)
-        if r == -2:
-            found[0] = 1
-            cuda.atomic.add(count, 0, 1)
-            if want:
-                e = KC.FIELDS * s
-                KC.mark(acontacts, src[e + 1], src[e + 2], src[e + 3])
-                KC.mark(bcontacts, src[e + 5], src[e + 6], src[e + 7])
-        elif r > 0:
-            at = cuda.atomic.add(n_dst, 0, r)
-            for q in range(KC.FIELDS * r):
-                dst[KC.FIELDS * at + q] = kids[q]
+    sh = cuda.shared.array(3, int64)        # frontier size, next frontier size, go on
+    if tid == 0:
+        found[0] = 0
+        count[0] = 0
+        n = 0
+        if (KC.node_set(a0, abuf, atable, la0, 0, 0, 0)
+                and KC.node_set(b0, bbuf, btable, lb0, 0, 0, 0)):
+            KC.put_pair(fa, 0, la0, 0, 0, 0, lb0, 0, 0, 0)
+            n = 1
+        sh[0] = n
+        sh[1] = 0
+        sh[2] = 1 if 0 < n < limit else 0
+    cuda.syncthreads()
+    rounds = 0
+    while sh[2] != 0:
+        n_src = sh[0]
+        src = fa
+        dst = fb
+        if rounds & 1:
+            src = fb
+            dst = fa
+        for s in range(tid, n_src, nth):
+            r = KC.rigid_step(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin,
+                              bpitch, R, t, slack, src, KC.FIELDS * s, kids, 0)
+            if r == -2:
+                found[0] = 1
+                cuda.atomic.add(count, 0, 1)
+                if want:
+                    e = KC.FIELDS * s
+                    KC.mark(acontacts, src[e + 1], src[e + 2], src[e + 3])
+                    KC.mark(bcontacts, src[e + 5], src[e + 6], src[e + 7])
+            elif r > 0:
+                at = cuda.atomic.add(sh, 1, r)
+                for q in range(KC.FIELDS * r):
+                    dst[KC.FIELDS * at + q] = kids[q]
+        cuda.syncthreads()
+        rounds += 1
+        if tid == 0:
+            n = sh[1]
+            sh[0] = n
+            sh[1] = 0
+            sh[2] = 1 if (0 < n < limit and (want or found[0] == 0)) else 0
+        cuda.syncthreads()
+    if tid == 0:
+        state[0] = sh[0]
+        state[1] = rounds & 1
 
 
 @K.kernel_jit
-def _collide_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t, slack,
-                   pairs, n_pairs, found, want, acontacts, bcontacts, count):
+def _collide_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t,
+                   slack, fa, fb, state, found, count, want, acontacts, bcontacts):
+    """Depth-first walks below each frontier pair of ``_rigid_frontier``
+    (its size read from ``state`` on the GPU: no host round trip)."""
     stack = cuda.local.array(STACK_WORDS, int32)
+    n_pairs = state[0]
+    pairs = fa
+    if state[1] != 0:
+        pairs = fb
     for item in range(cuda.grid(1), n_pairs, cuda.gridsize(1)):
         if not want and found[0] != 0:
             return
-        n = KC.descend_rigid(abuf, atable, aorigin, apitch, bbuf, btable, borigin, bpitch, R, t,
-                             slack, pairs, item, stack, 0, found, want, acontacts, bcontacts)
+        n = KC.descend_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch,
+                             R, t, slack, pairs, item, stack, 0, found, want, acontacts,
+                             bcontacts)
         if n:
             cuda.atomic.add(count, 0, n)
 
 
-def pack_octree(dev, octree):
-    """(flat device buffer, host table, device table) of the octree levels."""
-    sizes = [g.words.size for g in octree]
-    table = np.zeros((len(octree), 5), np.int64)
-    table[1:, 0] = np.cumsum(sizes)[:-1]
-    for l, g in enumerate(octree):
-        table[l, 1:4] = g.shape
-        table[l, 4] = g.words.shape[2]
-    buf = rt.alloc(dev, (sum(sizes),), np.uint32, what="the packed octree")
-    for l, g in enumerate(octree):
-        lo = int(table[l, 0])
-        buf[lo:lo + sizes[l]].copy_to_device(rt.raw(g.words).reshape(sizes[l]))
-    return buf, table, cuda.to_device(table)
+# the octree arrays of hivox.collide._octree_arrays, for this backend
+
+def words_array(words):
+    return rt.raw(words)
+
+
+def table(host_table, words):
+    """The level table on the GPU of ``words``."""
+    with rt.get_device(_index(words)).gpu:
+        return cuda.to_device(np.ascontiguousarray(host_table, np.int64))
+
+
+def pack_levels(levels):
+    """The words of ``levels`` back to back in a fresh 1-D device buffer."""
+    index = _index(levels[0].words) if levels else 0
+    dev = rt.get_device(index)
+    sizes = [int(np.prod(g.words.shape)) for g in levels]
+    with dev.gpu:
+        buf = rt.alloc(dev, (max(sum(sizes), 1),), np.uint32, what="the packed octree")
+        lo = 0
+        for n, g in zip(sizes, levels):
+            if n:
+                buf[lo:lo + n].copy_to_device(rt.raw(g.words).reshape(n), stream=dev.stream)
+            lo += n
+    return buf
+
+
+FRONTIER = 1 << 15           # pairs before the depth-first walks take over (contacts)
+FRONTIER_YES_NO = 1 << 11    # the same for a yes/no query: fewer rounds, earlier exit
+
+
+class _Query:
+    """The per-GPU buffers of the collision queries (and fixed views of
+    them, so that repeated queries reuse the same argument objects)."""
+
+    def __init__(self, dev, frontier):
+        self.params_host = np.zeros(24, np.float64)
+        self.params = rt.alloc(dev, (24,), np.float64, what="the collision parameters")
+        p = self.params
+        self.aorigin, self.apitch, self.borigin, self.bpitch = p[0:3], p[3:6], p[6:9], p[9:12]
+        self.R, self.t = p[12:21].reshape(3, 3), p[21:24]
+        self.result = rt.alloc(dev, (2,), np.int64, what="the collision result")
+        self.found, self.count = self.result[0:1], self.result[1:2]
+        self.state = rt.alloc(dev, (2,), np.int64, what="the collision frontier size")
+        cap = KC.FIELDS * 8 * max(int(frontier), 1)
+        f = rt.alloc(dev, (2, cap), np.int32, what="the collision frontier")
+        self.fa, self.fb = f[0], f[1]
+        self.no_contacts = rt.alloc(dev, (1, 1, 1), np.uint32, what="a dummy")
+
+
+_QUERIES = {}
+
+
+def _query(dev):
+    key = (dev.index, FRONTIER)
+    q = _QUERIES.get(key)
+    if q is None:
+        q = _QUERIES[key] = _Query(dev, FRONTIER)
+    return q
 
 
 def _check_stack(entries):
@@ -433,69 +529,51 @@ def _check_stack(entries):
                          f"{STACK_ENTRIES} entries); use device='cpu'")
 
 
-def collide_same(a_octree, b_octree, ls, want, words_shape):
-    index = _index(a_octree[0].words)
+def collide_same(a, b, ls, items, want):
+    """a, b: (level-0 words, coarse levels, table) of two octrees of the
+    same placement; one work item per node of level ``ls``."""
+    (a0, abuf, tab), (b0, bbuf, _) = a, b
+    index = _index(a0)
     dev = rt.get_device(index)
     _check_stack(7 * ls + 1)
     with dev.gpu, dev.lock:
-        abuf, table, d_table = pack_octree(dev, a_octree)
-        bbuf, _, _ = pack_octree(dev, b_octree)
-        items = int(np.prod(table[ls, 1:4]))
-        found = cuda.to_device(np.zeros(1, np.int32))
-        count = cuda.to_device(np.zeros(1, np.int64))
-        contacts = _zeros(dev, words_shape if want else (1, 1, 1))
-        _collide_same[_blocks(items), BLOCK](abuf, bbuf, d_table, ls, items, found, want,
-                                            contacts, count)
-        hit = bool(found.copy_to_host()[0])
-        pairs = int(count.copy_to_host()[0])
-    return hit, pairs, (_wrap(contacts, index) if want else None)
+        q = _query(dev)
+        rt._memset0(dev, q.result)
+        contacts = _zeros(dev, a0.shape) if want else q.no_contacts
+        rt.launch(dev, _collide_same, _blocks(items), BLOCK, a0, abuf, b0, bbuf, tab, ls, items,
+                  q.found, q.count, want, contacts)
+        found, pairs = (int(x) for x in q.result.copy_to_host())
+    return bool(found), pairs, (_wrap(contacts, index) if want else None)
 
 
-FRONTIER = 1 << 15           # pairs before the depth-first walks take over (contacts)
-FRONTIER_YES_NO = 1 << 11    # the same for a yes/no query: fewer rounds, earlier exit
-
-
-def collide_rigid(a, b, R, t, slack, ls, want):
-    """Breadth-first rounds from the pair of roots (one launch each, the
-    frontier's size read back) until it holds FRONTIER pairs, then one
-    depth-first thread per frontier pair."""
-    index = _index(a[0][0].words)
+def collide_rigid(a, b, R, t, slack, want):
+    """a, b: (level-0 words, coarse levels, table, origin, pitch, top
+    level).  Breadth-first rounds in one block until the frontier holds
+    FRONTIER pairs (FRONTIER_YES_NO for a yes/no query), then one
+    depth-first walk per frontier pair: two launches, no host round trip
+    between them."""
+    a0, abuf, atable, aorigin, apitch, la0 = a
+    b0, bbuf, btable, borigin, bpitch, lb0 = b
+    index = _index(a0)
     dev = rt.get_device(index)
-    la0, lb0 = len(a[0]) - 1, len(b[0]) - 1
     _check_stack(7 * (la0 + lb0) + 1)
+    limit = FRONTIER if want else min(FRONTIER, FRONTIER_YES_NO)
     with dev.gpu, dev.lock:
-        abuf, atable, d_atable = pack_octree(dev, a[0])
-        bbuf, btable, d_btable = pack_octree(dev, b[0])
-        found = cuda.to_device(np.zeros(1, np.int32))
-        count = cuda.to_device(np.zeros(1, np.int64))
-        acontacts = _zeros(dev, a[0][0].words.shape if want else (1, 1, 1))
-        bcontacts = _zeros(dev, b[0][0].words.shape if want else (1, 1, 1))
-        to = cuda.to_device
-        args = (abuf, d_atable, to(np.asarray(a[1], np.float64)), to(np.asarray(a[2], np.float64)),
-                bbuf, d_btable, to(np.asarray(b[1], np.float64)), to(np.asarray(b[2], np.float64)),
-                to(R), to(t), float(slack))
-        top_a = int(rt.raw(a[0][-1].words).copy_to_host().reshape(-1)[0]) & 1
-        top_b = int(rt.raw(b[0][-1].words).copy_to_host().reshape(-1)[0]) & 1
-        n = 1 if (top_a and top_b) else 0
-        frontier = to(np.array([la0, 0, 0, 0, lb0, 0, 0, 0], np.int32))
-        n_dst = cuda.to_device(np.zeros(1, np.int64))
-        zero = np.zeros(1, np.int64)
-        limit = FRONTIER if want else min(FRONTIER, FRONTIER_YES_NO)
-        while 0 < n < limit:
-            if not want and found.copy_to_host()[0]:
-                break
-            nxt = rt.alloc(dev, (KC.FIELDS * 8 * n,), np.int32, what="the collision frontier")
-            n_dst.copy_to_device(zero)
-            _rigid_bfs[_blocks(n), BLOCK](*args, frontier, n, nxt, n_dst, found, want, acontacts,
-                                          bcontacts, count)
-            n = int(n_dst.copy_to_host()[0])
-            frontier = nxt
-        if n and (want or not found.copy_to_host()[0]):
-            _collide_rigid[_blocks(n), BLOCK](*args, frontier, n, found, want, acontacts,
-                                              bcontacts, count)
-        hit = bool(found.copy_to_host()[0])
-        pairs = int(count.copy_to_host()[0])
-    return (hit, pairs, _wrap(acontacts, index) if want else None,
+        q = _query(dev)
+        h = q.params_host
+        h[0:3], h[3:6], h[6:9], h[9:12] = aorigin, apitch, borigin, bpitch
+        h[12:21], h[21:24] = np.asarray(R, np.float64).reshape(9), t
+        q.params.copy_to_device(h, stream=dev.stream)
+        acontacts = _zeros(dev, a0.shape) if want else q.no_contacts
+        bcontacts = _zeros(dev, b0.shape) if want else q.no_contacts
+        args = (a0, abuf, atable, q.aorigin, q.apitch, b0, bbuf, btable, q.borigin, q.bpitch,
+                q.R, q.t, float(slack))
+        rt.launch(dev, _rigid_frontier, 1, BLOCK, *args, int(la0), int(lb0), q.fa, q.fb,
+                  int(limit), q.state, q.found, q.count, bool(want), acontacts, bcontacts)
+        rt.launch(dev, _collide_rigid, dev.grid_blocks, BLOCK, *args, q.fa, q.fb, q.state,
+                  q.found, q.count, bool(want), acontacts, bcontacts)
+        found, pairs = (int(x) for x in q.result.copy_to_host())
+    return (bool(found), pairs, _wrap(acontacts, index) if want else None,
             _wrap(bcontacts, index) if want else None)
 
 
