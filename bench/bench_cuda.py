@@ -443,6 +443,8 @@ def main(argv=None):
                     help=f"comma-separated subset of {','.join(SECTIONS)} (default: all but "
                          f"tuning, which sweeps work-item sizes and register caps)")
     ap.add_argument("--repeat", type=int, default=None)
+    ap.add_argument("--scenes", default="spheres,knot,tree",
+                    help="comma-separated scenes of the Table 1 section")
     args = ap.parse_args(argv)
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     for s in sections:
@@ -485,7 +487,8 @@ def main(argv=None):
         out["copy"] = bench_copy(res_h, repeat)
     if "table1" in sections:
         log("Table 1 (ms; kernels = GPU-resident mesh in grid units, latency median):")
-        out["table1"] = bench_table1(scene_objs, res_t, repeat)
+        chosen = [x.strip() for x in args.scenes.split(",") if x.strip()]
+        out["table1"] = bench_table1([sc for sc in scene_objs if sc.name in chosen], res_t, repeat)
     if "hierarchy" in sections:
         log("hierarchy (both pyramids):")
         out["hierarchy"] = bench_hierarchy(res_h, repeat, knot)

@@ -70,6 +70,23 @@ case "${1:-all}" in
     step 230 gl_bench_big python bench/bench_gl.py --sizes 512 1024 --variants main --repeat 3 --warmup 1 --cap 4 --e2e-repeat 0 --json "$out/gl_big.json"
     step 50 shadows python bench/bench_shadows.py --tables 2 3 --repeats 3 --no-cpu --no-embree --json "$out/shadows.json"
     ;;
+  final2)  # ~5 minutes: after a schedule change, the parity tests and the benchmark it moves
+    step 150 cuda_tests python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider --durations=8 -k "adversarial or fused or paper_scenes or huge or points or balance"
+    step 120 cuda_bench python bench/bench_cuda.py --sections launch,table1,balance --repeat 10 --json "$out/cuda.json"
+    # issue 2's CPU targets on two cores of this quiet host (a stand-in for the 2-core CI machine)
+    NUMBA_NUM_THREADS=2 step 60 cpu_tree_2core taskset -c 0,1 python bench/bench_cpu.py --resolutions 256 --repeat 9 --scenes tree --no-peers --json "$out/cpu_tree_2core.json"
+    NUMBA_NUM_THREADS=2 step 50 cpu_knot_2core taskset -c 0,1 python bench/bench_cpu.py --resolutions 256 --repeat 9 --scenes knot spheres --peer-methods ray --peer-budget 10 --json "$out/cpu_knot_2core.json"
+    ;;
+  last)  # ~9.5 minutes, for a session with one call left: new kernels' tests first, then the
+        # benchmarks the open issues lack (apps at full size, GL at 512^3+, the knot's schedule, CPU)
+    step 75 apps_tests python -m pytest tests/test_apps_cuda_sim.py -m cuda -q -rs -p no:cacheprovider
+    step 40 cuda_tests python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider -k "paper_scenes and knot or huge"
+    step 130 apps_bench python bench/bench_apps.py --devices cuda --repeat 3 --json "$out/apps.json"
+    step 25 apps_cpu_collision python bench/bench_apps.py --devices cpu --sections collision --repeat 3 --json "$out/apps_cpu.json"
+    step 190 gl_bench_big python bench/bench_gl.py --sizes 512 1024 --variants main --repeat 3 --warmup 1 --cap 2 --e2e-repeat 0 --json "$out/gl_big.json"
+    step 60 cuda_bench python bench/bench_cuda.py --sections table1,balance --scenes knot --repeat 10 --json "$out/cuda.json"
+    NUMBA_NUM_THREADS=2 step 45 cpu_tree_2core taskset -c 0,1 python bench/bench_cpu.py --resolutions 256 --repeat 5 --scenes knot tree --no-peers --json "$out/cpu_2core.json"
+    ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs
     step 150 gl_tests python -m pytest tests/test_gl.py -q -rs

@@ -71,14 +71,18 @@ GRID_BLOCKS = _env_int("HIVOX_CUDA_GRID", 0)
 
 # Work items: a triangle whose work, rows x (y extent + z extent + 2), exceeds
 # ``big`` is split into items of at most ``rows`` rows and about ``cost`` of
-# work; any other is one thread's.  Two regimes, measured on an H100
-# (bench/RESULTS.md): a mesh of few triangles needs its triangles split finely
-# to fill the GPU (spheres, 6,804 triangles, at 2048^3: 1.7 ms with (64, 8, 0),
-# 7.8 ms with the other), while a mesh of many small ones is fastest one
+# work; any other is one thread's.  Two regimes, measured on an H100 and an
+# H200 (bench/RESULTS.md): a mesh of few triangles needs its triangles split
+# finely to fill the GPU (spheres, 6,804 triangles, at 2048^3: 1.7 ms with
+# (64, 8, 0), 7.8 ms with the other), while a mesh of many is fastest one
 # thread per triangle (the tree, 607,608, at 1024^3: 25.4 ms with (64, 8, 0),
-# 14.3 ms with (1024, 64, 16384)).  Either way a huge triangle is split (the
-# knot beside a 1024^3 ground quad, H200: 670 ms on one thread, 1.5 ms as items).
-MANY_TRIANGLES = 1 << 17
+# 14.3 ms with (1024, 64, 16384); the knot, 52,992, at 1024^3 paper: 1.31 ms
+# against 0.55).  The boundary, 32,768, is about the threads an H100 keeps
+# resident at the conservative kernel's ~160 registers; meshes between the
+# spheres' and the knot's sizes were not measured.  Either way a huge
+# triangle is split (the knot beside a 1024^3 ground quad, H200: 670 ms on
+# one thread, 1.5 ms as items).
+MANY_TRIANGLES = 1 << 15
 ITEMS_FEW = (64, 8, 0)            # (cost, rows, big) below MANY_TRIANGLES triangles
 ITEMS_MANY = (1024, 64, 16384)    # ... and from MANY_TRIANGLES on
 # environment overrides (both regimes; the simulator tests set small ones)
