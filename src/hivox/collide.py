@@ -84,7 +84,7 @@ def _rigid(transform):
 
 def _octree_arrays(h, apps):
     """``(w0, buf, table)`` of h's octree for the backend ``apps`` (see
-    ``_kernels/collide.py``): the grid's words, the words of levels 1 and up
+    ``_kernels/collide.py``): the grid's words (flat), the words of levels 1 and up
     back to back, and the level table.  For a hierarchy from
     ``Hierarchy.build`` the buffer is the levels' own storage
     (``h.octree_flat``), so this is cached on h and never goes stale; a
@@ -157,7 +157,7 @@ def collide(a, b, *, transform=None, contacts=False, slack=None):
         ls = _start_level(ha.octree)
         items = int(np.prod(ha.octree[ls].shape))
         hit, pairs, words = apps.collide_same(_octree_arrays(ha, apps), _octree_arrays(hb, apps),
-                                              ls, items, want)
+                                              ls, items, want, ga.words.shape)
         if not want:
             return Collision(hit, pairs)
         grid = BitGrid(words, ga.shape, ga.origin, ga.pitch, device=ga.device)
@@ -172,8 +172,9 @@ def collide(a, b, *, transform=None, contacts=False, slack=None):
         if not (slack >= 0.0 and np.isfinite(slack)):
             raise ValueError(f"`slack` must be a non-negative number, got {slack!r}")
     hit, pairs, wa, wb = apps.collide_rigid(
-        _octree_arrays(ha, apps) + (ga.origin, ga.pitch, len(ha.octree) - 1),
-        _octree_arrays(hb, apps) + (gb.origin, gb.pitch, len(hb.octree) - 1), R, t, slack, want)
+        _octree_arrays(ha, apps) + (ga.origin, ga.pitch, len(ha.octree) - 1, ga.words.shape),
+        _octree_arrays(hb, apps) + (gb.origin, gb.pitch, len(hb.octree) - 1, gb.words.shape),
+        R, t, slack, want)
     if not want:
         return Collision(hit, pairs)
     return Collision(hit, pairs, BitGrid(wa, ga.shape, ga.origin, ga.pitch, device=ga.device),

@@ -1,10 +1,10 @@
 """Hierarchical collision maths shared by the CPU and CUDA drivers.
 
 An octree (``h.octree`` of a :class:`hivox.Hierarchy`) is read through
-two arrays: ``w0``, the grid's own ``(nx, ny, nw)`` words (level 0), and
+two 1-D arrays: ``w0``, the grid's own words flattened (level 0), and
 ``buf``, the words of levels 1 and up back to back (``h.octree_flat``, the
 levels' own storage, so nothing is packed per query), level ``l >= 1`` at
-``buf[table[l, 0]:]``.  ``table[l, 1:4]`` is level l's shape (nx, ny, nz)
+``buf[table[l, 0]:]`` (``table[0, 0]`` is 0).  ``table[l, 1:4]`` is level l's shape (nx, ny, nz)
 and ``table[l, 4]`` its words per column.  Node ``(l, I, J, K)`` covers the voxels
 ``[I * 2^l, (I + 1) * 2^l)`` (and so on), clipped to the grid.
 
@@ -35,18 +35,33 @@ FIELDS = 8
 
 
 @jit
-def node_set(w0, buf, table, l, I, J, K):
-    """Bit of node (l, I, J, K); False outside the level."""
-    nx = table[l, 1]
-    ny = table[l, 2]
-    nz = table[l, 3]
+def node_at(nx, ny, nz, nw, I, J, K):
+    """Index of the word holding node (I, J, K) in a level of shape
+    (nx, ny, nz) with nw words per column (offset of the level excluded);
+    -1 outside the level."""
     if I < 0 or J < 0 or K < 0 or I >= nx or J >= ny or K >= nz:
-        return False
-    if l == 0:
-        word = w0[I, J, K >> 5]
-    else:
-        word = buf[table[l, 0] + (I * ny + J) * table[l, 4] + (K >> 5)]
+        return -1
+    return (I * ny + J) * nw + (K >> 5)
+
+
+@jit
+def bit_of(word, K):
     return (int(word) >> (int(K) & 31)) & 1 == 1
+
+
+# A node's bit is read in its caller, ``w0[at]`` or ``buf[table[l, 0] + at]``
+# by level, with node_at and bit_of taking scalars only: on the CPU a helper
+# taking the arrays is not inlined by LLVM, or an array chosen by level is
+# reference-counted, and either made the queries 4-6x slower (measured).
+
+@jit
+def node_set(w0, buf, table, l, I, J, K):
+    """Bit of node (l, I, J, K) (for the drivers' one-off checks; the
+    descents inline it, see above)."""
+    at = node_at(table[l, 1], table[l, 2], table[l, 3], table[l, 4], I, J, K)
+    if at < 0:
+        return False
+    return bit_of(w0[at] if l == 0 else buf[table[l, 0] + at], K)
 
 
 @jit
@@ -78,8 +93,13 @@ def descend_same(a0, abuf, b0, bbuf, table, l0, I0, J0, K0, stack, base, found, 
     """Work item of the same-placement query rooted at node (l0, I0, J0, K0);
     returns the number of contact voxels found (stops at one without
     ``want_contacts``)."""
-    if not (node_set(a0, abuf, table, l0, I0, J0, K0)
-            and node_set(b0, bbuf, table, l0, I0, J0, K0)):
+    at = node_at(table[l0, 1], table[l0, 2], table[l0, 3], table[l0, 4], I0, J0, K0)
+    if at < 0:
+        return 0
+    if l0 == 0:
+        if not (bit_of(a0[at], K0) and bit_of(b0[at], K0)):
+            return 0
+    elif not (bit_of(abuf[table[l0, 0] + at], K0) and bit_of(bbuf[table[l0, 0] + at], K0)):
         return 0
     n = 0
     top = 0
@@ -101,13 +121,21 @@ def descend_same(a0, abuf, b0, bbuf, table, l0, I0, J0, K0, stack, base, found, 
                 mark(contacts, I, J, K)
                 continue
             return n
+        lc = l - 1
+        nx, ny, nz, nw, off = table[lc, 1], table[lc, 2], table[lc, 3], table[lc, 4], table[lc, 0]
         for c in range(8):
             ci = 2 * I + (c & 1)
             cj = 2 * J + ((c >> 1) & 1)
             ck = 2 * K + ((c >> 2) & 1)
-            if (node_set(a0, abuf, table, l - 1, ci, cj, ck)
-                    and node_set(b0, bbuf, table, l - 1, ci, cj, ck)):
-                put_node(stack, base + FIELDS * top, l - 1, ci, cj, ck)
+            at = node_at(nx, ny, nz, nw, ci, cj, ck)
+            if at < 0:
+                continue
+            if lc == 0:
+                both = bit_of(a0[at], ck) and bit_of(b0[at], ck)
+            else:
+                both = bit_of(abuf[off + at], ck) and bit_of(bbuf[off + at], ck)
+            if both:
+                put_node(stack, base + FIELDS * top, lc, ci, cj, ck)
                 top += 1
     return n
 
@@ -239,26 +267,29 @@ def rigid_step(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpi
         sa = (1 << la) * max(apitch[0], max(apitch[1], apitch[2]))
         sb = (1 << lb) * max(bpitch[0], max(bpitch[1], bpitch[2]))
         split_a = sa >= sb
+    # split node (l, I, J, K) of the chosen side into its set children
+    if split_a:
+        l, I, J, K = la - 1, Ia, Ja, Ka
+        nx, ny, nz, nw, off = atable[l, 1], atable[l, 2], atable[l, 3], atable[l, 4], atable[l, 0]
+    else:
+        l, I, J, K = lb - 1, Ib, Jb, Kb
+        nx, ny, nz, nw, off = btable[l, 1], btable[l, 2], btable[l, 3], btable[l, 4], btable[l, 0]
     n = 0
     for c in range(8):
-        di = c & 1
-        dj = (c >> 1) & 1
-        dk = (c >> 2) & 1
-        e = d + FIELDS * n
+        ci = 2 * I + (c & 1)
+        cj = 2 * J + ((c >> 1) & 1)
+        ck = 2 * K + ((c >> 2) & 1)
+        at = node_at(nx, ny, nz, nw, ci, cj, ck)
+        if at < 0:
+            continue
         if split_a:
-            ci = 2 * Ia + di
-            cj = 2 * Ja + dj
-            ck = 2 * Ka + dk
-            if not node_set(a0, abuf, atable, la - 1, ci, cj, ck):
+            if not bit_of(a0[at] if l == 0 else abuf[off + at], ck):
                 continue
-            put_pair(dst, e, la - 1, ci, cj, ck, lb, Ib, Jb, Kb)
+            put_pair(dst, d + FIELDS * n, l, ci, cj, ck, lb, Ib, Jb, Kb)
         else:
-            ci = 2 * Ib + di
-            cj = 2 * Jb + dj
-            ck = 2 * Kb + dk
-            if not node_set(b0, bbuf, btable, lb - 1, ci, cj, ck):
+            if not bit_of(b0[at] if l == 0 else bbuf[off + at], ck):
                 continue
-            put_pair(dst, e, la, Ia, Ja, Ka, lb - 1, ci, cj, ck)
+            put_pair(dst, d + FIELDS * n, la, Ia, Ja, Ka, l, ci, cj, ck)
         n += 1
     return n
 

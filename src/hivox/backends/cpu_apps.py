@@ -355,7 +355,7 @@ def _collide_rigid_serial(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, b
 # the octree arrays of hivox.collide._octree_arrays, for this backend
 
 def words_array(words):
-    return words
+    return words.reshape(-1)
 
 
 def table(host_table, words):
@@ -373,13 +373,13 @@ def _lanes(items):
     return max(1, min(items, 8 * numba.get_num_threads()))
 
 
-def collide_same(a, b, ls, items, want):
+def collide_same(a, b, ls, items, want, words_shape):
     """a, b: (level-0 words, coarse levels, table) of two octrees of the
     same placement; one work item per node of level ``ls``."""
     (a0, abuf, tab), (b0, bbuf, _) = a, b
     lanes = _lanes(items)
     found = np.zeros(1, np.int32)
-    contacts = np.zeros(a0.shape if want else (1, 1, 1), np.uint32)
+    contacts = np.zeros(words_shape if want else (1, 1, 1), np.uint32)
     counts = np.zeros(lanes, np.int64)
     stack_len = 8 * (8 * (ls + 1) + 1)
     if not want:
@@ -393,14 +393,14 @@ def collide_same(a, b, ls, items, want):
 
 def collide_rigid(a, b, R, t, slack, want):
     """a, b: (level-0 words, coarse levels, table, origin, pitch, top
-    level).  Breadth-first rounds from the pair of roots until the frontier
-    has enough pairs for the threads, then one depth-first work item per
-    frontier pair."""
-    a0, abuf, atable, aorigin, apitch, la0 = a
-    b0, bbuf, btable, borigin, bpitch, lb0 = b
+    level, words shape).  Breadth-first rounds from the pair of roots until
+    the frontier has enough pairs for the threads, then one depth-first
+    work item per frontier pair."""
+    a0, abuf, atable, aorigin, apitch, la0, ashape = a
+    b0, bbuf, btable, borigin, bpitch, lb0, bshape = b
     found = np.zeros(1, np.int32)
-    acontacts = np.zeros(a0.shape if want else (1, 1, 1), np.uint32)
-    bcontacts = np.zeros(b0.shape if want else (1, 1, 1), np.uint32)
+    acontacts = np.zeros(ashape if want else (1, 1, 1), np.uint32)
+    bcontacts = np.zeros(bshape if want else (1, 1, 1), np.uint32)
     args = (a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t, slack)
     # yes/no: few breadth-first rounds, then one serial depth-first walk (the
     # first contact ends it); contacts: enough pairs for every thread

@@ -465,7 +465,8 @@ def _collide_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin,
 # the octree arrays of hivox.collide._octree_arrays, for this backend
 
 def words_array(words):
-    return rt.raw(words)
+    arr = rt.raw(words)
+    return arr.reshape(arr.size)
 
 
 def table(host_table, words):
@@ -529,7 +530,7 @@ def _check_stack(entries):
                          f"{STACK_ENTRIES} entries); use device='cpu'")
 
 
-def collide_same(a, b, ls, items, want):
+def collide_same(a, b, ls, items, want, words_shape):
     """a, b: (level-0 words, coarse levels, table) of two octrees of the
     same placement; one work item per node of level ``ls``."""
     (a0, abuf, tab), (b0, bbuf, _) = a, b
@@ -539,7 +540,7 @@ def collide_same(a, b, ls, items, want):
     with dev.gpu, dev.lock:
         q = _query(dev)
         rt._memset0(dev, q.result)
-        contacts = _zeros(dev, a0.shape) if want else q.no_contacts
+        contacts = _zeros(dev, words_shape) if want else q.no_contacts
         rt.launch(dev, _collide_same, _blocks(items), BLOCK, a0, abuf, b0, bbuf, tab, ls, items,
                   q.found, q.count, want, contacts)
         found, pairs = (int(x) for x in q.result.copy_to_host())
@@ -548,12 +549,12 @@ def collide_same(a, b, ls, items, want):
 
 def collide_rigid(a, b, R, t, slack, want):
     """a, b: (level-0 words, coarse levels, table, origin, pitch, top
-    level).  Breadth-first rounds in one block until the frontier holds
+    level, words shape).  Breadth-first rounds in one block until the frontier holds
     FRONTIER pairs (FRONTIER_YES_NO for a yes/no query), then one
     depth-first walk per frontier pair: two launches, no host round trip
     between them."""
-    a0, abuf, atable, aorigin, apitch, la0 = a
-    b0, bbuf, btable, borigin, bpitch, lb0 = b
+    a0, abuf, atable, aorigin, apitch, la0, ashape = a
+    b0, bbuf, btable, borigin, bpitch, lb0, bshape = b
     index = _index(a0)
     dev = rt.get_device(index)
     _check_stack(7 * (la0 + lb0) + 1)
@@ -564,8 +565,8 @@ def collide_rigid(a, b, R, t, slack, want):
         h[0:3], h[3:6], h[6:9], h[9:12] = aorigin, apitch, borigin, bpitch
         h[12:21], h[21:24] = np.asarray(R, np.float64).reshape(9), t
         q.params.copy_to_device(h, stream=dev.stream)
-        acontacts = _zeros(dev, a0.shape) if want else q.no_contacts
-        bcontacts = _zeros(dev, b0.shape) if want else q.no_contacts
+        acontacts = _zeros(dev, ashape) if want else q.no_contacts
+        bcontacts = _zeros(dev, bshape) if want else q.no_contacts
         args = (a0, abuf, atable, q.aorigin, q.apitch, b0, bbuf, btable, q.borigin, q.bpitch,
                 q.R, q.t, float(slack))
         rt.launch(dev, _rigid_frontier, 1, BLOCK, *args, int(la0), int(lb0), q.fa, q.fb,
