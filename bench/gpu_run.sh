@@ -87,6 +87,12 @@ case "${1:-all}" in
     step 60 cuda_bench python bench/bench_cuda.py --sections table1,balance --scenes knot --repeat 10 --json "$out/cuda.json"
     NUMBA_NUM_THREADS=2 step 45 cpu_tree_2core taskset -c 0,1 python bench/bench_cpu.py --resolutions 256 --repeat 5 --scenes knot tree --no-peers --json "$out/cpu_2core.json"
     ;;
+  last_short)  # ~6 minutes: `last` cut down for a nearly spent budget
+    step 75 apps_tests python -m pytest tests/test_apps_cuda_sim.py -m cuda -q -rs -p no:cacheprovider
+    step 100 apps_bench python bench/bench_apps.py --devices cuda --repeat 3 --json "$out/apps.json"
+    step 130 gl_bench_big python bench/bench_gl.py --sizes 512 1024 --variants nv,exact,raster --repeat 3 --warmup 1 --cap 2 --e2e-repeat 0 --json "$out/gl_big.json"
+    step 50 cuda_bench python bench/bench_cuda.py --sections table1 --scenes knot --repeat 10 --json "$out/cuda.json"
+    ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs
     step 150 gl_tests python -m pytest tests/test_gl.py -q -rs
