@@ -93,6 +93,11 @@ case "${1:-all}" in
     step 130 gl_bench_big python bench/bench_gl.py --sizes 512 1024 --variants nv,exact,raster --repeat 3 --warmup 1 --cap 2 --e2e-repeat 0 --json "$out/gl_big.json"
     step 50 cuda_bench python bench/bench_cuda.py --sections table1 --scenes knot --repeat 10 --json "$out/cuda.json"
     ;;
+  micro)  # ~3 minutes: the new collision kernels on the GPU, their benchmark, the knot's schedule
+    step 75 apps_tests python -m pytest tests/test_apps_cuda_sim.py -m cuda -q -rs -p no:cacheprovider
+    step 45 apps_collision python bench/bench_apps.py --devices cuda,cpu --sections collision --repeat 3 --json "$out/apps_collision.json"
+    step 50 cuda_bench python bench/bench_cuda.py --sections table1 --scenes knot --repeat 10 --json "$out/cuda.json"
+    ;;
   smoke)
     step 240 cuda_tests python -m pytest tests -m cuda -q -rs
     step 150 gl_tests python -m pytest tests/test_gl.py -q -rs
