@@ -1,7 +1,8 @@
 """Compile the CUDA kernels to sm_90 PTX without a GPU and check the code:
 no fused multiply-add in float64 and every add/sub/mul rounded (``.rn``, which
 ptxas never fuses: the CPU's IEEE rounding is kept), the
-atomics are ``atom.global.or.b32``, no local-memory stack.
+atomics are ``atom.global.or.b32``, no local-memory stack (but in the
+collision kernels, whose depth-first stacks are local arrays).
 
 Needs numba-cuda with NVVM and NVRTC (``pip install 'hivox[cuda]'``), no
 GPU.  Run as a script (``tests/test_cuda.py`` does, in its own process,
@@ -76,7 +77,27 @@ def signatures(everything):
         ("popcount_partials", K.popcount_partials, (T.uint32[::1], T.int64[::1]), False),
         ("first_nonfinite", K.first_nonfinite, (T.float32[::1], T.float64[::1]), False),
     ]
-    return out
+    return out + collision_signatures()
+
+
+def collision_signatures():
+    """The collision kernels of backends/cuda_apps.py (their depth-first
+    stacks are local arrays: "local" marks them)."""
+    import hivox.backends.cuda as HC
+    HC._state["runtime"] = HC._state["runtime"] or "compile only"   # no GPU needed to compile
+    from hivox.backends import cuda_apps as A
+    u1, i2, i1, f1 = T.uint32[::1], T.int64[:, ::1], T.int64[::1], T.float64[::1]
+    u3, i32 = T.uint32[:, :, ::1], T.int32[::1]
+    octree = (u1, u1, i2, f1, f1)              # level 0, levels 1+, table, origin, pitch
+    rigid = octree + octree + (T.float64[:, ::1], f1, T.float64)
+    return [
+        ("collide_same", A._collide_same,
+         (u1, u1, u1, u1, i2, T.int64, T.int64, i1, i1, T.boolean, u3), "local"),
+        ("rigid_frontier", A._rigid_frontier,
+         rigid + (T.int64, T.int64, i32, i32, T.int64, i1, i1, i1, T.boolean, u3, u3), "local"),
+        ("collide_rigid", A._collide_rigid,
+         rigid + (i32, i32, i1, i1, i1, T.boolean, u3, u3), "local"),
+    ]
 
 
 def main(argv):
@@ -101,7 +122,7 @@ def main(argv):
             problems.append(f"{loose} add/sub/mul without .rn (ptxas may fuse them)")
         if atomics and not ors:
             problems.append("no atom.global.or.b32")
-        if ".local" in ptx:
+        if ".local" in ptx and atomics != "local":
             problems.append("uses local memory")
         print(f"{name:34s} {len(ptx):7d} chars  fma.f64={fma}  atom.or={ors}  "
               f"{'FAIL: ' + '; '.join(problems) if problems else 'ok'}", flush=True)
