@@ -45,12 +45,22 @@ def node_at(nx, ny, nz, nw, I, J, K):
 
 
 @jit
+def child_at(nx, ny, nz, nw, I, J, K, c):
+    """Child c (0..7) of node (I, J, K), in the level below of shape
+    (nx, ny, nz): its (I, J, K) and :func:`node_at` index (-1 outside)."""
+    ci = 2 * I + (c & 1)
+    cj = 2 * J + ((c >> 1) & 1)
+    ck = 2 * K + ((c >> 2) & 1)
+    return ci, cj, ck, node_at(nx, ny, nz, nw, ci, cj, ck)
+
+
+@jit
 def bit_of(word, K):
     return (int(word) >> (int(K) & 31)) & 1 == 1
 
 
 # A node's bit is read in its caller, ``w0[at]`` or ``buf[table[l, 0] + at]``
-# by level, with node_at and bit_of taking scalars only: on the CPU a helper
+# by level, with node_at, child_at and bit_of taking scalars only: on the CPU a helper
 # taking the arrays is not inlined by LLVM, or an array chosen by level is
 # reference-counted, and either made the queries 4-6x slower (measured).
 
@@ -124,10 +134,7 @@ def descend_same(a0, abuf, b0, bbuf, table, l0, I0, J0, K0, stack, base, found, 
         lc = l - 1
         nx, ny, nz, nw, off = table[lc, 1], table[lc, 2], table[lc, 3], table[lc, 4], table[lc, 0]
         for c in range(8):
-            ci = 2 * I + (c & 1)
-            cj = 2 * J + ((c >> 1) & 1)
-            ck = 2 * K + ((c >> 2) & 1)
-            at = node_at(nx, ny, nz, nw, ci, cj, ck)
+            ci, cj, ck, at = child_at(nx, ny, nz, nw, I, J, K, c)
             if at < 0:
                 continue
             if lc == 0:
@@ -276,10 +283,7 @@ def rigid_step(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpi
         nx, ny, nz, nw, off = btable[l, 1], btable[l, 2], btable[l, 3], btable[l, 4], btable[l, 0]
     n = 0
     for c in range(8):
-        ci = 2 * I + (c & 1)
-        cj = 2 * J + ((c >> 1) & 1)
-        ck = 2 * K + ((c >> 2) & 1)
-        at = node_at(nx, ny, nz, nw, ci, cj, ck)
+        ci, cj, ck, at = child_at(nx, ny, nz, nw, I, J, K, c)
         if at < 0:
             continue
         if split_a:
