@@ -99,26 +99,29 @@ def listing(folder):
 # ------------------------------------------------------------------ worker kill
 
 class KillOnce(distributed.WorkerPlugin):
-    """Kills worker ``target`` (os._exit) right after it finishes its
-    ``after``-th batch task, before the result reaches the scheduler: the
-    output is on disk but the scheduler must run the task again elsewhere.
-    A marker file keeps the restarted worker from dying again."""
+    """Kills the first worker (os._exit) to finish its ``after``-th batch
+    task, right then, before the result reaches the scheduler: the output is
+    on disk but the scheduler must run the task again elsewhere.  Whichever
+    worker gets there (a fixed one may be given too few tasks by the
+    scheduler, and the test would prove nothing); the marker file, created
+    exclusively, lets exactly one worker die, once."""
 
     idempotent = True
 
-    def __init__(self, target, after, marker):
-        self.target, self.after, self.marker = target, after, marker
+    def __init__(self, after, marker):
+        self.after, self.marker = after, marker
 
     def setup(self, worker):
-        self.worker = worker
         self.done = 0
 
     def transition(self, key, start, finish, **kwargs):
-        if (str(self.worker.name) == self.target and finish == "memory"
-                and str(key).startswith("hivox-voxelize") and not os.path.exists(self.marker)):
+        if finish == "memory" and str(key).startswith("hivox-voxelize"):
             self.done += 1
-            if self.done >= self.after:
-                open(self.marker, "w").close()
+            if self.done >= self.after and not os.path.exists(self.marker):
+                try:
+                    os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                except FileExistsError:
+                    return          # another worker is the one
                 os._exit(1)
 
 
@@ -126,7 +129,7 @@ def test_batch_survives_a_killed_worker(client, meshes, tmp_path):
     good, bad = meshes
     inputs = good[:5] + bad[:2] + good[5:] + bad[2:]
     marker = str(tmp_path / "killed")
-    client.register_plugin(KillOnce("0", 2, marker), name="kill-once")
+    client.register_plugin(KillOnce(2, marker), name="kill-once")
     try:
         rows = batch.voxelize_many(inputs, tmp_path / "out", client=client, resolution=RES,
                                    progress=False, manifest="manifest.csv")
