@@ -984,7 +984,8 @@ def test_all_set_helpers_against_dense():
     for trial in range(300):
         dense = np.ones(shape, bool)
         lo = rng.integers(0, shape, 3)
-        hi = np.minimum(lo + rng.integers(0, 4, 3), np.array(shape) - 1)
+        # z extents up to the whole column: boxes of one, two and three words
+        hi = np.minimum(lo + rng.integers(0, (4, 4, 70)), np.array(shape) - 1)
         if trial % 2:
             dense[tuple(rng.integers(lo, hi + 1))] = False      # one hole in the box
         dense &= rng.random(shape) < 0.999 if trial % 3 == 0 else True
@@ -995,9 +996,12 @@ def test_all_set_helpers_against_dense():
         zs = (lo[2] + 0.5, lo[2] + 0.5, hi[2] + 0.5)
         got = R.box_already_set(*ys, *zs, int(lo[0]), int(hi[0]), g.words, shape[1], shape[2], 0, 0, 0)
         assert got == want, (lo, hi)
-        rows = [R.all_set(g.words, i, int(lo[1]), int(hi[1]), int(lo[2]), int(hi[2]), 0)
+        rows = [R.all_set(g.words, i, i, int(lo[1]), int(hi[1]), int(lo[2]), int(hi[2]), 0)
                 for i in range(lo[0], hi[0] + 1)]
         assert all(rows) == want
+        box = R.all_set(g.words, int(lo[0]), int(hi[0]), int(lo[1]), int(hi[1]), int(lo[2]),
+                        int(hi[2]), 0)
+        assert box == want, ("all_set", lo, hi)
         # the same box seen through a window starting at (1, 2, 32)
         if lo[0] >= 1 and lo[1] >= 2 and lo[2] >= 32:
             win = g.words[1:, 2:, 1:].copy()

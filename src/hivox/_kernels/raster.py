@@ -278,7 +278,7 @@ def or_bits(words, i, j, w, mask):
 # absolute; the caller keeps r0..r1 inside the window's rows.
 
 
-@jit
+@jit(inline="always")
 def voxelize_triangle(verts, faces, f, r0, r1, words, nx, ny, nz, i0, j0, k0, method,
                       uv, alpha, threshold, use_alpha):
     """Voxelize rows r0..r1 of triangle f (vertices in grid units) into the
@@ -316,7 +316,7 @@ PROJECTION_X = 4
 SKIP_CHECK_WORDS = 64   # largest bounding box (in words) box_already_set scans
 
 
-@jit
+@jit(inline="always")
 def box_already_set(ay, by, cy, az, bz, cz, r0, r1, words, ny, nz, i0, j0, k0):
     """Whether every voxel of the work item's bounding box (rows r0..r1, the
     closed cells of the triangle's y and z extents, inside the window) is set
@@ -335,27 +335,33 @@ def box_already_set(ay, by, cy, az, bz, cz, r0, r1, words, ny, nz, i0, j0, k0):
     kb = min(kb, kw1)
     if r0 > r1 or ja > jb or ka > kb:
         return True      # no voxel of the window in the box: nothing to do
-    if (r1 - r0 + 1) * (jb - ja + 1) * ((kb >> 5) - (ka >> 5) + 1) > SKIP_CHECK_WORDS:
-        return False
-    for i in range(r0, r1 + 1):
-        if not all_set(words, i - i0, ja - j0, jb - j0, ka, kb, k0 >> 5):
-            return False
-    return True
+    return all_set(words, r0 - i0, r1 - i0, ja - j0, jb - j0, ka, kb, k0 >> 5)
 
 
-@jit
-def all_set(words, wi, wj0, wj1, ka, kb, w0):
-    """Whether words[wi, wj0..wj1] (window indices) hold every voxel k in
-    ka..kb (absolute; word w is words[..., w - w0]); True for an empty range.
-    Gives up (False) past SKIP_CHECK_WORDS words."""
-    if wj0 > wj1 or ka > kb:
+@jit(inline="always")
+def all_set(words, wi0, wi1, wj0, wj1, ka, kb, w0):
+    """Whether words[wi0..wi1, wj0..wj1] (window indices) hold every voxel k
+    in ka..kb (absolute; word w is words[..., w - w0]); True for an empty
+    range.  Gives up (False) past SKIP_CHECK_WORDS words.  The masks of the
+    first and last word are computed once: this scan is the hottest loop of
+    the conservative voxelizer on dense scenes (it proves most items and
+    columns have nothing to add)."""
+    if wi0 > wi1 or wj0 > wj1 or ka > kb:
         return True
-    if (wj1 - wj0 + 1) * ((kb >> 5) - (ka >> 5) + 1) > SKIP_CHECK_WORDS:
+    wa = ka >> 5
+    wb = kb >> 5
+    if (wi1 - wi0 + 1) * (wj1 - wj0 + 1) * (wb - wa + 1) > SKIP_CHECK_WORDS:
         return False
-    for j in range(wj0, wj1 + 1):
-        for w in range(ka >> 5, (kb >> 5) + 1):
-            m = word_mask(w, ka, kb)
-            if (words[wi, j, w - w0] & m) != m:
+    ma = word_mask(wa, ka, kb)
+    mb = word_mask(wb, ka, kb)
+    for i in range(wi0, wi1 + 1):
+        for j in range(wj0, wj1 + 1):
+            if (words[i, j, wa - w0] & ma) != ma:
+                return False
+            for w in range(wa + 1, wb):
+                if words[i, j, w - w0] != FULL32:
+                    return False
+            if wb > wa and (words[i, j, wb - w0] & mb) != mb:
                 return False
     return True
 
@@ -396,10 +402,10 @@ def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny,
         ra, rb = centre_span(z0, z1, nz)
         ra = max(ra, k0)
         rb = min(rb, kw1)
-        if all_set(words, i - i0, ja - j0, jb - j0, ra, rb, w0):
+        if all_set(words, i - i0, i - i0, ja - j0, jb - j0, ra, rb, w0):
             continue
         for j in range(ja, jb + 1):
-            if all_set(words, i - i0, j - j0, j - j0, ra, rb, w0):
+            if all_set(words, i - i0, i - i0, j - j0, j - j0, ra, rb, w0):
                 continue        # ... and so a column (before its interval maths)
             yc = j + 0.5
             q0, q1 = apply_terms(tyz, yc, z0, z1)
