@@ -108,5 +108,12 @@ case "${1:-all}" in
     step 150 gl_bench python bench/bench_gl.py --json "$out/gl.json"
     step 280 shadows_bench python bench/bench_shadows.py --tables 2 3 --repeats 5 --json "$out/shadows.json"
     ;;
+  s5)  # ~6 minutes: the CPU tree before/after session 5's raster change on the same 2 pinned cores
+        # (the old sources travel in .old_src), that change on the GPU (parity), the tree's CUDA numbers
+    NUMBA_NUM_THREADS=2 step 50 cpu_new taskset -c 0,1 python bench/bench_cpu.py --resolutions 256 --repeat 7 --scenes knot tree --no-peers --json "$out/cpu_new.json"
+    NUMBA_NUM_THREADS=2 step 50 cpu_old taskset -c 0,1 python .old_src/bench/bench_cpu.py --resolutions 256 --repeat 7 --scenes knot tree --no-peers --json "$out/cpu_old.json"
+    step 150 cuda_tests python -m pytest tests/test_cuda.py -m cuda -q -rs -p no:cacheprovider -k "paper_scenes or adversarial or fused or huge_triangles"
+    step 110 cuda_bench python bench/bench_cuda.py --sections table1 --scenes tree --repeat 5 --json "$out/cuda_tree.json"
+    ;;
   *) echo "unknown phase $1"; exit 2 ;;
 esac

@@ -138,6 +138,27 @@ def test_conservative_raster_modes(cr):
     assert_agree(ref.dense(a), ref.dense(b), a, verts, faces, "conservative", f"knot conservative {cr}")
 
 
+def test_auto_conservative_raster_picks_nv_only_below_the_size_limit():
+    """"auto" uses NV_conservative_raster where the driver offers it and the
+    grid's longest side is below NV_AUTO_BELOW (measured faster there), the
+    dilation elsewhere; "nv" and "dilate" are obeyed at every size."""
+    from types import SimpleNamespace
+    from hivox.backends.gl import _pipeline as P
+    n = P.NV_AUTO_BELOW
+    for offered in (True, False):
+        st = SimpleNamespace(caps=SimpleNamespace(nv_conservative_raster=offered, renderer="r"))
+        auto = P.Options(conservative_raster="auto")
+        assert P._use_nv(st, auto, (n - 1, 8, n - 1)) is offered
+        assert P._use_nv(st, auto, (8, n, 8)) is False
+        assert P._use_nv(st, auto, (4 * n, 4 * n, 4 * n)) is False
+        assert P._use_nv(st, P.Options(conservative_raster="dilate"), (8, 8, 8)) is False
+        if offered:
+            assert P._use_nv(st, P.Options(conservative_raster="nv"), (4 * n, 8, 8)) is True
+        else:
+            with pytest.raises(RuntimeError, match="GL_NV_conservative_raster"):
+                P._use_nv(st, P.Options(conservative_raster="nv"), (8, 8, 8))
+
+
 # --------------------------------------------------- adversarial triangles
 
 def _lattice_mesh(rng, shape, n):

@@ -33,7 +33,8 @@ to floating-point ties elsewhere.
     is a float.
 ``"conservative"``
     Each triangle is rasterized conservatively over the xy columns:
-    ``GL_NV_conservative_raster`` when the driver offers it (NVIDIA), else
+    ``GL_NV_conservative_raster`` when the driver offers it (NVIDIA) and
+    the grid's longest side is below 256 (where it measured faster), else
     the geometry-shader dilation of Hasselgren et al. (edges moved out by
     half a pixel, corners cut by the bounding box); the fragment shader
     computes its column's exact voxel range with the CPU's separating-axis
@@ -97,7 +98,8 @@ def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=No
         paper's raw rasterizer pipeline (see the module docstring).
     conservative_raster : {"auto", "nv", "dilate"}
         Conservative method and lines: NV_conservative_raster when available
-        ("auto"), required ("nv"), or the geometry-shader dilation.
+        and the grid's longest side is below 256 ("auto"), required ("nv"),
+        or the geometry-shader dilation.
     writer : {"atomic", "logic-op"}
         Triangles' fragment writes: imageAtomicOr into the words (default),
         or the paper's logic-op OR into RGBA32UI render targets plus a union

@@ -52,8 +52,9 @@ class Options:
         experiment; nothing is written).
     conservative_raster : "auto" | "nv" | "dilate"
         For the conservative method and lines: GL_NV_conservative_raster
-        ("auto" when the driver offers it) or the geometry-shader dilation of
-        Hasselgren et al.
+        ("auto": when the driver offers it and the grid's longest side is
+        below NV_AUTO_BELOW, where it is the faster) or the geometry-shader
+        dilation of Hasselgren et al.
     writer : "atomic" | "logic-op"
         How fragments write their bits: ``imageAtomicOr`` into the words
         image, or the paper's writer: masks in up to 8 RGBA32UI render
@@ -272,7 +273,15 @@ def _viewport(tile, three_axes):
     return (max(tx, ty), max(ty, tz))
 
 
-def _use_nv(st, opts):
+# "auto" takes NV_conservative_raster only for grids whose longest side is
+# below this: measured on an H100 (bench/RESULTS.md, OpenGL section) NV was
+# 1.3-1.6x faster than the dilation at 128^3 on the three scenes, but slower
+# on two of three at 256^3 and 512^3 and on all three at 1024^3 (spheres
+# 31.1 against 8.3 ms).  Both give the same voxels.
+NV_AUTO_BELOW = 256
+
+
+def _use_nv(st, opts, shape):
     if opts.conservative_raster == "dilate":
         return False
     if opts.conservative_raster == "nv":
@@ -280,14 +289,15 @@ def _use_nv(st, opts):
             raise RuntimeError(f"conservative_raster='nv' needs GL_NV_conservative_raster, which "
                                f"{st.caps.renderer} does not offer; use 'auto' or 'dilate'")
         return True
-    return st.caps.nv_conservative_raster
+    return st.caps.nv_conservative_raster and max(shape) < NV_AUTO_BELOW
 
 
-def triangle_program(st, method, opts, use_alpha, extra=()):
-    """(program, writes clip distances, uses NV conservative raster) for a method code."""
+def triangle_program(st, method, opts, use_alpha, shape, extra=()):
+    """(program, writes clip distances, uses NV conservative raster) for a
+    method code and a grid of ``shape``."""
     frag_empty = "empty.frag.glsl"
     if method == 0:
-        nv = _use_nv(st, opts)
+        nv = _use_nv(st, opts, shape)
         frag = frag_empty if opts.empty_fragment else "conservative.frag.glsl"
         return st.program("voxelize.vert.glsl", "conservative.geom.glsl", frag, list(extra)), True, nv
     defines = list(extra)
@@ -352,7 +362,7 @@ def draw_triangles(st, geom, tile, tex, shape, method, opts, placement, threshol
         targets = st.logic_op_targets(viewport, 3 if method == 1 else 1,
                                       _target_count(st, tile, method))
         extra = ("LOGIC_OP", f"NATT {targets.count}", "LAYERED")
-    prog, clip, nv = triangle_program(st, method, opts, use_alpha, extra)
+    prog, clip, nv = triangle_program(st, method, opts, use_alpha, shape, extra)
     uniforms = [("u_eps", EPS), ("u_grow", 0.0 if nv else 1.0), ("u_threshold", float(np.float32(threshold)))]
     textures = ()
     if use_alpha:
@@ -425,7 +435,7 @@ class LogicOpTargets:
 
 def draw_lines(st, geom, tile, tex, shape, opts, placement):
     import moderngl
-    nv = _use_nv(st, opts)
+    nv = _use_nv(st, opts, shape)
     frag = "empty.frag.glsl" if opts.empty_fragment else "conservative.frag.glsl"
     prog = st.program("voxelize.vert.glsl", "lines.geom.glsl", frag)
     uniforms = [("u_eps", EPS), ("u_grow", 0.0 if nv else 1.0)]
