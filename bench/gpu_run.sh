@@ -108,7 +108,7 @@ case "${1:-all}" in
     step 150 gl_bench python bench/bench_gl.py --json "$out/gl.json"
     step 280 shadows_bench python bench/bench_shadows.py --tables 2 3 --repeats 5 --json "$out/shadows.json"
     ;;
-  s5)  # ~6 minutes: the CPU tree before/after session 5's raster change on the same 2 pinned cores
+  s5)  # ~4 minutes: the CPU tree before/after session 5's raster change on the same 2 pinned cores
         # (the old sources travel in .old_src), that change on the GPU (parity), the tree's CUDA numbers
     NUMBA_NUM_THREADS=2 step 50 cpu_new taskset -c 0,1 python bench/bench_cpu.py --resolutions 256 --repeat 7 --scenes knot tree --no-peers --json "$out/cpu_new.json"
     NUMBA_NUM_THREADS=2 step 50 cpu_old taskset -c 0,1 python .old_src/bench/bench_cpu.py --resolutions 256 --repeat 7 --scenes knot tree --no-peers --json "$out/cpu_old.json"
