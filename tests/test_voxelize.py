@@ -1008,3 +1008,11 @@ def test_all_set_helpers_against_dense():
             got = R.box_already_set(*ys, *zs, int(lo[0]), int(hi[0]), win, shape[1], shape[2],
                                     1, 2, 32)
             assert got == want, ("window", lo, hi)
+    # a box of more than SKIP_CHECK_WORDS words is not scanned (False, even fully set);
+    # one of exactly that many is
+    full = BitGrid.from_dense(np.ones((8, 8, 64), bool)).words
+    assert R.SKIP_CHECK_WORDS == 4 * 8 * 2
+    assert R.all_set(full, 0, 3, 0, 7, 0, 63, 0)
+    assert not R.all_set(full, 0, 4, 0, 7, 0, 63, 0)
+    assert not R.box_already_set(0.5, 7.5, 0.5, 0.5, 0.5, 63.5, 0, 4, full, 8, 64, 0, 0, 0)
+    assert R.box_already_set(0.5, 7.5, 0.5, 0.5, 0.5, 63.5, 0, 3, full, 8, 64, 0, 0, 0)
