@@ -30,7 +30,7 @@ class _Host:
 
     @staticmethod
     def zeros_levels(shapes):
-        flat = np.zeros(sum(int(np.prod(s)) for s in shapes), np.uint32)
+        flat = np.zeros(levels_size(shapes), np.uint32)
         return flat, level_views(flat, shapes)
 
     @staticmethod
@@ -45,6 +45,11 @@ class _Host:
     @staticmethod
     def clear(words):
         words.fill(0)
+
+
+def levels_size(shapes):
+    """Words of arrays of ``shapes`` stored back to back (see level_views)."""
+    return sum(int(np.prod(s)) for s in shapes)
 
 
 def level_views(flat, shapes):

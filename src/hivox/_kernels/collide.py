@@ -4,9 +4,10 @@ An octree (``h.octree`` of a :class:`hivox.Hierarchy`) is read through
 two 1-D arrays: ``w0``, the grid's own words flattened (level 0), and
 ``buf``, the words of levels 1 and up back to back (``h.octree_flat``, the
 levels' own storage, so nothing is packed per query), level ``l >= 1`` at
-``buf[table[l, 0]:]`` (``table[0, 0]`` is 0).  ``table[l, 1:4]`` is level l's shape (nx, ny, nz)
-and ``table[l, 4]`` its words per column.  Node ``(l, I, J, K)`` covers the voxels
-``[I * 2^l, (I + 1) * 2^l)`` (and so on), clipped to the grid.
+``buf[table[l, 0]:]`` (``table[0, 0]`` is 0).  ``table[l, 1:4]`` is level
+l's shape (nx, ny, nz) and ``table[l, 4]`` its words per column.  Node
+``(l, I, J, K)`` covers the voxels ``[I * 2^l, (I + 1) * 2^l)`` (and so on),
+clipped to the grid.
 
 Same placement
     A work item is one node of a start level; it descends the two octrees

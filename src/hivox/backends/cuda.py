@@ -194,8 +194,8 @@ class DeviceOps:
 
     def zeros_levels(self, shapes):
         """One zeroed buffer for words of several shapes: (flat, views)."""
-        from .._devices import level_views
-        flat = self.zeros((sum(int(np.prod(s)) for s in shapes),))
+        from .._devices import level_views, levels_size
+        flat = self.zeros((levels_size(shapes),))
         return flat, [DeviceWords(v, self.index) for v in level_views(flat.array, shapes)]
 
     def copy(self, words):
