@@ -1,4 +1,4 @@
-"""Benchmark of the applications (issue 7), CPU and CUDA.
+"""Benchmark of the applications, CPU and CUDA.
 
 collision  the knot (52,992 triangles) against a moving copy of itself:
            ``transform``: b = the same grid moved by a rigid T(t) (a yes/no
@@ -34,8 +34,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
-from hivox.collide import collide  # noqa: E402
-from hivox.distance import distance_field  # noqa: E402
+from hivox.apps.collide import collide  # noqa: E402
+from hivox.apps.distance import distance_field  # noqa: E402
 
 SECTIONS = ("collision", "distance", "fill")
 
@@ -212,7 +212,7 @@ def bench_fill(devices, res, winding_res, repeat, out):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="hivox applications benchmark (issue 7)")
+    ap = argparse.ArgumentParser(description="hivox applications benchmark")
     ap.add_argument("--quick", action="store_true", help="small sizes, few repeats")
     ap.add_argument("--json", default=None, help="write the results as JSON to this path")
     ap.add_argument("--devices", default=None, help="comma list (default: cpu, and cuda if there)")

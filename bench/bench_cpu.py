@@ -1,4 +1,4 @@
-"""CPU benchmark of issue 2: voxelization of the paper's three scenes per method
+"""CPU benchmark: voxelization of the paper's three scenes per method
 at 128^3, 256^3, 512^3, hierarchy construction, and trimesh's ``voxelized``
 (methods "subdivide" and "ray") on the same scenes in the same run.
 

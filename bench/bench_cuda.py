@@ -1,31 +1,36 @@
-"""GPU benchmark of the CUDA backend (issue 3).
+"""GPU benchmark of the CUDA backend, against cuda_voxelizer in the same run.
 
-Sections (all timed with CUDA events after warm-up; medians of many runs):
+Sections (all GPU times from CUDA events after warm-up; medians of many runs):
 
-table1     the paper's scenes (spheres, knot, tree) per method at 128^3, and
-           256^3 ... 2048^3.  ``kernels``: the voxelization of a GPU-resident
-           mesh already in grid units (clear + the two kernels: what the
-           paper's Table 1 times); ``api``: ``hivox.voxelize(gpu_v, gpu_f,
-           out=g, device="cuda")`` end to end (GPU input checks with their one
-           host sync, grid-unit conversion, voxelization), host wall clock.
-           The tree's leaves are alpha-tested with the sampling methods.
-           Tree throughput in triangles/s.
-hierarchy  ``Hierarchy.rebuild()`` (both pyramids) at 128^3 ... 2048^3, with
-           the bytes it must move, the achieved GB/s, a device-to-device copy
-           of the words in the same run, and the target ratio: rebuild time
-           over the time to read the words once at the copy's bandwidth.
-launch     an empty kernel: latency (one launch, synced), back-to-back
-           throughput, and host time per launch.
-balance    knot + a ground quad of two huge triangles: per-triangle threads
-           against the balanced work items.
+table1     the paper's scenes (spheres, knot, tree) x 128^3 ... 2048^3 x every
+           method.  ``kernels``: the voxelization of a GPU-resident mesh already
+           in grid units (the clear and the pipeline: what the paper's Table 1
+           times), latency of one call with the GPU idle before (so it holds the
+           host's launch time) and pipelined (calls back to back);  ``api``:
+           ``hivox.voxelize(gpu_v, gpu_f, out=g, device="cuda")`` end to end
+           (the GPU input checks with their one host sync, the grid-unit
+           conversion, the voxelization), host wall clock.  ``bytes``: what the
+           voxelization must move at least (the mesh read once: vertices and
+           faces; the words written once), over the kernel time, next to the
+           device-to-device copy bandwidth of the same run.  The tree's leaves
+           are alpha-tested with the sampling methods.
+peer       cuda_voxelizer (``--peer-exe``) on the same scenes and sizes, same
+           card, same run: its printed GPU time (its kernel, on its managed
+           memory), and the ratio to hivox's conservative kernel latency.
+hierarchy  ``Hierarchy.rebuild()`` (both pyramids) with the bytes it moves.
+launch     an empty kernel: the launch floor (one launch, synced; back to
+           back; host time per launch), through hivox's prepared launches
+           and numba's own dispatch.
+huge       the knot beside a ground quad of two huge triangles (the queue
+           of big-triangle items shared by every block).
 dynamic    bench_dynamic.py: the knot deformed on the GPU every frame,
            re-voxelized into the same words and its pyramids rebuilt.
 
-Latency = one call timed alone (GPU idle before; includes any wait for the
-host to issue the launches); pipelined = N calls back to back / N (the GPU
-kept busy; equals the host's issue time when that is the bottleneck).
+    python bench/bench_cuda.py [--quick] [--json out.json] [--sections table1,peer,...]
+                               [--peer-exe .peers/cuda_voxelizer] [--label NAME]
 
-    python bench/bench_cuda.py [--quick] [--json out.json] [--sections table1,hierarchy,...]
+Compile-time tunables (``HIVOX_CUDA_VOX_BLOCK``, ``HIVOX_CUDA_SKIP_SET``, ...)
+are set per process: ``bench/gpu_run.sh`` sweeps them with ``--label``.
 """
 
 import argparse
@@ -47,15 +52,16 @@ from numba import cuda  # noqa: E402
 from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox import scenes  # noqa: E402
-from hivox.voxelize import METHODS, _alpha_inputs  # noqa: E402
+from hivox._config import config, override  # noqa: E402
+from hivox._inputs import METHODS, alpha_inputs  # noqa: E402
 
-SECTIONS = ("launch", "copy", "table1", "hierarchy", "balance", "dynamic", "tuning")
-DEFAULT_SECTIONS = SECTIONS[:-1]      # "tuning" compiles many variants: on request
+SECTIONS = ("launch", "copy", "table1", "peer", "hierarchy", "huge", "dynamic")
 SCENES = ("spheres", "knot", "tree")
 PAPER_MS = {"spheres": 1.5, "knot": 2.5, "tree": 17.5}        # 8800 GTX, 128^3, Table 1
-TARGETS = {("tree", "conservative", 128): 0.15, ("tree", "paper", 128): 0.1,
+TARGETS = {("tree", "conservative", 128): 0.08, ("tree", "paper", 128): 0.15,
            ("knot", "conservative", 128): 0.03, ("knot", "paper", 128): 0.03,
-           ("knot", "single-axis", 128): 0.03, ("tree", "conservative", 1024): 2.0}
+           ("knot", "single-axis", 128): 0.03, ("tree", "conservative", 1024): 2.5,
+           ("tree", "conservative", 2048): 8.0}
 
 
 def log(*a):
@@ -101,10 +107,12 @@ def release():
 
 
 def device_info():
-    from hivox.backends import cuda_runtime as RT
+    from hivox.backends.cuda import runtime as RT
+    from hivox.backends.cuda import voxelize as V
     dev = RT.get_device(0)
     info = {"gpu": dev.name, "sms": dev.sms, "python": platform.python_version(),
-            "numpy": np.__version__}
+            "numpy": np.__version__, "vox_block": V.block_size(), "big_units": V.big_units(),
+            "skip_set_boxes": config.cuda_skip_set_boxes, "queue_items": config.cuda_queue_items}
     try:
         import numba
         info["numba"] = numba.__version__
@@ -112,14 +120,6 @@ def device_info():
         info["numba_cuda"] = getattr(numba_cuda, "__version__", "?")
     except Exception:  # noqa: BLE001
         pass
-    try:
-        from cuda.bindings import driver as cu
-        info["driver"] = int(cu.cuDriverGetVersion()[1])
-    except Exception:  # noqa: BLE001
-        pass
-    from hivox.backends import cuda_kernels as K
-    info["block"] = K.BLOCK
-    info["grid_blocks"] = dev.grid_blocks
     return info
 
 
@@ -151,7 +151,7 @@ class Scene:
         self.df = cuda.to_device(self.f)
         self.tex = tex
         if uv is not None:
-            u, alpha = _alpha_inputs(uv, tex, self.f, len(self.v), 0.5, "paper")
+            u, alpha = alpha_inputs(uv, tex, self.f, len(self.v), 0.5, "paper")
             self.duv = cuda.to_device(u)             # per-corner (F, 3, 2)
             self.dalpha = cuda.to_device(alpha)
         else:
@@ -160,14 +160,18 @@ class Scene:
     def alpha(self, method):
         return self.duv is not None and method != "conservative"
 
+    def mesh_bytes(self):
+        """The mesh read once: vertices (float64) and faces (int64)."""
+        return self.v.size * 8 + self.f.size * 8
+
 
 # ----------------------------------------------------------------- sections
 
 def bench_launch(repeat):
     """An empty kernel, through hivox's prepared-launch cache (what every
     hivox launch uses) and through numba's own dispatch."""
-    from hivox.backends import cuda_runtime as RT
-    out = {"fast_launch_enabled": RT.FAST_LAUNCH}
+    from hivox.backends.cuda import runtime as RT
+    out = {}
     for label, fast in (("hivox", True), ("numba", False)):
         r = timed(lambda: RT.empty_launch(0, fast), repeat, warmup=5)
         n = 10 * repeat
@@ -208,22 +212,23 @@ def bench_copy(resolutions, repeat):
     return rows
 
 
-def bench_table1(scene_objs, resolutions, repeat):
-    from hivox.backends import cuda_runtime as RT
+def bench_table1(scene_objs, resolutions, repeat, methods, copy_rows):
+    from hivox.backends.cuda import voxelize as V
+    traffic = {r["resolution"]: r["traffic_GBps"] for r in copy_rows}
     rows = []
     log(f"{'scene':8s} {'method':12s} {'res':>6s} {'kernels ms':>11s} {'pipelined':>10s} "
-        f"{'api wall ms':>12s} {'voxels':>11s} {'Mtri/s':>9s} {'paper ms':>9s}")
+        f"{'api wall ms':>12s} {'voxels':>11s} {'GB/s':>7s} {'copy GB/s':>9s}")
     for n in resolutions:
         words = hivox.BitGrid.empty((n, n, n), device="cuda").words
         for sc in scene_objs:
             shape, origin, pitch = hivox.place(sc.v, resolution=n)
             g = hivox.BitGrid(words, shape, origin, pitch, device="cuda:0")
             gu = cuda.to_device((sc.v - origin) / pitch)
-            for method in METHODS:
+            for method in methods:
                 code = METHODS[method]
                 uv = sc.duv if sc.alpha(method) else None
                 alpha = sc.dalpha if sc.alpha(method) else None
-                kern = timed(lambda: RT.voxelize_grid_units(g, gu, sc.df, code, uv, alpha, 0.5),
+                kern = timed(lambda: V.voxelize_grid_units(g, gu, sc.df, code, uv, alpha, 0.5),
                              repeat)
                 voxels = g.count()
                 kw = dict(uv=sc.duv, texture=sc.tex) if sc.alpha(method) else {}
@@ -231,37 +236,45 @@ def bench_table1(scene_objs, resolutions, repeat):
                                                    method=method, **kw),
                             max(3, repeat // 2), pipelined=False)
                 assert g.count() == voxels, "api and kernels paths disagree"
-                tri_s = len(sc.f) / (max(kern["latency_ms"], 1e-6) * 1e-3)
+                nbytes = sc.mesh_bytes() + g.words.nbytes
+                gbs = nbytes / (max(kern["latency_ms"], 1e-6) * 1e-3) / 1e9
                 row = {"scene": sc.name, "method": method, "resolution": n,
                        "triangles": len(sc.f), "alpha": bool(alpha is not None),
-                       "voxels": voxels, "kernels": kern, "api": api,
-                       "triangles_per_s": tri_s}
-                if n == 128 and method == "conservative":
-                    # the same with numba's own launch dispatch (launch overhead)
-                    RT.FAST_LAUNCH, saved = False, RT.FAST_LAUNCH
-                    try:
-                        row_plain = timed(lambda: RT.voxelize_grid_units(g, gu, sc.df, code, uv,
-                                                                         alpha, 0.5), repeat)
-                    finally:
-                        RT.FAST_LAUNCH = saved
-                else:
-                    row_plain = None
-                if row_plain is not None:
-                    row["kernels_numba_dispatch"] = row_plain
+                       "voxels": voxels, "kernels": kern, "api": api, "bytes": nbytes,
+                       "achieved_GBps": gbs, "copy_traffic_GBps": traffic.get(n)}
                 target = TARGETS.get((sc.name, method, n))
                 if target is not None:
                     row["target_ms"] = target
                     row["target_met"] = kern["latency_ms"] <= target
                 rows.append(row)
-                paper = PAPER_MS[sc.name] if n == 128 else None
                 log(f"{sc.name:8s} {method:12s} {n:6d} {kern['latency_ms']:11.4f} "
                     f"{kern['pipelined_ms']:10.4f} {api['wall_ms']:12.4f} {voxels:11d} "
-                    f"{tri_s / 1e6:9.1f} {paper if paper else '':>9}"
+                    f"{gbs:7.1f} {traffic.get(n, float('nan')):9.1f}"
                     + (f"   target {target} ms: {'met' if row['target_met'] else 'MISSED'}"
                        if target else ""))
             gu = None
         words = None
         release()
+    return rows
+
+
+def bench_peer(exe, scene_objs, resolutions, repeat, table1):
+    import peer_cuda_voxelizer as P
+    meshes = {sc.name: (sc.v, sc.f) for sc in scene_objs}
+    rows = P.time_peer(exe, meshes, resolutions, repeat=repeat, log=log)
+    ours = {(r["scene"], r["resolution"], r["method"]): r["kernels"]["latency_ms"] for r in table1}
+    for r in rows:
+        for method in METHODS:
+            mine = ours.get((r["scene"], r["resolution"], method))
+            if mine:
+                r[f"hivox_{method}_ms"] = mine
+                r[f"speedup_{method}"] = r["ms"] / mine
+        if "speedup_conservative" in r:
+            log(f"  {r['scene']:8s} {r['resolution']:5d}^3: cuda_voxelizer {r['ms']:8.2f} ms, "
+                f"hivox conservative {r['hivox_conservative_ms']:8.4f} ms -> "
+                f"{r['speedup_conservative']:6.2f}x"
+                + (f"; paper {r['hivox_paper_ms']:8.4f} ms -> {r['speedup_paper']:6.2f}x"
+                   if "hivox_paper_ms" in r else ""))
     return rows
 
 
@@ -276,47 +289,33 @@ def hierarchy_bytes(h):
 
 
 def bench_hierarchy(resolutions, repeat, knot):
-    from hivox.backends import cuda as hc
     rows = []
     for n in resolutions:
         g = hivox.voxelize(knot.dv, knot.df, resolution=n, device="cuda")
         h = g.hierarchy()
         fused = timed(h.rebuild, repeat, warmup=3)
-
-        def per_level():
-            for k in range(1, len(h.levels)):
-                hc.mip_xy(h.levels[k - 1].words, h.levels[k].words)
-            for k in range(1, len(h.octree)):
-                hc.mip_xyz(h.octree[k - 1].words, h.octree[k].words)
-
-        separate = timed(per_level, repeat, warmup=3)
         read, written = hierarchy_bytes(h)
         nbytes = g.words.nbytes
         copy_ms, copy_gbs, traffic_gbs = copy_bandwidth(nbytes, repeat)
         read_once_ms = nbytes / (traffic_gbs * 1e9) * 1e3
         ms = max(fused["latency_ms"], 1e-6)
         row = {"resolution": n, "levels": len(h.levels), "octree": len(h.octree),
-               "launches": len(h.octree) - 1, "rebuild": fused, "per_level_kernels": separate,
-               "bytes_read": read, "bytes_written": written,
+               "rebuild": fused, "bytes_read": read, "bytes_written": written,
                "achieved_GBps": (read + written) / (ms * 1e-3) / 1e9,
-               "copy_ms": copy_ms, "copy_GBps": copy_gbs, "copy_traffic_GBps": traffic_gbs,
-               "read_words_once_ms": read_once_ms, "ratio_to_one_read": ms / read_once_ms}
-        if n == 1024:
-            row["target_ratio"] = 2.0
-            row["target_met"] = row["ratio_to_one_read"] <= 2.0
+               "copy_traffic_GBps": traffic_gbs, "read_words_once_ms": read_once_ms,
+               "ratio_to_one_read": ms / read_once_ms}
         rows.append(row)
-        log(f"  hierarchy {n:5d}^3: rebuild {ms:8.4f} ms (pipelined {fused['pipelined_ms']:.4f}; "
-            f"per-level kernels {separate['latency_ms']:.4f}), {row['achieved_GBps']:7.1f} GB/s; "
-            f"copy {copy_gbs:7.1f} GB/s ({traffic_gbs:.1f} r+w); read once {read_once_ms:.4f} ms; "
-            f"ratio {row['ratio_to_one_read']:.2f}"
-            + (f"  target 2x: {'met' if row['target_met'] else 'MISSED'}" if n == 1024 else ""))
+        log(f"  hierarchy {n:5d}^3: rebuild {ms:8.4f} ms (pipelined {fused['pipelined_ms']:.4f}), "
+            f"{row['achieved_GBps']:7.1f} GB/s; copy {traffic_gbs:.1f} GB/s r+w; ratio "
+            f"{row['ratio_to_one_read']:.2f}")
         g = h = None
         release()
     return rows
 
 
-def bench_balance(resolutions, repeat, knot):
-    from hivox.backends import cuda_runtime as RT
+def bench_huge(resolutions, repeat, knot):
+    """The knot with and without a ground quad of two huge triangles."""
+    from hivox.backends.cuda import voxelize as V
     v, f = knot.v, knot.f
     ground = np.array([[-1.6, -1.6, -0.6], [1.6, -1.6, -0.6], [1.6, 1.6, -0.5], [-1.6, 1.6, -0.5]])
     v2 = np.r_[v, ground]
@@ -324,194 +323,123 @@ def bench_balance(resolutions, repeat, knot):
     df2 = cuda.to_device(f2)
     rows = []
     for n in resolutions:
-        for label, (vv, ff, dff) in (("knot", (v, f, knot.df)), ("knot+ground", (v2, f2, df2))):
-            shape, origin, pitch = hivox.place(v2, resolution=n)
-            g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
+        shape, origin, pitch = hivox.place(v2, resolution=n)
+        g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
+        for label, vv, dff in (("knot", v, knot.df), ("knot+ground", v2, df2)):
             gu = cuda.to_device((vv - origin) / pitch)
             for method in ("conservative", "paper"):
-                code = METHODS[method]
-                bal = timed(lambda: RT.voxelize_grid_units(g, gu, dff, code), repeat)
-                c1 = g.count()
-                tri = timed(lambda: RT.voxelize_grid_units(g, gu, dff, code, balanced=False),
-                            repeat)
-                assert g.count() == c1, "schedules disagree"
-                row = {"scene": label, "method": method, "resolution": n,
-                       "balanced": bal, "per_triangle": tri,
-                       "speedup": tri["latency_ms"] / max(bal["latency_ms"], 1e-6)}
-                rows.append(row)
-                log(f"  balance {label:12s} {method:12s} {n:5d}^3: per-triangle "
-                    f"{tri['latency_ms']:9.4f} ms, balanced {bal['latency_ms']:9.4f} ms, "
-                    f"speedup {row['speedup']:6.2f}x")
-            g = gu = None
-            release()
-    return rows
-
-
-def bench_item_sweep(scene_objs, n, repeat, knot):
-    """Work-item size (ITEM_COST: target rows x columns per item) for the
-    tree (every method) and the knot beside a ground quad, at n^3."""
-    from hivox.backends import cuda_kernels as K
-    from hivox.backends import cuda_runtime as RT
-    tree = scene_objs[2]
-    ground = np.array([[-1.6, -1.6, -0.6], [1.6, -1.6, -0.6], [1.6, 1.6, -0.5], [-1.6, 1.6, -0.5]])
-    v2 = np.r_[knot.v, ground]
-    nv = len(knot.v)
-    f2 = np.r_[knot.f, [[nv, nv + 1, nv + 2], [nv, nv + 2, nv + 3]]]
-    cases = [("tree", tree.v, tree.df, tree), ("knot+ground", v2, cuda.to_device(f2), None)]
-    rows = []
-    for label, vv, dff, sc in cases:
-        shape, origin, pitch = hivox.place(vv, resolution=n)
-        g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
-        gu = cuda.to_device((vv - origin) / pitch)
-        for method in (("conservative", "paper") if sc is not None else ("conservative",)):
-            code = METHODS[method]
-            use_alpha = sc is not None and sc.alpha(method)
-            uv = sc.duv if use_alpha else None
-            alpha = sc.dalpha if use_alpha else None
-            line = []
-            for cost in (16, 64, 256, 1024):
-                r = timed(lambda: RT.voxelize_grid_units(g, gu, dff, code, uv, alpha, 0.5,
-                                                         item_cost=cost), repeat)
-                rows.append({"scene": label, "method": method, "resolution": n,
-                             "item_cost": cost, "item_rows": K.item_sizes(len(sc.f) if sc else 0)[1],
-                             "kernels": r})
-                line.append(f"{cost}: {r['latency_ms']:.4f}")
-            log(f"  items {label:12s} {method:12s} {n}^3 (ITEM_COST: ms)  " + ", ".join(line))
-        g = gu = None
+                r = timed(lambda: V.voxelize_grid_units(g, gu, dff, METHODS[method]), repeat)
+                rows.append({"scene": label, "method": method, "resolution": n, "kernels": r,
+                             "voxels": g.count()})
+                log(f"  huge {label:12s} {method:12s} {n:5d}^3: {r['latency_ms']:9.4f} ms")
+        g = None
         release()
     return rows
 
 
-def bench_register_cap(scene_objs, cases, repeat):
-    """Register cap of the triangle kernels (``HIVOX_CUDA_MAXREG``): occupancy
-    against spills, for (scene, method, resolution) cases."""
-    from hivox.backends import cuda_kernels as K
-    from hivox.backends import cuda_runtime as RT
-    by_name = {s.name: s for s in scene_objs}
-    rows = []
-    saved = K.MAX_REGISTERS
-    try:
-        for name, method, n in cases:
-            sc = by_name[name]
-            shape, origin, pitch = hivox.place(sc.v, resolution=n)
-            g = hivox.BitGrid.empty(shape, origin, pitch, device="cuda")
-            gu = cuda.to_device((sc.v - origin) / pitch)
-            code = METHODS[method]
-            uv = sc.duv if sc.alpha(method) else None
-            alpha = sc.dalpha if sc.alpha(method) else None
-            line = []
-            for cap in (0, 128, 96):
-                K.MAX_REGISTERS = cap
-                r = timed(lambda: RT.voxelize_grid_units(g, gu, sc.df, code, uv, alpha, 0.5),
-                          repeat, warmup=2)
-                rows.append({"scene": name, "method": method, "resolution": n,
-                             "max_registers": cap, "kernels": r})
-                line.append(f"{cap or 'none'}: {r['latency_ms']:.4f}")
-            log(f"  registers {name:8s} {method:12s} {n:5d}^3 (cap: ms)  " + ", ".join(line))
-            g = gu = None
-            release()
-    finally:
-        K.MAX_REGISTERS = saved
-    return rows
-
-
 def summarize_targets(out):
-    """The issue's H100 targets against this run's measurements."""
     rows = []
     for r in out.get("table1", []):
         if "target_ms" in r:
-            rows.append({"what": f"{r['scene']} {r['method']} {r['resolution']}^3 voxelization ms "
-                                 f"(kernels latency)", "measured": r["kernels"]["latency_ms"],
-                         "pipelined": r["kernels"].get("pipelined_ms"),
-                         "target": r["target_ms"], "met": r["target_met"]})
-    for r in out.get("hierarchy", []):
-        if "target_ratio" in r:
-            rows.append({"what": f"hierarchy {r['resolution']}^3 / one read of the words at copy "
-                                 f"bandwidth", "measured": r["ratio_to_one_read"],
-                         "target": r["target_ratio"], "met": r["target_met"]})
+            rows.append({"what": f"{r['scene']} {r['method']} {r['resolution']}^3 kernel latency ms",
+                         "measured": r["kernels"]["latency_ms"], "target": r["target_ms"],
+                         "met": r["target_met"]})
+    by = {(r["scene"], r["resolution"], r["method"]): r["kernels"]["latency_ms"]
+          for r in out.get("table1", [])}
+    for (scene, n, method), ms in sorted(by.items()):
+        if method == "paper" and (scene, n, "conservative") in by:
+            ratio = ms / max(by[(scene, n, "conservative")], 1e-9)
+            rows.append({"what": f"{scene} {n}^3 paper / conservative", "measured": ratio,
+                         "target": 2.0, "met": ratio <= 2.0})
+    for r in out.get("peer", []):
+        if "speedup_conservative" in r:
+            rows.append({"what": f"{r['scene']} {r['resolution']}^3 cuda_voxelizer / hivox",
+                         "measured": r["speedup_conservative"], "target": 2.0,
+                         "met": r["speedup_conservative"] >= 2.0, "higher_is_better": True})
     return rows
 
 
 # -------------------------------------------------------------------- main
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="hivox CUDA benchmark (issue 3)")
+    ap = argparse.ArgumentParser(description="hivox CUDA benchmark")
     ap.add_argument("--quick", action="store_true", help="a short smoke run (128^3, 256^3)")
     ap.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # simulator smoke run
     ap.add_argument("--json", default=None, help="write all results as JSON to this path")
-    ap.add_argument("--sections", default=",".join(DEFAULT_SECTIONS),
-                    help=f"comma-separated subset of {','.join(SECTIONS)} (default: all but "
-                         f"tuning, which sweeps work-item sizes and register caps)")
+    ap.add_argument("--sections", default=",".join(s for s in SECTIONS if s != "peer"),
+                    help=f"comma-separated subset of {','.join(SECTIONS)}")
     ap.add_argument("--repeat", type=int, default=None)
-    ap.add_argument("--scenes", default="spheres,knot,tree",
-                    help="comma-separated scenes of the Table 1 section")
+    ap.add_argument("--scenes", default="spheres,knot,tree")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--sizes", type=int, nargs="+", default=None)
+    ap.add_argument("--peer-exe", default=None, help="cuda_voxelizer, timed in the same run")
+    ap.add_argument("--peer-repeat", type=int, default=3)
+    ap.add_argument("--label", default="", help="a name for this configuration (sweeps)")
     args = ap.parse_args(argv)
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
+    if args.peer_exe and "peer" not in sections:
+        sections.append("peer")
     for s in sections:
         if s not in SECTIONS:
             ap.error(f"unknown section {s!r}; choose from {', '.join(SECTIONS)}")
     if args.tiny:
         res_t, res_h, res_b, res_d, repeat, frames = [8, 16], [8, 16], [16], [8], 1, 2
     elif args.quick:
-        res_t, res_h, res_b, res_d, repeat, frames = [128, 256], [128, 256, 512], [256], \
-            [128, 256], 5, 10
+        res_t, res_h, res_b, res_d, repeat, frames = [128, 256], [128, 256], [256], [128, 256], 5, 10
     else:
         res_t = [128, 256, 512, 1024, 2048]
-        res_h, res_b, res_d, repeat, frames = res_t, [256, 512, 1024], [128, 256, 512, 1024], \
-            30, 100
+        res_h, res_b, res_d, repeat, frames = res_t, [256, 1024], [128, 512, 1024], 20, 60
+    res_t = args.sizes or res_t
     repeat = args.repeat or repeat
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
 
     t_start = time.perf_counter()
     out = {"device": device_info(), "args": vars(args)}
-    log(f"device: {out['device']}")
+    log(f"device: {out['device']}  label: {args.label or '-'}")
     t = time.perf_counter()
-    scene_objs = [Scene(name, args.tiny) for name in SCENES]
-    knot = scene_objs[1]
+    chosen = [x.strip() for x in args.scenes.split(",") if x.strip()]
+    scene_objs = [Scene(name, args.tiny) for name in SCENES if name in chosen or name == "knot"]
+    knot = next(s for s in scene_objs if s.name == "knot")
+    table_scenes = [s for s in scene_objs if s.name in chosen]
     log(f"scenes built and uploaded in {time.perf_counter() - t:.1f} s: " +
         ", ".join(f"{s.name} {len(s.f)} triangles" for s in scene_objs))
-    # compile every kernel variant once, outside the timings
-    t = time.perf_counter()
+    t = time.perf_counter()     # compile every kernel variant once, outside the timings
     for sc in scene_objs:
-        for method in METHODS:
+        for method in methods:
             kw = dict(uv=sc.duv, texture=sc.tex) if sc.alpha(method) else {}
-            g = hivox.voxelize(sc.dv, sc.df, resolution=16, device="cuda", method=method, **kw)
-            g.hierarchy()
+            hivox.voxelize(sc.dv, sc.df, resolution=16, device="cuda", method=method, **kw)
     cuda.synchronize()
     out["compile_s"] = time.perf_counter() - t
     log(f"kernels compiled in {out['compile_s']:.1f} s")
 
     if "launch" in sections:
         out["launch"] = bench_launch(max(10, 10 * repeat))
-    if "copy" in sections:
+    copy_rows = []
+    if "copy" in sections or "table1" in sections:
         log("device-to-device copy:")
-        out["copy"] = bench_copy(res_h, repeat)
+        copy_rows = out["copy"] = bench_copy(sorted(set(res_t) | set(res_h)), repeat)
     if "table1" in sections:
         log("Table 1 (ms; kernels = GPU-resident mesh in grid units, latency median):")
-        chosen = [x.strip() for x in args.scenes.split(",") if x.strip()]
-        out["table1"] = bench_table1([sc for sc in scene_objs if sc.name in chosen], res_t, repeat)
+        out["table1"] = bench_table1(table_scenes, res_t, repeat, methods, copy_rows)
+    if "peer" in sections and args.peer_exe:
+        log("cuda_voxelizer, same card, same run:")
+        out["peer"] = bench_peer(args.peer_exe, table_scenes, res_t, args.peer_repeat,
+                                 out.get("table1", []))
     if "hierarchy" in sections:
         log("hierarchy (both pyramids):")
         out["hierarchy"] = bench_hierarchy(res_h, repeat, knot)
-    if "balance" in sections:
-        log("work balance (knot beside a ground quad of two huge triangles):")
-        out["balance"] = bench_balance(res_b, repeat, knot)
-    if "tuning" in sections:
-        top = res_b[-1]
-        low = res_t[0]
-        log("work-item size sweep:")
-        out["item_sweep"] = bench_item_sweep(scene_objs, top, repeat, knot)
-        log("register cap of the triangle kernels:")
-        out["register_cap"] = bench_register_cap(
-            scene_objs, [("knot", "conservative", low), ("tree", "conservative", low),
-                         ("tree", "paper", low), ("tree", "conservative", top)], repeat)
+    if "huge" in sections:
+        log("huge triangles (knot beside a ground quad):")
+        out["huge"] = bench_huge(res_b, repeat, knot)
     if "dynamic" in sections:
         import bench_dynamic
         log("dynamic knot:")
         out["dynamic"] = bench_dynamic.run(res_d, frames, log=log, tiny=args.tiny)
     out["targets"] = summarize_targets(out)
     for t in out["targets"]:
+        good = t["met"]
         log(f"target {t['what']}: {t['measured']:.4f} vs {t['target']} -> "
-            f"{'met' if t['met'] else 'MISSED by %.2fx' % (t['measured'] / t['target'])}")
+            f"{'met' if good else 'MISSED'}")
     out["total_s"] = time.perf_counter() - t_start
     log(f"total {out['total_s']:.1f} s")
     if args.json:

@@ -65,7 +65,7 @@ def deform_kernel():
 
 
 def run(resolutions, frames, method="conservative", log=print, tiny=False):
-    from hivox.backends import cuda_runtime as RT
+    from hivox.backends.cuda import voxelize as RT
 
     v, f = scenes.knot(segments=24, sides=8) if tiny else scenes.knot()
     deform = deform_kernel()
@@ -120,7 +120,7 @@ def run(resolutions, frames, method="conservative", log=print, tiny=False):
 
 
 def _method_code(method):
-    from hivox.voxelize import METHODS
+    from hivox._inputs import METHODS
     return METHODS[method]
 
 

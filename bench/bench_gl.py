@@ -1,4 +1,4 @@
-"""GL benchmark of issue 6: the paper's rasterizer pipeline (device="gl") on its
+"""GL benchmark: the paper's rasterizer pipeline (device="gl") on its
 three scenes, per method and resolution, timed on the GPU with GL timer
 queries (``ctx.query(time=True)`` around the clear and the draw of one
 voxelization; the geometry stays in GPU buffers, as in a renderer).
@@ -34,7 +34,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 import hivox  # noqa: E402
-from hivox.backends import gl  # noqa: E402
+from hivox import gl  # noqa: E402
 
 METHODS = ("conservative", "paper", "single-axis")
 

@@ -1,4 +1,4 @@
-"""Benchmark of issue 9 (several GPUs of one host): in ONE call, the dataset
+"""Benchmark of several GPUs of one host: in ONE call, the dataset
 batch and the tree at 4096^3 tiled, each on 1 GPU and on all N GPUs (one Dask
 worker per card, pinned with CUDA_VISIBLE_DEVICES and the resource GPU=1),
 reporting the speed-up, its fraction of linear (target: batch >= 0.8 x N) and
@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
-from hivox import batch, tiled  # noqa: E402
+from hivox.scale import batch, tiled  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_batch import shares, write_meshes  # noqa: E402

@@ -35,7 +35,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from _common import write_json  # noqa: E402
 import hivox  # noqa: E402
-from hivox import shadows  # noqa: E402
+from hivox.rendering import shadows  # noqa: E402
 
 SCENES = ("knot", "tree", "spheres")
 TABLE2_SPP = (1, 4, 8, 16, 32, 128, 512)
@@ -55,9 +55,8 @@ def log(*a):
 
 def cuda_ok():
     try:
-        from hivox.backends import trace_cuda
-        trace_cuda.require_cuda("cuda:0")
-        return True
+        from hivox.backends import cuda
+        return cuda.available()
     except Exception:  # noqa: BLE001 - no GPU: CPU-only run
         return False
 
@@ -101,8 +100,7 @@ def shadows_empty():
 
 def time_cuda(scene, keys, spp, repeats, warmup=2):
     from numba import cuda
-    from hivox.backends import trace_cuda
-    with trace_cuda.on(scene.device):
+    with cuda.gpus[int(scene.device.split(":")[1])]:
         image, visible = scene.shade(keys, spp, 0)          # compile + warm-up
         for _ in range(warmup - 1):
             scene.shade(keys, spp, 0, image=image, visible=visible)
@@ -304,11 +302,11 @@ def main(argv=None):
         args.embree_rays = 200_000
     gpu = cuda_ok()
     if gpu:
-        from hivox.backends import trace_cuda
-        trace_cuda.MAPPING = args.mapping
-        trace_cuda.MAX_REGISTERS = args.max_registers
+        from hivox._config import config
+        config.trace_mapping = args.mapping          # a benchmark process: set once
+        config.trace_max_registers = args.max_registers or 0
         if args.threads:
-            trace_cuda.THREADS = args.threads
+            config.trace_threads = args.threads
     main_dev = args.device or ("cuda:0" if gpu else "cpu")
     if main_dev.startswith("cuda") and not gpu:
         raise SystemExit("bench_shadows: --device cuda but no usable CUDA GPU here")

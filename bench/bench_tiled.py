@@ -1,4 +1,4 @@
-"""Benchmark of issue 8 (grids larger than memory): the paper's tree voxelized
+"""Benchmark of grids larger than memory: the paper's tree voxelized
 tile by tile into a local Zarr store at 4096^3 and 8192^3 on this machine's
 CPU (time, bytes written, non-empty tile fraction), beside the in-memory
 voxelizer at 2048^3 (and the tiled path at 2048^3, to show its overhead).
@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
-from hivox import tiled  # noqa: E402
+from hivox.scale import tiled  # noqa: E402
 
 
 def du(path):

@@ -27,7 +27,7 @@ def sphere(radius, centre, slices=48, stacks=32):
 
 def run(resolution=96, out="csg.png", mesh=None, size=256, device="cpu", quiet=False):
     from hivox.io.png import write_png
-    from hivox.render import render
+    from hivox.rendering.preview import render
     kv, kf = hivox.scenes.knot()
     sv, sf = sphere(0.55, (0.45, 0.0, 0.0))
     bounds = np.array([[-1.0, -1.0, -0.6], [1.0, 1.0, 0.6]])
@@ -44,7 +44,7 @@ def run(resolution=96, out="csg.png", mesh=None, size=256, device="cpu", quiet=F
             print(f"{name:14s} {g.count():8d} voxels")
     write_png(out, np.concatenate(pictures, axis=1))
     if mesh:
-        from hivox.repair import well_composed
+        from hivox.apps.repair import well_composed
         from hivox.io.meshes import write_voxel_mesh
         g = results["knot - sphere"].to("cpu")
         solid, _ = well_composed(np.pad(g.to_dense(), 1))

@@ -1,6 +1,20 @@
 """Test configuration: JIT cache off (Numba's cache misses edits to helpers in
-other files), fixed hypothesis profile, and the device list every
-device-parametrized test runs on."""
+other files), a fixed hypothesis profile, and the devices tests run on.
+
+Devices
+-------
+A test written once takes the ``device`` fixture and runs on ``"cpu"`` and on
+``"cuda"``; the ``"cuda"`` run carries the ``cuda`` mark.  ``CUDA_MODE`` says
+what ``"cuda"`` is in this process:
+
+``"gpu"``   a real GPU (``pytest -m cuda`` on the GPU machine runs every
+            CUDA test, including the ``gpu``-marked ones: full-size inputs,
+            PyTorch / CuPy interop, compiled-code checks)
+``"sim"``   numba-cuda's simulator (``NUMBA_ENABLE_CUDASIM=1``: the second
+            pytest invocation of ``.ci/run``, ``-m "cuda and not gpu"``, tiny
+            inputs and tiny thread blocks)
+``None``    neither: ``cuda`` tests skip cleanly, saying why
+"""
 
 import os
 
@@ -16,6 +30,7 @@ settings.load_profile("hivox")
 
 
 def cuda_available():
+    """Whether a real CUDA GPU is usable here (never under the simulator)."""
     if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1":
         return False
     try:
@@ -23,6 +38,42 @@ def cuda_available():
         return cuda.is_available()
     except Exception:  # noqa: BLE001 - any failure means no usable GPU
         return False
+
+
+def _cuda_mode():
+    if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1":
+        try:
+            import numba.cuda  # noqa: F401
+        except Exception:  # noqa: BLE001
+            return None
+        return "sim"
+    return "gpu" if cuda_available() else None
+
+
+CUDA_MODE = _cuda_mode()
+SIM = CUDA_MODE == "sim"
+
+
+def pytest_configure(config):
+    if SIM:   # pure-Python uint32 arithmetic of the shared bodies overflows harmlessly
+        config.addinivalue_line("filterwarnings", "ignore:overflow encountered:RuntimeWarning")
+
+
+def pytest_collection_modifyitems(config, items):
+    no_gpu = pytest.mark.skip(reason="needs a CUDA GPU")
+    no_cuda = pytest.mark.skip(reason="needs a CUDA GPU or the numba-cuda simulator "
+                                      "(NUMBA_ENABLE_CUDASIM=1, see .ci/run)")
+    for item in items:
+        if "gpu" in item.keywords and CUDA_MODE != "gpu":
+            item.add_marker(no_gpu)
+        elif "cuda" in item.keywords and CUDA_MODE is None:
+            item.add_marker(no_cuda)
+
+
+@pytest.fixture(params=["cpu", pytest.param("cuda", marks=pytest.mark.cuda)])
+def device(request):
+    """Run the test on the CPU and on CUDA (a GPU or the simulator)."""
+    return request.param
 
 
 @pytest.fixture

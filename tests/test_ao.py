@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import hivox
-from hivox import ao
+from hivox.rendering import ao
 from hivox.grid import BitGrid
 
 
@@ -76,7 +76,7 @@ def test_ambient_occlusion_image():
 
 def test_render_grid_ao_and_cli(tmp_path):
     from hivox.cli import main
-    from hivox.render import render
+    from hivox.rendering.preview import render
     g = hivox.voxelize(*hivox.scenes.knot(segments=48, sides=10), resolution=24)
     plain = render(g, size=40, method="trace")
     np.testing.assert_array_equal(ao.render_grid_ao(g, size=40, strength=0.0), plain)

@@ -19,7 +19,7 @@ trimesh = pytest.importorskip("trimesh")
 import cloudpickle  # noqa: E402
 
 import hivox  # noqa: E402
-from hivox import batch  # noqa: E402
+from hivox.scale import batch  # noqa: E402
 from hivox.io.npz import load_npz  # noqa: E402
 
 # the kill plugin below runs in the workers, which cannot import this file

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import hivox
-from hivox.collide import collide
+from hivox.apps.collide import collide
 from hivox.grid import BitGrid
 
 from ref_apps import box_pairs, rigid
@@ -58,9 +58,8 @@ def knot_grid(n):
 def test_rigid_transform_never_misses_and_reports_no_extra(seed, spread, frontier):
     # frontier: pairs before the parallel depth-first walks take over (1: at
     # once; 10**9: breadth first down to the voxels)
-    from hivox.backends import cpu_apps
-    cpu_apps.RIGID_FRONTIER = frontier
-    try:
+    from hivox._config import override
+    with override(cpu_rigid_frontier=frontier or 0):
         a = knot_grid(14)
         b = BitGrid.from_dense(a.to_dense()[:, ::-1], a.origin + 0.1, a.pitch * 1.3)
         T = rigid(seed, spread)
@@ -81,8 +80,6 @@ def test_rigid_transform_never_misses_and_reports_no_extra(seed, spread, frontie
         assert r.pairs == len(exact)
         np.testing.assert_array_equal(got_a, want_a)
         np.testing.assert_array_equal(got_b, want_b)
-    finally:
-        cpu_apps.RIGID_FRONTIER = None
 
 
 def test_touching_faces_are_contacts():

@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 import hivox
-from hivox import convert
+from hivox.io import convert
 
-from conftest import cuda_available
 
 HAVE_TRIMESH = importlib.util.find_spec("trimesh") is not None
 HAVE_TORCH = importlib.util.find_spec("torch") is not None
@@ -142,7 +141,7 @@ def test_open3d_needs_cubic_voxels(rng):
 # ---------------------------------------------------------------- on the GPU
 
 @pytest.mark.cuda
-@pytest.mark.skipif(not cuda_available(), reason="no CUDA GPU")
+@pytest.mark.gpu
 @pytest.mark.skipif(not HAVE_TORCH, reason="torch not installed")
 def test_to_torch_cuda_stays_on_the_gpu(rng):
     import torch
@@ -158,7 +157,7 @@ def test_to_torch_cuda_stays_on_the_gpu(rng):
 
 
 @pytest.mark.cuda
-@pytest.mark.skipif(not cuda_available(), reason="no CUDA GPU")
+@pytest.mark.gpu
 def test_to_cupy_cuda(rng):
     cp = pytest.importorskip("cupy")
     g = _grid(rng, shape=(9, 5, 70))

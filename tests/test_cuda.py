@@ -9,11 +9,10 @@ GPU inputs (numba, PyTorch, CuPy: each only if installed), zero-copy
 exports, ``out=`` reuse, a dynamic frame, and the 2048^3 grid.
 
 Without a GPU this file still checks the failure message, that importing
-hivox does not import numba-cuda, and (when NVVM/NVRTC are installed) that
-the kernels compile to PTX without float64 FMA contraction.
+hivox does not import numba-cuda, and the DLPack writer and reader; the
+compiled kernels' code is checked by tests/test_ptx.py.
 """
 
-import importlib.util
 import os
 import re
 import subprocess
@@ -31,7 +30,7 @@ from conftest import cuda_available
 HERE = os.path.dirname(os.path.abspath(__file__))
 METHODS = ("conservative", "paper", "single-axis")
 HAS_GPU = cuda_available()
-gpu = pytest.mark.skipif(not HAS_GPU, reason="needs a CUDA GPU")
+gpu = pytest.mark.gpu          # a real GPU: full-size inputs, compiled-code checks
 
 
 def cpu_twin(g, v, f, **kw):
@@ -71,7 +70,7 @@ class _HostExport:
         self.a = a
 
     def __dlpack__(self, stream=None, **kw):
-        from hivox.backends import cuda_dlpack as D
+        from hivox.backends.cuda import dlpack as D
         return D.export_capsule(self.a.ctypes.data, self.a.shape,
                                 self.a.strides if not self.a.flags.c_contiguous else None,
                                 self.a.dtype, D.KDL_CPU, 0, self)
@@ -83,7 +82,7 @@ class _HostExport:
 def test_dlpack_export_is_zero_copy_and_keeps_its_owner_alive():
     import gc
     import weakref
-    from hivox.backends import cuda_dlpack as D
+    from hivox.backends.cuda import dlpack as D
     a = np.arange(2 * 3 * 5, dtype=np.uint32).reshape(2, 3, 5)
     for source in (a, a[:, ::2, 1:]):
         owner = _HostExport(source)
@@ -104,7 +103,7 @@ def test_dlpack_export_is_zero_copy_and_keeps_its_owner_alive():
 
 
 def test_dlpack_import_reads_a_producer_capsule():
-    from hivox.backends import cuda_dlpack as D
+    from hivox.backends.cuda import dlpack as D
     a = np.arange(12, dtype=np.float32).reshape(3, 4)[:, 1:]
     imp = D.Imported(a.__dlpack__())
     assert imp.shape == (3, 3) and imp.dtype == np.float32 and imp.device == (1, 0)
@@ -112,27 +111,6 @@ def test_dlpack_import_reads_a_producer_capsule():
     imp.release()
     with pytest.raises(TypeError, match="dltensor"):
         D.Imported(a.__dlpack__(max_version=(1, 0)))    # versioned capsules are not read
-
-
-def _ptx_toolchain():
-    if importlib.util.find_spec("numba_cuda") is None:
-        return False
-    code = ("import sys\nfrom numba import cuda\n"
-            "try:\n    cuda.compile_ptx(lambda a: None, '(float64[:],)', cc=(9, 0))\n"
-            "except Exception:\n    sys.exit(1)\n")
-    return subprocess.run([sys.executable, "-c", code], env=_env(),
-                          capture_output=True).returncode == 0
-
-
-def test_kernels_compile_to_ptx_without_fma_contraction():
-    """Every kernel compiles for sm_90, its float64 maths unfused (the CPU's
-    rounding) and its bits set with atom.global.or.b32; no GPU needed."""
-    if not _ptx_toolchain():
-        pytest.skip("numba-cuda's NVVM/NVRTC are not installed (pip install 'hivox[cuda]')")
-    proc = subprocess.run([sys.executable, os.path.join(HERE, "cuda_ptx_check.py")], env=_env(),
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr[-4000:]
-    assert "fma.f64=0" in proc.stdout
 
 
 # ------------------------------------------------------------ on a GPU
@@ -185,13 +163,13 @@ def test_paper_scenes_match_cpu(scene_cache, name, method, resolution):
 def test_compiled_kernels_have_no_fma_contraction():
     """The kernels this process compiled (numba-cuda here, whatever its
     version) carry no float64 FMA: the strict-fp hook took effect."""
-    from hivox.backends import cuda_kernels as K
+    from hivox.backends.cuda import voxelize as V
     v, f = scenes.knot(segments=40, sides=8)
     for method in METHODS:
         hivox.voxelize(v, f, resolution=64, method=method, device="cuda")
     checked = 0
-    for tri, items in K._TRIANGLE_KERNELS.values():
-        for kernel in (tri, items):
+    for kernels in V.compiled_triangle_kernels():
+        for kernel in kernels:
             for sig, ptx in kernel.inspect_asm().items():
                 assert "fma.rn.f64" not in ptx, f"{kernel.py_func.__name__}{sig} contracts FMAs"
                 loose = re.findall(r"\b(?:add|sub|mul)(?:\.ftz)?(?:\.sat)?\.f(?:32|64)\b", ptx)
@@ -263,7 +241,9 @@ def test_points_and_lines_match_cpu():
 @gpu
 @pytest.mark.parametrize("resolution", [128, (256, 200, 97)])
 def test_hierarchy_matches_cpu(resolution):
-    from hivox.backends import cuda as hc
+    from hivox import _devices
+    from hivox.backends.cuda import runtime as RT
+    gpu = _devices.backend("cuda")
     v, f = scenes.knot()
     a = hivox.voxelize(v, f, resolution=resolution)
     b = hivox.voxelize(v, f, resolution=resolution, device="cuda")
@@ -272,14 +252,14 @@ def test_hierarchy_matches_cpu(resolution):
         np.testing.assert_array_equal(y.to("cpu").words, x.words)
     # the fused rebuild and the per-level kernels agree
     for g in hb.levels[1:] + hb.octree[1:]:
-        hc.DeviceOps(0).clear(g.words)
-    hc.rebuild_hierarchy([g.words for g in hb.levels], [g.words for g in hb.octree])
+        gpu.clear(g.words)
+    gpu.rebuild_hierarchy([g.words for g in hb.levels], [g.words for g in hb.octree])
     for x, y in zip(ha.levels + ha.octree, hb.levels + hb.octree):
         np.testing.assert_array_equal(y.to("cpu").words, x.words)
     for k in range(1, len(hb.levels)):
-        hc.mip_xy(hb.levels[k - 1].words, hb.levels[k].words)
+        RT.mip_xy(hb.levels[k - 1].words, hb.levels[k].words)
     for k in range(1, len(hb.octree)):
-        hc.mip_xyz(hb.octree[k - 1].words, hb.octree[k].words)
+        RT.mip_xyz(hb.octree[k - 1].words, hb.octree[k].words)
     for x, y in zip(ha.levels + ha.octree, hb.levels + hb.octree):
         np.testing.assert_array_equal(y.to("cpu").words, x.words)
 
@@ -288,7 +268,7 @@ def test_hierarchy_matches_cpu(resolution):
 @gpu
 def test_out_reuses_buffers_and_matches_fresh_grids():
     from numba import cuda
-    from hivox.backends import cuda_runtime as RT
+    from hivox.backends.cuda import runtime as RT
     v, f = scenes.knot()
     dv, df = cuda.to_device(v), cuda.to_device(f)
     g = hivox.voxelize(dv, df, resolution=128, device="cuda", method="paper")
@@ -393,7 +373,7 @@ def test_words_roundtrip_and_count():
 @gpu
 def test_dynamic_frame_deformed_on_the_gpu():
     from numba import cuda
-    from hivox.backends import cuda_runtime as RT
+    from hivox.backends.cuda import runtime as RT
     v, f = scenes.knot()
     base = cuda.to_device(v)
     moved = cuda.device_array_like(base)

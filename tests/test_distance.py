@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, strategies as st
 from scipy.ndimage import distance_transform_edt as edt
 
-from hivox.distance import distance_field
+from hivox.apps.distance import distance_field
 from hivox.grid import BitGrid
 
 from ref_apps import centres, torus_sdf

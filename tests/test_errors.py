@@ -7,6 +7,7 @@ import pytest
 import hivox
 from hivox import BitGrid
 from hivox.backends import cpu
+from hivox.backends.cpu import voxelize as cpu_voxelize
 
 TRI_V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
 TRI_F = np.array([[0, 1, 2]])
@@ -17,9 +18,11 @@ def no_kernels(monkeypatch):
     """Fail the test if a voxelization kernel is reached."""
     def boom(*a, **k):
         raise AssertionError("a kernel ran before the input was validated")
-    for name in ("voxelize_triangles_into", "voxelize_points_into", "voxelize_triangles",
-                 "voxelize_points"):
-        monkeypatch.setattr(cpu, name, boom)
+    for name in ("voxelize_triangles_into", "voxelize_points_into", "voxelize_lines_into",
+                 "voxelize_window"):
+        monkeypatch.setattr(cpu.CPUBackend, name, boom)
+    for name in ("voxelize_window", "voxelize_points"):
+        monkeypatch.setattr(cpu_voxelize, name, boom)
 
 
 def _raises(exc, match, *args, **kwargs):

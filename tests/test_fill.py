@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.spatial import ConvexHull
 
 import hivox
-from hivox import fill as F
+from hivox.apps import fill as F
 from hivox.grid import BitGrid
 
 from ref_apps import (centres, chord_error, majority_vote, parity_inside, sphere_sdf, torus,

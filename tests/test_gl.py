@@ -19,7 +19,7 @@ import reference as ref
 from hivox import scenes
 from hivox.grid import BitGrid
 
-gl = pytest.importorskip("hivox.backends.gl", reason="the GL backend needs moderngl")
+gl = pytest.importorskip("hivox.gl", reason="the GL backend needs moderngl")
 
 _REASON = gl.unavailable_reason()
 pytestmark = [pytest.mark.gl,
@@ -488,7 +488,7 @@ def test_out_grid_and_empty_inputs():
 def test_errors():
     verts, faces = scene("spheres")
     with pytest.raises(TypeError, match="host"):
-        gl.voxelize_device_arrays(verts, faces)
+        hivox._devices.backend("gl").device_mesh(verts, faces)
     with pytest.raises(ValueError, match="sampling"):
         gl.set_options(sampling="nope")
     with pytest.raises(ValueError, match="conservative_raster"):

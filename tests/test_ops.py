@@ -6,7 +6,7 @@ from hypothesis import given, strategies as st
 
 import hivox
 from hivox.grid import BitGrid
-from hivox.ops import resample
+from hivox.apps.ops import resample
 
 from ref_apps import centres, uv_sphere
 

@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 
 import hivox
-from hivox import render as R
+from hivox.rendering import preview as R
+from hivox.rendering.camera import ortho_basis
 
 from ref_io import first_voxel_along
 
 
 def _buffers(g, method, az=-35.0, el=30.0, size=40):
-    view, right, up = R.camera(az, el)
+    view, right, up = ortho_basis(az, el)
     centre, px, diag = R._frame(g, view, right, up, size, size, 0.05)
     origins = R._pixel_rays(g, view, right, up, centre, px, size, size, diag)
     if method == "project":
@@ -77,14 +78,14 @@ def test_trace_matches_the_voxel_walk():
 def test_camera_is_orthonormal_and_right_handed():
     for az, el in [(0, 0), (-35, 30), (200, -60), (10, 90), (10, -90)]:
         for up in "xyz":
-            v, r, u = R.camera(az, el, up)
+            v, r, u = ortho_basis(az, el, up)
             np.testing.assert_allclose([v @ v, r @ r, u @ u], 1.0)
             np.testing.assert_allclose([v @ r, v @ u, r @ u], 0.0, atol=1e-12)
             np.testing.assert_allclose(np.cross(r, u), -v, atol=1e-12)
     with pytest.raises(ValueError, match="elevation"):
-        R.camera(0, 95)
+        ortho_basis(0, 95)
     with pytest.raises(ValueError, match="`up`"):
-        R.camera(0, 0, "w")
+        ortho_basis(0, 0, "w")
 
 
 def test_picture_is_framed_on_the_voxels_and_blank_when_empty():

@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 import hivox
 from hivox.grid import BitGrid
 from hivox.io.meshes import voxel_faces
-from hivox.repair import RepairWarning, repair, well_composed
+from hivox.apps.repair import RepairWarning, repair, well_composed
 
 from ref_apps import torus
 

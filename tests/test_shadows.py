@@ -9,12 +9,9 @@ import pytest
 
 import hivox
 import ref_trace as R
-from conftest import cuda_available
-from hivox import shadows
+from hivox.rendering import shadows
 from hivox._kernels.vbuffer import EMPTY_KEY, FACE_MASK
 
-DEVICES = ["cpu", pytest.param("cuda", marks=[pytest.mark.cuda, pytest.mark.skipif(
-    not cuda_available(), reason="needs a CUDA GPU")])]
 SMALL = dict(resolution=32, image_size=(48, 36))
 
 
@@ -38,7 +35,6 @@ def test_visibility_buffer_matches_bruteforce():
         assert abs(d[q] - depth_ref[q]) <= 1e-9 * depth_ref[q]
 
 
-@pytest.mark.parametrize("device", DEVICES)
 def test_shadow_pass_is_occluded_on_its_segments(device):
     """Every pixel's visible fraction is exactly what hivox.occluded answers
     for the renderer's own segments (given in grid units, as the renderer

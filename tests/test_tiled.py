@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 zarr = pytest.importorskip("zarr", minversion="3", reason="needs zarr 3 (pip install 'hivox[zarr]')")
 
 import hivox  # noqa: E402
-from hivox import tiled  # noqa: E402
+from hivox.scale import tiled  # noqa: E402
 from hivox.hierarchy import Hierarchy  # noqa: E402
 
 METHODS = ["conservative", "paper", "single-axis"]
@@ -84,7 +84,7 @@ def test_random_triangles_tiles_equal_whole_grid(seed, tx, ty, tzw, method, snap
     """Random (and grid-snapped: vertices on voxel and tile faces) triangles,
     partly outside the grid, random tile shapes: the assembled tiles equal the
     whole-grid kernel word for word."""
-    from hivox.backends import cpu
+    from hivox.backends.cpu.voxelize import voxelize_window
     rng = np.random.default_rng(seed)
     shape = (int(rng.integers(16, 40)), int(rng.integers(16, 40)), int(rng.integers(20, 90)))
     verts = rng.uniform(-5, np.array(shape) + 5, (30, 3))
@@ -93,7 +93,7 @@ def test_random_triangles_tiles_equal_whole_grid(seed, tx, ty, tzw, method, snap
     faces = rng.integers(0, 30, (25, 3)).astype(np.int64)
     tile = tiled.as_tile((tx, ty, 32 * tzw), shape)
     whole = np.zeros(hivox.grid.words_shape(shape), np.uint32)
-    cpu.voxelize_triangles(verts, faces, whole, shape[2], method)
+    voxelize_window(verts, faces, whole, shape, (0, 0, 0), method)
     np.testing.assert_array_equal(_tiles_assembled(verts, faces, shape, tile, method), whole)
 
 
@@ -285,48 +285,28 @@ def test_tiles_on_a_dask_cluster_match_in_process(knot, tmp_path):
 
 # ---------------------------------------------------------------- CUDA
 
-SIM_CASE = """
-import numpy as np, zarr, hivox
-from hivox import tiled
-rng = np.random.default_rng(11)
-shape = (20, 24, 40)
-verts = rng.uniform(-2, 34, (12, 3))
-verts[:4] = np.round(verts[:4] / 8) * 8          # corners on tile faces
-faces = rng.integers(0, 12, (8, 3))
-for method in ("conservative", "paper", "single-axis"):
-    kw = dict(resolution=shape, bounds=[[0, 0, 0], shape], method=method)
-    expected = hivox.voxelize(verts, faces, **kw)
-    store = zarr.open_group(zarr.storage.MemoryStore(), mode="w")
-    tg = tiled.voxelize_tiled(verts, faces, tile=(8, 16, 32), store=store, device="cuda",
-                              pyramids=False, **kw)
-    assert expected.count() > 0, method
-    np.testing.assert_array_equal(tg.to_grid().words, expected.words)
-print("SIM-OK")
-"""
-
-
-def test_cuda_tiles_in_simulator(tmp_path):
-    """The CUDA tile driver under the numba-cuda simulator (a separate
-    process: the simulator replaces numba.cuda process-wide), against the
-    CPU's in-memory grid.  On a real GPU: ``pytest tests/test_tiled.py -m cuda``."""
-    import subprocess
-    import sys
-    pytest.importorskip("numba.cuda")
-    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1", NUMBA_DISABLE_JIT="1", HIVOX_JIT_CACHE="0")
-    src = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
-    if os.path.isdir(os.path.join(src, "hivox")):
-        env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run([sys.executable, "-c", SIM_CASE], env=env, capture_output=True,
-                          text=True, timeout=600, cwd=tmp_path)
-    assert proc.returncode == 0 and "SIM-OK" in proc.stdout, (proc.stdout + proc.stderr)[-4000:]
+@pytest.mark.cuda
+def test_cuda_tile_driver_matches_cpu_in_memory():
+    """The CUDA tile driver (the one triangle driver, given a window) against
+    the CPU's in-memory grid: small, so it also runs in the simulator."""
+    rng = np.random.default_rng(11)
+    shape = (20, 24, 40)
+    verts = rng.uniform(-2, 34, (12, 3))
+    verts[:4] = np.round(verts[:4] / 8) * 8          # corners on tile faces
+    faces = rng.integers(0, 12, (8, 3))
+    for method in ("conservative", "paper", "single-axis"):
+        kw = dict(resolution=shape, bounds=[[0, 0, 0], shape], method=method)
+        expected = hivox.voxelize(verts, faces, **kw)
+        tg = tiled.voxelize_tiled(verts, faces, tile=(8, 16, 32), store=memory_store(),
+                                  device="cuda", pyramids=False, **kw)
+        assert expected.count() > 0, method
+        np.testing.assert_array_equal(tg.to_grid().words, expected.words)
 
 
 @pytest.mark.cuda
+@pytest.mark.gpu
 @pytest.mark.parametrize("method", METHODS)
 def test_cuda_tiles_equal_cpu_in_memory(knot, method):
-    from conftest import cuda_available
-    if not cuda_available():
-        pytest.skip("no CUDA GPU")
     v, f = knot
     expected = hivox.voxelize(v, f, resolution=256, method=method)
     tg = tiled.voxelize_tiled(v, f, resolution=256, tile=(96, 80, 64), store=memory_store(),

@@ -10,11 +10,8 @@ from hypothesis import strategies as st
 
 import hivox
 import ref_trace as R
-from conftest import cuda_available
 from hivox import trace
 
-DEVICES = ["cpu", pytest.param("cuda", marks=[pytest.mark.cuda, pytest.mark.skipif(
-    not cuda_available(), reason="needs a CUDA GPU")])]
 TRAVERSALS = trace.TRAVERSALS
 
 
@@ -183,7 +180,6 @@ def test_signed_zero_and_tiny_components():
     _check_first_hit(dense, o, d, t_max, t_pos, v_pos)
 
 
-@pytest.mark.parametrize("device", DEVICES)
 def test_points_and_segments_outside(device):
     """Zero-length segments are closed point queries (a lattice point is in
     up to 8 voxels); segments that miss the grid box never occlude."""
@@ -209,7 +205,6 @@ def test_points_and_segments_outside(device):
     assert np.all(np.isinf(t)) and np.all(v == -1)
 
 
-@pytest.mark.parametrize("device", DEVICES)
 def test_empty_never_full_always(device):
     shape = (5, 9, 45)
     o, e = random_segments(shape, 500, 11)
@@ -282,7 +277,6 @@ def test_first_hit_parameter_and_t_max():
     assert t[0] == 2.5
 
 
-@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("traversal", TRAVERSALS)
 def test_devices_and_inputs_agree(device, traversal):
     """Same answers from a BitGrid and its Hierarchy, on every device, with

@@ -1,5 +1,6 @@
 """hivox.voxelize / voxelize_points / voxelize_lines against the float64
-oracles of tests/reference.py, plus the invariants of issue 2 section 7.
+oracles of tests/reference.py, plus the voxelizers' invariants (translation,
+symmetry, containment between methods, thread-count independence).
 
 Grids are small (<= ~40 per axis); nz runs past 32 and 64 so that columns
 span several words, and past a non-multiple of 32 so that the last word is

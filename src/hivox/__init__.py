@@ -9,16 +9,17 @@ from .hierarchy import Hierarchy
 from .voxelize import voxelize, voxelize_lines, voxelize_points, place
 from . import scenes
 from .io.formats import load, save
-from .convert import from_trimesh_voxels, to_torch
+from .io.convert import from_trimesh_voxels, to_torch
 from .trace import first_hit, occluded
-from .shadows import render_shadows
-from .tiled import TiledGrid, voxelize_tiled, open_tiled as open  # noqa: A001 - hivox.open is public
-from .fill import NotWatertightWarning, fill_enclosed, interior
-from .ops import resample
-from .collide import Collision, collide
-from .distance import distance_field
-from .repair import repair
-from .ao import ambient_occlusion
+from .rendering.shadows import render_shadows
+from .rendering.ao import ambient_occlusion
+from .scale.tiled import TiledGrid, voxelize_tiled, open_tiled as open  # noqa: A001 - hivox.open is public
+from .scale import batch, tiled  # noqa: F401 - `from hivox import batch` is documented
+from .apps.fill import NotWatertightWarning, fill_enclosed, interior
+from .apps.ops import resample
+from .apps.collide import Collision, collide
+from .apps.distance import distance_field
+from .apps.repair import repair
 
 __version__ = "0.1.0"
 

@@ -1,72 +1,84 @@
-"""Device strings ("cpu", "cuda", "cuda:N", "gl") and the array operations a
-grid needs on each device.  Backends are imported lazily: a missing optional
-dependency fails at the call that needs it, with an install hint."""
+"""Device strings and the backend registry: the only place that parses a
+device string.
 
-import numpy as np
+``"cpu"`` (the default), ``"cuda"`` (= ``"cuda:0"``), ``"cuda:N"`` and
+``"gl"`` name the backends of :mod:`hivox.backends`.  :func:`backend`
+returns the object that runs a device's work (see ``hivox.backends``
+for its protocol); backends are imported on first use, so a missing
+optional dependency (numba-cuda, moderngl) fails at the call that needs it,
+with an install hint, and ``import hivox`` never pulls them in.
+"""
+
+import importlib
+import threading
 
 VOXELIZE_DEVICES = ("cpu", "cuda", "cuda:N", "gl")
 
+# kind -> "module:factory"; the factory takes the device index (None but for CUDA)
+REGISTRY = {
+    "cpu": "hivox.backends.cpu:backend",
+    "cuda": "hivox.backends.cuda:backend",
+    "gl": "hivox.backends.gl:backend",
+}
 
-def normalize(device):
-    """Canonical device string; raises ValueError for an unknown one."""
+_cache = {}
+_lock = threading.Lock()
+
+
+def parse(device):
+    """``(kind, index)`` of a device string; raises for an unknown one."""
     if not isinstance(device, str):
         raise TypeError(f"`device` must be a string such as 'cpu' or 'cuda:0', got {device!r}")
     d = device.strip().lower()
     if d in ("cpu", "gl"):
-        return d
+        return d, None
     if d == "cuda":
-        return "cuda:0"
+        return "cuda", 0
     if d.startswith("cuda:") and d[5:].isdigit():
-        return f"cuda:{int(d[5:])}"
+        return "cuda", int(d[5:])
     raise ValueError(f"`device` must be one of {', '.join(VOXELIZE_DEVICES)}, got {device!r}")
 
 
-class _Host:
-    """Word arrays on the host are NumPy arrays."""
-
-    @staticmethod
-    def zeros(shape):
-        return np.zeros(shape, np.uint32)
-
-    @staticmethod
-    def zeros_levels(shapes):
-        flat = np.zeros(levels_size(shapes), np.uint32)
-        return flat, level_views(flat, shapes)
-
-    @staticmethod
-    def copy(words):
-        return words.copy()
-
-    @staticmethod
-    def count(words):
-        from .backends import cpu
-        return cpu.count(words)
-
-    @staticmethod
-    def clear(words):
-        words.fill(0)
+def normalize(device):
+    """Canonical device string (``"cuda"`` -> ``"cuda:0"``)."""
+    kind, index = parse(device)
+    return kind if index is None else f"{kind}:{index}"
 
 
-def levels_size(shapes):
-    """Words of arrays of ``shapes`` stored back to back (see level_views)."""
-    return sum(int(np.prod(s)) for s in shapes)
+def backend(device):
+    """The backend object of ``device`` (cached; imported on first use)."""
+    key = parse(device)
+    b = _cache.get(key)
+    if b is None:
+        with _lock:
+            b = _cache.get(key)
+            if b is None:
+                module, factory = REGISTRY[key[0]].split(":")
+                b = getattr(importlib.import_module(module), factory)(key[1])
+                _cache[key] = b
+    return b
 
 
-def level_views(flat, shapes):
-    """Views of the 1-D word array ``flat`` as arrays of ``shapes``, back to
-    back from its start (the storage of a hierarchy's levels)."""
-    views, lo = [], 0
-    for s in shapes:
-        n = int(np.prod(s))
-        views.append(flat[lo:lo + n].reshape(tuple(int(x) for x in s)))
-        lo += n
-    return views
+def apps(device):
+    """The applications' drivers (fill, operators, collision, distance) of
+    ``device``'s backend."""
+    return backend(device).require("apps", "solid fill or grid operators").apps
 
 
-def get(device):
-    """Array operations for a (normalized or not) device string."""
-    d = normalize(device)
-    if d in ("cpu", "gl"):
-        return _Host
-    from .backends import cuda
-    return cuda.DeviceOps(int(d.split(":")[1]))
+def kind(device):
+    """``"cpu"``, ``"cuda"`` or ``"gl"`` (no backend is imported)."""
+    return parse(device)[0]
+
+
+def index(device):
+    """The GPU index of a CUDA device string, else None."""
+    return parse(device)[1]
+
+
+def is_cuda(device):
+    """Whether ``device`` is a CUDA device (a task on it pins one GPU)."""
+    return parse(device)[0] == "cuda"
+
+
+__all__ = ["backend", "apps", "normalize", "parse", "kind", "index", "is_cuda", "REGISTRY",
+           "VOXELIZE_DEVICES"]

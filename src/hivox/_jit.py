@@ -16,7 +16,9 @@ import os
 import numba
 from numba import njit
 
-CACHE = os.environ.get("HIVOX_JIT_CACHE", "1") != "0"
+from ._config import config
+
+CACHE = config.jit_cache
 
 
 def _source_hash():
@@ -34,7 +36,7 @@ def _source_hash():
 
 
 def _cache_dir():
-    base = os.environ.get("HIVOX_CACHE_DIR") or os.path.join(
+    base = config.cache_dir or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "hivox")
     return os.path.join(base, "jit-" + _source_hash())
 

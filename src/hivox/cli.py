@@ -298,13 +298,13 @@ def _add_info(sub):
 
 
 def _human(n):
-    from hivox.grid import _human as human
-    return human(n)
+    from hivox._inputs import human_bytes
+    return human_bytes(n)
 
 
 def _cmd_info(args):
     import hivox
-    from hivox.hierarchy import _levels_shapes, _octree_shapes
+    from hivox._inputs import levels_shapes, octree_shapes
     from hivox.io._words import count
     from hivox.io.formats import format_for
     status = 0
@@ -316,7 +316,7 @@ def _cmd_info(args):
             status = 1
             continue
         nx, ny, nz = g.shape
-        n = count(g.words) if g.device == "cpu" else g.count()
+        n = count(g.words) if g.on_host else g.count()
         lo, hi = g.bounds
         print(f"{path} ({format_for(path).name})\n"
               f"  shape   {nx} x {ny} x {nz}\n"
@@ -325,8 +325,8 @@ def _cmd_info(args):
               f"  bounds  {lo.tolist()} .. {hi.tolist()}\n"
               f"  voxels  {n} set of {nx * ny * nz} ({100.0 * n / (nx * ny * nz):.3g} %)\n"
               f"  memory  {_human(g.nbytes)} of words\n"
-              f"  levels  {len(_levels_shapes(g.shape))} xy-mip, "
-              f"{len(_octree_shapes(g.shape))} octree")
+              f"  levels  {len(levels_shapes(g.shape))} xy-mip, "
+              f"{len(octree_shapes(g.shape))} octree")
     return status
 
 
@@ -391,18 +391,18 @@ def _add_render(sub):
 def _cmd_render(args):
     import hivox
     from hivox.io.png import write_png
-    from hivox.render import DEFAULT_COLOR
+    from hivox.rendering.preview import DEFAULT_COLOR
     if len(args.size) not in (1, 2):
         raise UsageError("--size takes 1 or 2 integers")
     g = hivox.load(args.file)
     t0 = time.perf_counter()
     if getattr(args, "ao", False):  # hivox/ao.py: the traced picture, darkened by AO
-        from hivox.ao import render_grid_ao
+        from hivox.rendering.ao import render_grid_ao
 
         def draw(g, method, **kw):
             return render_grid_ao(g, rays=args.ao_rays, max_distance=args.ao_distance, **kw)
     else:
-        from hivox.render import render as draw
+        from hivox.rendering.preview import render as draw
     img = draw(g, azimuth=args.azimuth, elevation=args.elevation,
                size=args.size[0] if len(args.size) == 1 else tuple(args.size), up=args.up,
                level=args.level, pyramid=args.pyramid, method=args.method,
@@ -428,7 +428,7 @@ def _add_slices(sub):
 def _cmd_slices(args):
     import hivox
     from hivox.io.png import write_png
-    from hivox.render import slices
+    from hivox.rendering.preview import slices
     g = hivox.load(args.file)
     img = slices(g, count=args.count, axis=args.axis, columns=args.columns,
                  max_width=args.width, level=args.level, pyramid=args.pyramid,

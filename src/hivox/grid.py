@@ -19,65 +19,10 @@ The grid convention (the one place it is defined; everything else links here)
   the last voxel (the grid is closed).
 """
 
-import os
-
 import numpy as np
 
 from . import _devices
-
-WORD_BITS = 32
-
-
-def words_shape(shape):
-    nx, ny, nz = shape
-    return (nx, ny, -(-nz // WORD_BITS))
-
-
-def words_nbytes(shape):
-    s = words_shape(shape)
-    return 4 * s[0] * s[1] * s[2]
-
-
-def available_memory():
-    """Bytes of memory available to allocate, from /proc/meminfo where the OS
-    has it, else total physical memory (None when unknown)."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def check_shape(shape, name="shape", check_memory=True):
-    """Validate a grid shape and (unless ``check_memory=False``, for tiled
-    grids that never hold all their words) that its words fit in memory."""
-    try:
-        shape = tuple(int(s) for s in shape)
-    except TypeError:
-        raise TypeError(f"`{name}` must be three positive integers, got {shape!r}") from None
-    if len(shape) != 3 or min(shape) < 1:
-        raise ValueError(f"`{name}` must be three positive integers, got {shape!r}")
-    need = words_nbytes(shape)
-    have = available_memory() if check_memory else None
-    if have is not None and need > have:
-        raise MemoryError(
-            f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {_human(need)} of words, "
-            f"but only {_human(have)} of memory is available; lower the resolution or use "
-            f"hivox.voxelize_tiled")
-    return shape
-
-
-def _human(n):
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if n < 1024 or unit == "PiB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
-        n /= 1024.0
+from ._inputs import WORD_BITS, as_points, check_shape, words_nbytes, words_shape  # noqa: F401
 
 
 def _vec3(value, name, positive=False):
@@ -135,7 +80,7 @@ class BitGrid:
     def empty(cls, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
         """An all-zero grid."""
         shape = check_shape(shape)
-        words = _devices.get(device).zeros(words_shape(shape))
+        words = _devices.backend(device).zeros(words_shape(shape))
         return cls(words, shape, origin, pitch, device=device)
 
     @classmethod
@@ -179,8 +124,13 @@ class BitGrid:
                 and np.array_equal(self.pitch, other.pitch))
 
     # ------------------------------------------------------------ contents
+    @property
+    def on_host(self):
+        """Whether the words are a NumPy array in host memory."""
+        return _devices.backend(self.device).host_words
+
     def _host(self):
-        return self if self.device == "cpu" else self.to("cpu")
+        return self if self.on_host else self.to("cpu")
 
     def to_dense(self):
         """Dense bool (nx, ny, nz) array (copies to the host)."""
@@ -190,12 +140,11 @@ class BitGrid:
 
     def count(self):
         """Number of set voxels."""
-        return _devices.get(self.device).count(self.words)
+        return _devices.backend(self.device).count(self.words)
 
     def indices(self):
         """(K, 3) int64 indices of the set voxels, in C order."""
-        from .backends import cpu
-        return cpu.indices(self._host().words)
+        return _devices.backend("cpu").indices(self._host().words)
 
     def points(self):
         """(K, 3) float64 world centres of the set voxels."""
@@ -204,10 +153,9 @@ class BitGrid:
     def contains(self, points):
         """Whether each world point (P, 3) lies in a set voxel (floor rule,
         closed max face, see the convention); points outside give False."""
-        from .backends import cpu
-        from .voxelize import as_points
         pts = as_points(points, "points")
-        return cpu.contains(self._host().words, self.to_grid_units(pts), self.shape)
+        return _devices.backend("cpu").contains(self._host().words, self.to_grid_units(pts),
+                                                self.shape)
 
     def hierarchy(self):
         """The OR pyramids over this grid (:class:`hivox.Hierarchy`), built on
@@ -229,18 +177,18 @@ class BitGrid:
 
     # ------------------------------------------------------------ copies
     def copy(self):
-        return BitGrid(_devices.get(self.device).copy(self.words), self.shape, self.origin,
+        return BitGrid(_devices.backend(self.device).copy(self.words), self.shape, self.origin,
                        self.pitch, device=self.device)
 
     def to(self, device):
         """This grid on another device ("cpu", "cuda", "cuda:N"); self when
         already there."""
-        device = _devices.normalize(device)
-        if device == self.device:
+        target = _devices.backend(device).grid_device
+        if target == self.device:
             return self
-        host = self.words if self.device == "cpu" else _devices.get(self.device).to_host(self.words)
-        words = host if device == "cpu" else _devices.get(device).from_host(host)
-        return BitGrid(words, self.shape, self.origin, self.pitch, device=device)
+        host = _devices.backend(self.device).to_host(self.words)
+        words = _devices.backend(target).from_host(host)
+        return BitGrid(words, self.shape, self.origin, self.pitch, device=target)
 
     def __eq__(self, other):
         if not isinstance(other, BitGrid):
@@ -250,52 +198,52 @@ class BitGrid:
 
     __hash__ = None
 
-    # boolean operators (same placement, same device): hivox/ops.py
+    # boolean operators (same placement, same device): hivox/apps/ops.py
     def __or__(self, other):
-        from .ops import union
+        from .apps.ops import union
         return union(self, other)
 
     def __and__(self, other):
-        from .ops import intersection
+        from .apps.ops import intersection
         return intersection(self, other)
 
     def __sub__(self, other):
-        from .ops import difference
+        from .apps.ops import difference
         return difference(self, other)
 
     def __xor__(self, other):
-        from .ops import symmetric_difference
+        from .apps.ops import symmetric_difference
         return symmetric_difference(self, other)
 
     def __invert__(self):
-        from .ops import complement
+        from .apps.ops import complement
         return complement(self)
 
-    # files and other libraries: hivox/io/formats.py, hivox/convert.py
+    # files and other libraries: hivox/io/formats.py, hivox/io/convert.py
     def save(self, path, **options):
         """Write this grid to ``path`` (format by extension): :func:`hivox.save`."""
         from .io.formats import save
         return save(self, path, **options)
 
     def to_trimesh(self):
-        """``trimesh.voxel.VoxelGrid`` with the same placement: :func:`hivox.convert.to_trimesh`."""
-        from .convert import to_trimesh
+        """``trimesh.voxel.VoxelGrid`` with the same placement: :func:`hivox.io.convert.to_trimesh`."""
+        from .io.convert import to_trimesh
         return to_trimesh(self)
 
     def to_open3d(self, **options):
-        """``open3d.geometry.VoxelGrid``: :func:`hivox.convert.to_open3d`."""
-        from .convert import to_open3d
+        """``open3d.geometry.VoxelGrid``: :func:`hivox.io.convert.to_open3d`."""
+        from .io.convert import to_open3d
         return to_open3d(self, **options)
 
     def to_torch(self, **options):
         """Dense (1, X, Y, Z) torch tensor, on this grid's GPU for CUDA grids:
         :func:`hivox.to_torch`."""
-        from .convert import to_torch
+        from .io.convert import to_torch
         return to_torch(self, **options)
 
     def to_cupy(self, **options):
-        """Dense (1, X, Y, Z) cupy array: :func:`hivox.convert.to_cupy`."""
-        from .convert import to_cupy
+        """Dense (1, X, Y, Z) cupy array: :func:`hivox.io.convert.to_cupy`."""
+        from .io.convert import to_cupy
         return to_cupy(self, **options)
 
     def __repr__(self):

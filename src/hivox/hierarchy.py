@@ -21,23 +21,8 @@ extends past the grid, and holds only the children that exist).
 import numpy as np
 
 from . import _devices
-from .grid import BitGrid, words_shape
-
-
-def _levels_shapes(shape):
-    nx, ny, nz = shape
-    out = [(nx, ny, nz)]
-    while out[-1][0] > 1 or out[-1][1] > 1:
-        x, y, _ = out[-1]
-        out.append((-(-x // 2), -(-y // 2), nz))
-    return out
-
-
-def _octree_shapes(shape):
-    out = [tuple(shape)]
-    while max(out[-1]) > 1:
-        out.append(tuple(-(-s // 2) for s in out[-1]))
-    return out
+from ._inputs import levels_shapes, octree_shapes, words_shape
+from .grid import BitGrid
 
 
 class Hierarchy:
@@ -68,14 +53,14 @@ class Hierarchy:
 
     @classmethod
     def build(cls, grid):
-        ops = _devices.get(grid.device)
+        ops = _devices.backend(grid.device)
         levels = [grid]
-        for k, s in enumerate(_levels_shapes(grid.shape)[1:], start=1):
+        for k, s in enumerate(levels_shapes(grid.shape)[1:], start=1):
             pitch = grid.pitch * np.array([2.0 ** k, 2.0 ** k, 1.0])
             levels.append(BitGrid(ops.zeros(words_shape(s)), s, grid.origin, pitch,
                                   device=grid.device))
         octree = [grid]
-        shapes = _octree_shapes(grid.shape)[1:]
+        shapes = octree_shapes(grid.shape)[1:]
         flat, views = ops.zeros_levels([words_shape(s) for s in shapes])
         for k, (s, w) in enumerate(zip(shapes, views), start=1):
             octree.append(BitGrid(w, s, grid.origin, grid.pitch * 2.0 ** k, device=grid.device))
@@ -86,16 +71,8 @@ class Hierarchy:
 
     def rebuild(self):
         """Recompute every level from ``levels[0]`` (the grid's words)."""
-        if self.grid.device.startswith("cuda"):
-            # both pyramids in one launch per level, level 1 from one read
-            from .backends import cuda
-            cuda.rebuild_hierarchy([g.words for g in self.levels], [g.words for g in self.octree])
-            return self
-        mip_xy, mip_xyz = _reducers(self.grid.device)
-        for k in range(1, len(self.levels)):
-            mip_xy(self.levels[k - 1].words, self.levels[k].words)
-        for k in range(1, len(self.octree)):
-            mip_xyz(self.octree[k - 1].words, self.octree[k].words)
+        _devices.backend(self.grid.device).rebuild_hierarchy(
+            [g.words for g in self.levels], [g.words for g in self.octree])
         return self
 
     def __len__(self):
@@ -105,11 +82,3 @@ class Hierarchy:
         return (f"Hierarchy(shape={self.grid.shape}, levels={len(self.levels)}, "
                 f"octree={len(self.octree)}, device={self.grid.device!r})")
 
-
-def _reducers(device):
-    d = _devices.normalize(device)
-    if d.startswith("cuda"):
-        from .backends import cuda
-        return cuda.mip_xy, cuda.mip_xyz
-    from .backends import cpu
-    return cpu.mip_xy, cpu.mip_xyz

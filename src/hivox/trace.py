@@ -21,6 +21,7 @@ real batch of rays.  Results come back as NumPy arrays on the host.
 import numpy as np
 
 from . import _devices
+from ._inputs import as_points
 from .grid import BitGrid
 from .hierarchy import Hierarchy
 
@@ -80,9 +81,7 @@ def pack(h, traversal="hierarchical", device=None):
     _check_h(h)
     _check_traversal(traversal)
     if device is not None:
-        device = _devices.normalize(device)
-        if device == "gl":
-            raise ValueError("`device` must be 'cpu', 'cuda' or 'cuda:N' for ray queries, got 'gl'")
+        device = _devices.backend(device).require("trace", "ray queries").name
     if traversal == "flat":                  # the finest level only: no pyramid needed
         grid = h.grid if isinstance(h, Hierarchy) else h
         levels = [grid]
@@ -90,28 +89,16 @@ def pack(h, traversal="hierarchical", device=None):
         h = as_hierarchy(h)
         grid = h.grid
         levels = h.levels
-    src_device = grid.device
-    device = src_device if device is None else device
+    device = grid.device if device is None else device
     meta, total = _levels_meta(levels)
     origin = np.ascontiguousarray(grid.origin, np.float64)
     pitch = np.ascontiguousarray(grid.pitch, np.float64)
-    top = len(levels) - 1
-    if device == "cpu":
-        if src_device == "cpu":
-            if len(levels) == 1:
-                pyr = np.ascontiguousarray(levels[0].words).reshape(-1)
-            else:
-                pyr = np.concatenate([np.ascontiguousarray(lv.words).reshape(-1) for lv in levels])
-        else:
-            pyr = np.concatenate([np.asarray(lv.to("cpu").words).reshape(-1) for lv in levels])
-        return Pyramid(pyr, meta, top, grid.shape, origin, pitch, "cpu")
-    from .backends import trace_cuda
-    return trace_cuda.pack(levels, meta, total, top, grid.shape, origin, pitch, device,
-                           on_device=src_device != "cpu")
+    pyr, meta, origin, pitch = _devices.backend(device).trace.pack(
+        [lv.words for lv in levels], meta, total, origin, pitch, device, not grid.on_host)
+    return Pyramid(pyr, meta, len(levels) - 1, grid.shape, origin, pitch, device)
 
 
 def _as_rays(a, name):
-    from .voxelize import as_points
     return as_points(a, name)
 
 
@@ -139,11 +126,7 @@ def as_t_max(t_max, n):
 
 
 def _backend(device):
-    if device == "cpu":
-        from .backends import trace_cpu
-        return trace_cpu
-    from .backends import trace_cuda
-    return trace_cuda
+    return _devices.backend(device).trace
 
 
 def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):

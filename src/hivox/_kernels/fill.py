@@ -1,5 +1,5 @@
-"""Solid-fill maths shared by the CPU and CUDA drivers (``backends/cpu_apps.py``,
-``backends/cuda_apps.py``): parity along an axis, prefix XOR, generalized
+"""Solid-fill maths shared by the CPU and CUDA drivers (``backends/cpu/apps.py``,
+``backends/cuda/apps.py``): parity along an axis, prefix XOR, generalized
 winding number, exterior flood fill.
 
 Rules of ``_kernels``: plain ``@jit`` scalar functions, no allocation, no NumPy

@@ -1,4 +1,4 @@
-"""Per-word maths of the grid operators (``hivox/ops.py``): boolean words
+"""Per-word maths of the grid operators (``hivox/apps/ops.py``): boolean words
 with the tail bits kept clear, and resampling one grid into another's
 placement.  Shared by the CPU and CUDA drivers; rules as in ``raster.py``.
 

@@ -1,8 +1,8 @@
 """Per-triangle, per-row and per-column voxelization maths, shared by every backend.
 
 Everything here is a plain scalar function compiled with ``numba.njit`` and no
-explicit signature, so the CPU drivers (``backends/cpu.py``) and the CUDA
-kernels (``backends/cuda.py``) call the very same bodies: one formula, two
+explicit signature, so the CPU drivers (``backends/cpu/voxelize.py``) and the
+CUDA kernels (``backends/cuda/voxelize.py``) call the very same bodies: one formula, two
 targets, identical results.  Rules for this module: no allocation, no NumPy
 calls, no typed signatures, no ``fastmath`` (a zero direction produces an
 ``inf`` that must stay an ``inf``).
@@ -274,7 +274,7 @@ def or_bits(words, i, j, w, mask):
 # grid whose first voxel is (i0, j0, k0) (k0 a multiple of 32): voxel
 # (i, j, k) of the grid is bit k - k0 of words[i - i0, j - j0, (k - k0) // 32].
 # The whole grid is the window (0, 0, 0) of its own size; tiled grids
-# (hivox.tiled) voxelize one tile at a time through the same code.  Rows are
+# (hivox.voxelize_tiled) voxelize one tile at a time through the same code.  Rows are
 # absolute; the caller keeps r0..r1 inside the window's rows.
 
 
@@ -372,51 +372,84 @@ def window_last(words, ny, nz, j0, k0):
     return min(j0 + words.shape[1], ny) - 1, min(k0 + 32 * words.shape[2], nz) - 1
 
 
+# ---- every method as setup -> rows -> units --------------------------------
+#
+# Each method is written as three steps, and every driver composes them: a
+# per-triangle SETUP (the constants of its separating-axis or fragment tests),
+# a per-ROW step (row i's interval of units), and a per-UNIT step (one column
+# or pixel of the row: the voxels it sets).  The CPU runs them as nested loops
+# (below); the CUDA pipeline spreads the rows and the units of many triangles
+# over a block's threads (backends/cuda/voxelize.py).  The same functions on
+# the same arguments: the same doubles, the same voxels.
+
+
+@jit(inline="always")
+def conservative_setup(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Per-triangle constants of the conservative test: the edge terms of the
+    xy, xz and yz projections (15 each), the plane term and the box extent
+    terms ([c, c+1] meets [min, max] iff c + 0.5 in [min - .5, max + .5])."""
+    txy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.5)
+    txz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.5)
+    tyz = projection_terms(ay, az, by, bz, cy, cz, 0.5, 0.5)
+    plane = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.5, 0.5)
+    box = (min(ay, min(by, cy)) - 0.5, max(ay, max(by, cy)) + 0.5,
+           min(az, min(bz, cz)) - 0.5, max(az, max(bz, cz)) + 0.5)
+    return txy, txz, tyz, plane, box
+
+
+@jit(inline="always")
+def conservative_row(txy, txz, box, i, ny, nz, j0, jw1, k0, kw1):
+    """Row i: ``(ja, jb, ra, rb, z0, z1)``, its columns ja..jb and the k range
+    ra..rb holding every column's (both inside the window; ja > jb: nothing
+    in the row), and its z-centre interval [z0, z1] (from the xz terms)."""
+    xc = i + 0.5
+    y0, y1 = apply_terms(txy, xc, box[0], box[1])
+    z0, z1 = apply_terms(txz, xc, box[2], box[3])
+    if y0 > y1 or z0 > z1:
+        return 0, -1, 0, -1, z0, z1
+    ja, jb = centre_span(y0, y1, ny)
+    ra, rb = centre_span(z0, z1, nz)
+    return max(ja, j0), min(jb, jw1), max(ra, k0), min(rb, kw1), z0, z1
+
+
+@jit(inline="always")
+def conservative_column(tyz, plane, z0, z1, i, j, nz, k0, kw1):
+    """The voxels ka..kb of column (i, j) (inside the window; ka > kb: none):
+    the yz terms and the plane narrow the row's z interval."""
+    xc = i + 0.5
+    yc = j + 0.5
+    q0, q1 = apply_terms(tyz, yc, z0, z1)
+    q0, q1 = apply_plane(q0, q1, plane[0], plane[1], plane[2], plane[3], plane[4], xc, yc)
+    ka, kb = centre_span(q0, q1, nz)
+    return max(ka, k0), min(kb, kw1)
+
+
+@jit(inline="always")
+def or_span(words, i, j, ka, kb, i0, j0, w0):
+    """Set voxels ka..kb of column (i, j) (absolute indices) in the window."""
+    for w in range(ka >> 5, (kb >> 5) + 1):
+        or_bits(words, i - i0, j - j0, w - w0, word_mask(w, ka, kb))
+
+
 @jit
 def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny, nz, i0, j0, k0):
     """Rows r0..r1 of the conservative voxelization of one triangle: every
     voxel whose closed box meets the closed triangle."""
     jw1, kw1 = window_last(words, ny, nz, j0, k0)
     w0 = k0 >> 5
-    # per-triangle constants of the separating-axis test (see above)
-    txy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.5)
-    txz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.5)
-    tyz = projection_terms(ay, az, by, bz, cy, cz, 0.5, 0.5)
-    plo, phi, psx, psy, pkind = plane_term(ax, ay, az, bx, by, bz, cx, cy, cz, 0.5, 0.5, 0.5)
-    # box extent terms: [c, c+1] meets [min, max] iff c + 0.5 in [min - .5, max + .5]
-    ylo = min(ay, min(by, cy)) - 0.5
-    yhi = max(ay, max(by, cy)) + 0.5
-    zlo = min(az, min(bz, cz)) - 0.5
-    zhi = max(az, max(bz, cz)) + 0.5
+    txy, txz, tyz, plane, box = conservative_setup(ax, ay, az, bx, by, bz, cx, cy, cz)
     for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        y0, y1 = apply_terms(txy, xc, ylo, yhi)
-        z0, z1 = apply_terms(txz, xc, zlo, zhi)
-        if y0 > y1 or z0 > z1:
-            continue
-        ja, jb = centre_span(y0, y1, ny)
-        ja = max(ja, j0)
-        jb = min(jb, jw1)
-        # the row's k range (xz terms) holds every column's: a row whose
-        # columns are all set already has nothing to add (see box_already_set)
-        ra, rb = centre_span(z0, z1, nz)
-        ra = max(ra, k0)
-        rb = min(rb, kw1)
-        if all_set(words, i - i0, i - i0, ja - j0, jb - j0, ra, rb, w0):
+        ja, jb, ra, rb, z0, z1 = conservative_row(txy, txz, box, i, ny, nz, j0, jw1, k0, kw1)
+        # the row's k range holds every column's: a row whose columns are all
+        # set already has nothing to add (see box_already_set)
+        if ja > jb or all_set(words, i - i0, i - i0, ja - j0, jb - j0, ra, rb, w0):
             continue
         for j in range(ja, jb + 1):
             if all_set(words, i - i0, i - i0, j - j0, j - j0, ra, rb, w0):
                 continue        # ... and so a column (before its interval maths)
-            yc = j + 0.5
-            q0, q1 = apply_terms(tyz, yc, z0, z1)
-            q0, q1 = apply_plane(q0, q1, plo, phi, psx, psy, pkind, xc, yc)
-            ka, kb = centre_span(q0, q1, nz)
-            ka = max(ka, k0)
-            kb = min(kb, kw1)
-            if ka > kb:
-                continue
-            for w in range(ka >> 5, (kb >> 5) + 1):
-                or_bits(words, i - i0, j - j0, w - w0, word_mask(w, ka, kb))
+            ka, kb = conservative_column(tyz, plane, z0, z1, i, j, nz, k0, kw1)
+            if ka <= kb:
+                or_span(words, i, j, ka, kb, i0, j0, w0)
 
 
 PIXEL_PAD = 1e-6  # row-membership candidates of the -x projection are padded by this
@@ -525,52 +558,75 @@ def sampled_projection(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny
                    jw1, kw1, uv, alpha, threshold, use_alpha, f)
 
 
+@jit(inline="always")
+def sampled_setup(ax, ab, bx, bb, cx, cb):
+    """Per-triangle constants of the -z (b = y) or -y (b = z) projection:
+    ``(area, xmin, xmax, bmin, bmax, terms)``; area 0: no fragment."""
+    area = projected_area(ax, ab, bx, bb, cx, cb)
+    terms = projection_terms(ax, ab, bx, bb, cx, cb, 0.0, 0.0)
+    return (area, min(ax, min(bx, cx)), max(ax, max(bx, cx)), min(ab, min(bb, cb)),
+            max(ab, max(bb, cb)), terms)
+
+
+@jit(inline="always")
+def sampled_row(ax, ab, ac, bx, bb, bc, cx, cb, cc, xmin, xmax, bmin, bmax, terms, i, nb,
+                b_lo, b_hi):
+    """Pixel row i of the -z / -y projection: ``(qa, qb, s0, d0, s1, d1)``,
+    its pixels qa..qb (inside the window; qa > qb: none) and the segment
+    where the row's line crosses the triangle (depths along it)."""
+    xc = i + 0.5
+    if xc < xmin or xc > xmax:
+        return 0, -1, 0.0, 0.0, 0.0, 0.0
+    lo, hi = apply_terms(terms, xc, bmin, bmax)
+    qa, qb = centre_span(lo, hi, nb)
+    s0, d0, s1, d1 = line_span(ax, ab, ac, bx, bb, bc, cx, cb, cc, xc)
+    return max(qa, b_lo), min(qb, b_hi), s0, d0, s1, d1
+
+
+@jit(inline="always")
+def sampled_pixel(ax, ab, bx, bb, cx, cb, area, s0, d0, s1, d1, i, q, words, nc, c_lo, c_hi,
+                  i0, j0, k0, depth_is_y, uv, alpha, threshold, use_alpha, f):
+    """Pixel (i, q) of the -z / -y projection: its fragment's voxel, set
+    unless outside the window's depth range or killed by the alpha test."""
+    qc = q + 0.5
+    d = depth_index(span_depth(s0, d0, s1, d1, qc), nc)
+    if d < c_lo or d > c_hi:
+        return
+    xc = i + 0.5
+    if use_alpha and not alpha_at(ax, ab, bx, bb, cx, cb, area, xc, qc, uv, alpha, threshold, f):
+        return
+    w0 = k0 >> 5
+    if depth_is_y:
+        or_bits(words, i - i0, d - j0, (q >> 5) - w0, 1 << (q & 31))
+    else:
+        or_bits(words, i - i0, q - j0, (d >> 5) - w0, 1 << (d & 31))
+
+
 @jit
 def column_rows(ax, ab, ac, bx, bb, bc, cx, cb, cc, r0, r1, words, nb, nc, b_lo, b_hi, c_lo, c_hi,
                 i0, j0, k0, depth_is_y, uv, alpha, threshold, use_alpha, f):
     """The -z or -y projection, rows r0..r1: pixels (x, b), depth c, where
     (b, c) = (y, z) or, with ``depth_is_y``, (z, y).  Pixels b and depth
     voxels c outside [b_lo, b_hi] and [c_lo, c_hi] (the window) are skipped."""
-    area = projected_area(ax, ab, bx, bb, cx, cb)
+    area, xmin, xmax, bmin, bmax, terms = sampled_setup(ax, ab, bx, bb, cx, cb)
     if area == 0.0:
         return
-    xmin, xmax = min(ax, min(bx, cx)), max(ax, max(bx, cx))
-    bmin, bmax = min(ab, min(bb, cb)), max(ab, max(bb, cb))
-    terms = projection_terms(ax, ab, bx, bb, cx, cb, 0.0, 0.0)
-    w0 = k0 >> 5
     for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        if xc < xmin or xc > xmax:
-            continue
-        lo, hi = apply_terms(terms, xc, bmin, bmax)
-        qa, qb = centre_span(lo, hi, nb)
-        s0, d0, s1, d1 = line_span(ax, ab, ac, bx, bb, bc, cx, cb, cc, xc)
-        for q in range(max(qa, b_lo), min(qb, b_hi) + 1):
-            qc = q + 0.5
-            d = depth_index(span_depth(s0, d0, s1, d1, qc), nc)
-            if d < c_lo or d > c_hi:
-                continue
-            if use_alpha and not alpha_at(ax, ab, bx, bb, cx, cb, area, xc, qc,
-                                          uv, alpha, threshold, f):
-                continue
-            if depth_is_y:
-                or_bits(words, i - i0, d - j0, (q >> 5) - w0, 1 << (q & 31))
-            else:
-                or_bits(words, i - i0, q - j0, (d >> 5) - w0, 1 << (d & 31))
+        qa, qb, s0, d0, s1, d1 = sampled_row(ax, ab, ac, bx, bb, bc, cx, cb, cc, xmin, xmax,
+                                             bmin, bmax, terms, i, nb, b_lo, b_hi)
+        for q in range(qa, qb + 1):
+            sampled_pixel(ax, ab, bx, bb, cx, cb, area, s0, d0, s1, d1, i, q, words, nc, c_lo,
+                          c_hi, i0, j0, k0, depth_is_y, uv, alpha, threshold, use_alpha, f)
 
 
-@jit
-def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
-               jw1, kw1, uv, alpha, threshold, use_alpha, f):
-    """-x projection: pixels (y, z), depth x.  Row i keeps the fragments whose
-    depth falls in it; its candidate pixels are those of the triangle's part
-    inside the row's slab (padded by PIXEL_PAD), the depth decides."""
+@jit(inline="always")
+def xproj_setup(ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Per-triangle constants of the -x projection: ``(area, box, pyz, sxy,
+    sxz, plane)``, box = (ymin, ymax, zmin, zmax), the slab terms of a row
+    (half-width 0.5 along x) and its plane term padded by PIXEL_PAD."""
     area = projected_area(ay, az, by, bz, cy, cz)
-    if area == 0.0:
-        return
-    w0 = k0 >> 5
-    ymin, ymax = min(ay, min(by, cy)), max(ay, max(by, cy))
-    zmin, zmax = min(az, min(bz, cz)), max(az, max(bz, cz))
+    box = (min(ay, min(by, cy)), max(ay, max(by, cy)), min(az, min(bz, cz)),
+           max(az, max(bz, cz)))
     pyz = projection_terms(ay, az, by, bz, cy, cz, 0.0, 0.0)
     sxy = projection_terms(ax, ay, bx, by, cx, cy, 0.5, 0.0)
     sxz = projection_terms(ax, az, bx, bz, cx, cz, 0.5, 0.0)
@@ -582,37 +638,68 @@ def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0
         phi += PIXEL_PAD
     elif pkind == 0:
         phi += PIXEL_PAD * (abs(psx) + abs(psy))
-    for i in range(r0, r1 + 1):
-        xc = i + 0.5
-        ylo, yhi = apply_terms(sxy, xc, ymin, ymax)
-        zs0, zs1 = apply_terms(sxz, xc, zmin, zmax)
-        if ylo > yhi or zs0 > zs1:
-            continue
-        ja, jb = centre_span(ylo - PIXEL_PAD, yhi + PIXEL_PAD, ny)
-        for j in range(max(ja, j0), min(jb, jw1) + 1):
-            yc = j + 0.5
-            lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plo, phi, psx, psy, pkind, xc, yc)
-            lo, hi = apply_terms(pyz, yc, max(lo, zmin), min(hi, zmax))
-            ka, kb = centre_span(lo, hi, nz)
-            ka = max(ka, k0)
-            kb = min(kb, kw1)
-            if ka > kb:
-                continue
-            s0, d0, s1, d1 = line_span(ay, az, ax, by, bz, bx, cy, cz, cx, yc)
-            for k in range(ka, kb + 1):
-                zc = k + 0.5
-                d = depth_index(span_depth(s0, d0, s1, d1, zc), nx)
-                if d == i and (not use_alpha or alpha_at(ay, az, by, bz, cy, cz, area, yc, zc,
-                                                         uv, alpha, threshold, f)):
-                    or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
+    return area, box, pyz, sxy, sxz, (plo, phi, psx, psy, pkind)
+
+
+@jit(inline="always")
+def xproj_row(sxy, sxz, box, i, ny, j0, jw1):
+    """Row i (the slab x in [i, i+1]) of the -x projection: ``(ja, jb, zs0,
+    zs1)``, the candidate pixel columns ja..jb (padded by PIXEL_PAD, inside
+    the window; ja > jb: none) and the slab's z interval."""
+    xc = i + 0.5
+    ylo, yhi = apply_terms(sxy, xc, box[0], box[1])
+    zs0, zs1 = apply_terms(sxz, xc, box[2], box[3])
+    if ylo > yhi or zs0 > zs1:
+        return 0, -1, zs0, zs1
+    ja, jb = centre_span(ylo - PIXEL_PAD, yhi + PIXEL_PAD, ny)
+    return max(ja, j0), min(jb, jw1), zs0, zs1
+
+
+@jit(inline="always")
+def xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, area, box, pyz, plane, zs0, zs1, i, j, words,
+                 nx, nz, i0, j0, k0, kw1, uv, alpha, threshold, use_alpha, f):
+    """Pixel column j of row i's slab in the -x projection: its candidate
+    pixels (j, k), each kept when its fragment's depth falls in row i."""
+    xc = i + 0.5
+    yc = j + 0.5
+    lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plane[0], plane[1], plane[2],
+                         plane[3], plane[4], xc, yc)
+    lo, hi = apply_terms(pyz, yc, max(lo, box[2]), min(hi, box[3]))
+    ka, kb = centre_span(lo, hi, nz)
+    ka = max(ka, k0)
+    kb = min(kb, kw1)
+    if ka > kb:
+        return
+    w0 = k0 >> 5
+    s0, d0, s1, d1 = line_span(ay, az, ax, by, bz, bx, cy, cz, cx, yc)
+    for k in range(ka, kb + 1):
+        zc = k + 0.5
+        d = depth_index(span_depth(s0, d0, s1, d1, zc), nx)
+        if d == i and (not use_alpha or alpha_at(ay, az, by, bz, cy, cz, area, yc, zc,
+                                                 uv, alpha, threshold, f)):
+            or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
 
 
 @jit
-def work_item_count(verts, faces, f, nx, rows_per_item):
-    """Number of work items triangle f is split into (rows_per_item rows
-    each), so a huge triangle is shared among threads."""
+def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0, j0, k0,
+               jw1, kw1, uv, alpha, threshold, use_alpha, f):
+    """-x projection: pixels (y, z), depth x.  Row i keeps the fragments whose
+    depth falls in it; its candidate pixels are those of the triangle's part
+    inside the row's slab (padded by PIXEL_PAD), the depth decides."""
+    area, box, pyz, sxy, sxz, plane = xproj_setup(ax, ay, az, bx, by, bz, cx, cy, cz)
+    if area == 0.0:
+        return
+    for i in range(r0, r1 + 1):
+        ja, jb, zs0, zs1 = xproj_row(sxy, sxz, box, i, ny, j0, jw1)
+        for j in range(ja, jb + 1):
+            xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, area, box, pyz, plane, zs0, zs1, i, j,
+                         words, nx, nz, i0, j0, k0, kw1, uv, alpha, threshold, use_alpha, f)
+
+
+@jit
+def window_rows(verts, faces, f, nx, i0, i1):
+    """Rows of the window i0..i1 that triangle f can touch (closed cells);
+    r0 > r1 when none.  The whole grid is the window 0..nx-1."""
     r0, r1 = triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
                                verts[faces[f, 2], 0], nx)
-    if r0 > r1:
-        return 0
-    return (r1 - r0) // rows_per_item + 1
+    return max(r0, i0), min(r1, i1)

@@ -3,8 +3,8 @@ mask (section 3.1.1), shared by the CPU and CUDA drivers.
 
 Rules of this module (as in :mod:`hivox._kernels.raster`): plain scalar
 functions compiled with ``numba.njit`` and no signature, so the
-``njit(parallel=True)`` drivers (``backends/trace_cpu.py``) and the
-``numba.cuda.jit`` kernels (``backends/trace_cuda.py``) run the very same
+``njit(parallel=True)`` drivers (``backends/cpu/trace.py``) and the
+``numba.cuda.jit`` kernels (``backends/cuda/trace.py``) run the very same
 bodies; no allocation, no NumPy calls, no recursion, no ``fastmath``.
 
 Data
@@ -145,17 +145,36 @@ def _pick(c, inv_s, lo, hi, d, side):
 
 
 @jit(inline="always")
-def _slab(o, d, n, t_lo, t_hi):
-    """Clip [t_lo, t_hi] to the closed slab 0 <= o + t d <= n."""
+def slab(o, d, lo, hi, t_lo, t_hi):
+    """Clip [t_lo, t_hi] to the closed slab lo <= o + t d <= hi (an empty
+    interval, t_lo > t_hi, when the ray misses it)."""
     if d == 0.0:                         # handles d = +/-0: parallel to the slab
-        if o < 0.0 or o > n:
+        if o < lo or o > hi:
             return 1.0, 0.0
         return t_lo, t_hi
-    ta = (0.0 - o) / d
-    tb = (n - o) / d
+    ta = (lo - o) / d
+    tb = (hi - o) / d
     if ta > tb:
         ta, tb = tb, ta
     return max(t_lo, ta), min(t_hi, tb)
+
+
+@jit(inline="always")
+def _slab(o, d, n, t_lo, t_hi):
+    """Clip [t_lo, t_hi] to the grid's closed slab 0 <= o + t d <= n."""
+    return slab(o, d, 0.0, n, t_lo, t_hi)
+
+
+@jit
+def box_entry(q0, q1, q2, d0, d1, d2, tmax, l0, l1, l2, h0, h1, h2):
+    """Entry parameter of the ray q + t d, 0 <= t <= tmax, into the closed box
+    [l, h]; -1.0 when it misses (the tiled grid's search for the tiles a ray
+    meets).  A zero direction component keeps the ray in its slab or out of
+    the box (never 0 * inf)."""
+    t0, t1 = slab(q0, d0, l0, h0, 0.0, tmax)
+    t0, t1 = slab(q1, d1, l1, h1, t0, t1)
+    t0, t1 = slab(q2, d2, l2, h2, t0, t1)
+    return t0 if t0 <= t1 else -1.0
 
 
 @jit(inline="always")

@@ -32,6 +32,7 @@ shading pass recomputes the exact float64 hit from the face index.
 import math
 
 from .._jit import jit
+from .atomics import atomic_min_i64
 from .raster import texel_alpha
 from .traverse import segment_occluded
 
@@ -108,6 +109,21 @@ def fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, wi
     if q > 0x7FFFFFFE:
         q = 0x7FFFFFFE
     return (q << 32) | f
+
+
+@jit
+def raster_item(cam, verts, faces, uv, alpha, threshold, n_alpha, item_face, item_row,
+                x_lo, x_hi, keys, width, height, it):
+    """Work item ``it`` of the visibility raster: one pixel row of one
+    triangle's screen box; each covered pixel's key is min-ed into ``keys``
+    (the nearest fragment wins, ties the lowest face, whatever the order)."""
+    f = item_face[it]
+    py = item_row[it]
+    for px in range(x_lo[it], x_hi[it] + 1):
+        key = fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py,
+                           width, height)
+        if key != EMPTY_KEY and key < keys[py * width + px]:
+            atomic_min_i64(keys, py * width + px, key)
 
 
 @jit(inline="always")

@@ -41,3 +41,23 @@ def load_mesh_file(path):
     if not hasattr(loaded, "faces"):
         raise ValueError(f"{path} holds no triangles (got {type(loaded).__name__})")
     return np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64)
+
+
+def load_mesh(mesh, faces=None):
+    """(vertices, faces) from arrays, a trimesh object (scenes flattened), an
+    object with ``vertices``/``faces``, or a mesh file path."""
+    if isinstance(mesh, (str, os.PathLike)):
+        if faces is not None:
+            raise ValueError("`faces` must be omitted when a mesh file path is given")
+        return load_mesh_file(mesh)
+    if hasattr(mesh, "dump") and hasattr(mesh, "geometry"):  # trimesh.Scene
+        if faces is not None:
+            raise ValueError("`faces` must be omitted when a trimesh.Scene is given")
+        return flatten_scene(mesh)
+    if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+        if faces is not None:
+            raise ValueError("`faces` must be omitted when a mesh object is given")
+        return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    if faces is None:
+        raise TypeError("`faces` is required when `mesh_or_vertices` is a vertex array")
+    return mesh, faces

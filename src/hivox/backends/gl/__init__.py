@@ -55,12 +55,12 @@ Alpha-tested triangles
 
 GPU-resident results
 --------------------
-:func:`voxelize_to_texture` (and :func:`voxelize_points_to_texture`,
-:func:`voxelize_lines_to_texture`) keep the words in a GL texture
-(:class:`GLGrid`); ``GLGrid.glo`` is the OpenGL texture name to bind in a
-renderer's own shaders (``GLGrid.texture`` the moderngl object), and
-:meth:`GLGrid.hierarchy` builds both OR pyramids with one compute pass per
-level, never leaving the GPU (:class:`GLHierarchy`).  Texture layout: an
+:mod:`hivox.gl` (the front end of this backend) keeps the words in a GL
+texture: ``gl.voxelize_to_texture`` (and ``voxelize_points_to_texture``,
+``voxelize_lines_to_texture``) return a ``GLGrid`` whose ``glo`` is the
+OpenGL texture name to bind in a renderer's own shaders (``GLGrid.texture``
+the moderngl object), and ``GLGrid.hierarchy()`` builds both OR pyramids
+with one compute pass per level, never leaving the GPU (``GLHierarchy``).  Texture layout: an
 r32ui 3D texture of size (width, height, depth) = ``(ceil(nz/32), ny, nx)``;
 ``texelFetch(words, ivec3(w, j, i), 0).r`` is word w of column (i, j), bit b
 of it voxel (i, j, 32 w + b).  To share textures with a renderer, give hivox
@@ -69,19 +69,20 @@ use a GLGrid or GLMesh on the thread that made it).  For dynamic scenes keep
 the geometry on the GPU (:class:`GLMesh`) and re-voxelize into the same
 texture (``out=``).  ``GLCONTEXT_DEVICE_INDEX`` picks the EGL device.
 
-Backend interface (used by :mod:`hivox.voxelize`): ``voxelize_triangles_into``,
-``voxelize_points_into``, ``voxelize_lines_into``, ``mip_xy``, ``mip_xyz``
-(host arrays: the CPU's reducers), ``voxelize_device_arrays``.
+The backend object (:class:`GLBackend`, see :mod:`hivox.backends` for the
+protocol) voxelizes into HOST grids: ``hivox.voxelize(..., device="gl")``
+returns a grid on the CPU, whose applications and ray queries are the CPU
+backend's.
 """
 
 import numpy as np
 
+from .. import Backend
+from ..cpu import backend as _cpu_backend
 from . import _context, _pipeline
 from ._context import (GLUnavailableError, available, get_context, info, release_resources,
                        unavailable_reason, use_context)
 from ._pipeline import Options
-from ._textures import (GLGrid, GLHierarchy, GLMesh, hierarchy_textures, voxelize_lines_to_texture,
-                        voxelize_points_to_texture, voxelize_to_texture)
 
 _IDENTITY = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 
@@ -131,75 +132,110 @@ def _options(**kw):
 
 # ------------------------------------------------------- backend interface
 
-def voxelize_triangles_into(grid, verts, faces, method, uv, alpha, threshold, *, options=None):
-    """Backend entry point: ``verts`` (V, 3) float64 in grid units, ``faces``
-    (F, 3) int64, ``grid.words`` (host, cleared) receives the result."""
-    if faces.shape[0] == 0:
-        return
-    opts = options or _defaults
-    st = _context.state()
-    geom = _pipeline.Geometry(st, verts, faces.reshape(-1), uv if alpha is not None else None, alpha)
-    try:
-        def draw(tile, tex):
-            _pipeline.draw_triangles(st, geom, tile, tex, grid.shape, method, opts, _IDENTITY, threshold)
-        _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
-    finally:
-        geom.release()
+class GLBackend(Backend):
+    """``device="gl"``: the rasterizer pipeline, into host grids."""
+
+    name = kind = "gl"
+    grid_device = "cpu"
+    host_words = True
+    features = frozenset()
+
+    def __init__(self):
+        self._cpu = _cpu_backend()
+
+    # words: host arrays, as the CPU's
+    def zeros(self, shape):
+        return self._cpu.zeros(shape)
+
+    def zeros_levels(self, shapes):
+        return self._cpu.zeros_levels(shapes)
+
+    def copy(self, words):
+        return self._cpu.copy(words)
+
+    def count(self, words):
+        return self._cpu.count(words)
+
+    def clear(self, words):
+        self._cpu.clear(words)
+
+    def to_host(self, words):
+        return words
+
+    def from_host(self, host_words):
+        return self._cpu.from_host(host_words)
+
+    def to_grid_units(self, points, origin, pitch):
+        return self._cpu.to_grid_units(points, origin, pitch)
+
+    def rebuild_hierarchy(self, levels, octree):
+        self._cpu.rebuild_hierarchy(levels, octree)
+
+    def voxelize_triangles_into(self, grid, verts, faces, method, uv, alpha, threshold, *,
+                                options=None):
+        """``verts`` (V, 3) float64 in grid units, ``faces`` (F, 3) int64,
+        ``grid.words`` (host, cleared) receives the result."""
+        if faces.shape[0] == 0:
+            return
+        opts = options or _defaults
+        st = _context.state()
+        geom = _pipeline.Geometry(st, verts, faces.reshape(-1), uv if alpha is not None else None,
+                                  alpha)
+        try:
+            def draw(tile, tex):
+                _pipeline.draw_triangles(st, geom, tile, tex, grid.shape, method, opts, _IDENTITY,
+                                         threshold)
+            _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
+        finally:
+            geom.release()
+
+    def voxelize_points_into(self, grid, points, *, options=None):
+        """Set the voxel of each point (grid units), floor rule, max face closed."""
+        if points.shape[0] == 0:
+            return
+        opts = options or _defaults
+        st = _context.state()
+        geom = _pipeline.Geometry(st, points)
+        try:
+            def draw(tile, tex):
+                _pipeline.draw_points(st, geom, tile, tex, grid.shape, opts, _IDENTITY)
+            _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
+        finally:
+            geom.release()
+
+    def voxelize_lines_into(self, grid, segments, *, options=None):
+        """Native GL_LINES: every voxel whose closed box meets a closed segment
+        (the same set as the degenerate triangles); ``segments`` (S, 2, 3) in
+        grid units."""
+        if segments.shape[0] == 0:
+            return
+        opts = options or _defaults
+        st = _context.state()
+        geom = _pipeline.Geometry(st, np.ascontiguousarray(segments, np.float64).reshape(-1, 3))
+        try:
+            def draw(tile, tex):
+                _pipeline.draw_lines(st, geom, tile, tex, grid.shape, opts, _IDENTITY)
+            _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
+        finally:
+            geom.release()
+
+    def device_mesh(self, vertices, faces, **kw):
+        raise TypeError("device='gl' takes host (NumPy) arrays: CUDA device arrays were given; "
+                        "copy them to the host first or use device='cuda'")
 
 
-def voxelize_points_into(grid, points, *, options=None):
-    """Set the voxel of each point (grid units), floor rule, max face closed."""
-    if points.shape[0] == 0:
-        return
-    opts = options or _defaults
-    st = _context.state()
-    geom = _pipeline.Geometry(st, points)
-    try:
-        def draw(tile, tex):
-            _pipeline.draw_points(st, geom, tile, tex, grid.shape, opts, _IDENTITY)
-        _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
-    finally:
-        geom.release()
+_BACKEND = None
 
 
-def voxelize_lines_into(grid, segments, *, options=None):
-    """Set every voxel whose closed box meets a closed segment; ``segments``
-    (S, 2, 3) in grid units."""
-    if segments.shape[0] == 0:
-        return
-    opts = options or _defaults
-    st = _context.state()
-    geom = _pipeline.Geometry(st, np.ascontiguousarray(segments, np.float64).reshape(-1, 3))
-    try:
-        def draw(tile, tex):
-            _pipeline.draw_lines(st, geom, tile, tex, grid.shape, opts, _IDENTITY)
-        _pipeline.render_into_words(st, grid.shape, grid.words, draw, opts)
-    finally:
-        geom.release()
-
-
-def mip_xy(src, dst):
-    """Host arrays: the CPU backend's reducer (GPU-resident pyramids:
-    :meth:`GLGrid.hierarchy`)."""
-    from .. import cpu
-    return cpu.mip_xy(src, dst)
-
-
-def mip_xyz(src, dst):
-    from .. import cpu
-    return cpu.mip_xyz(src, dst)
-
-
-def voxelize_device_arrays(*args, **kwargs):
-    raise TypeError("device='gl' takes host (NumPy) arrays: CUDA device arrays were given; "
-                    "copy them to the host first or use device='cuda'")
+def backend(index=None):
+    """The GL backend (the registry's factory); the context is made on first use."""
+    global _BACKEND
+    if _BACKEND is None:
+        _BACKEND = GLBackend()
+    return _BACKEND
 
 
 __all__ = [
-    "GLGrid", "GLHierarchy", "GLMesh", "hierarchy_textures", "voxelize_to_texture",
-    "voxelize_points_to_texture", "voxelize_lines_to_texture",
-    "GLUnavailableError", "Options", "available", "get_context", "info", "release_resources",
-    "set_options",
-    "unavailable_reason", "use_context", "voxelize_triangles_into", "voxelize_points_into",
-    "voxelize_lines_into", "mip_xy", "mip_xyz", "voxelize_device_arrays",
+    "GLBackend", "backend", "GLUnavailableError", "Options", "available", "get_context", "info",
+    "release_resources", "set_options", "unavailable_reason", "use_context",
 ]

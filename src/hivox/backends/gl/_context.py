@@ -174,15 +174,14 @@ class State:
             fbo = self._framebuffers[size] = self.ctx.empty_framebuffer(size)
         return fbo
 
-    def logic_op_targets(self, size, layers, count):
-        """The logic-op writer's render targets for this size (kept for reuse)."""
-        from ._pipeline import LogicOpTargets
-        key = (int(size[0]), int(size[1]), int(layers), int(count))
+    def logic_op_targets(self, key, make):
+        """The logic-op writer's render targets for ``key`` (kept for reuse;
+        one set at a time: they are large), made by ``make()`` when missing."""
         t = self._targets.get(key)
         if t is None:
-            for old in self._targets.values():   # one set at a time: they are large
+            for old in self._targets.values():
                 old.release()
-            self._targets = {key: LogicOpTargets(self, key[:2], layers, count)}
+            self._targets = {key: make()}
             t = self._targets[key]
         return t
 

@@ -359,8 +359,9 @@ def draw_triangles(st, geom, tile, tex, shape, method, opts, placement, threshol
     targets = None
     extra = ()
     if opts.writer == "logic-op" and not opts.empty_fragment:   # an empty shader writes no colour
-        targets = st.logic_op_targets(viewport, 3 if method == 1 else 1,
-                                      _target_count(st, tile, method))
+        layers, count = 3 if method == 1 else 1, _target_count(st, tile, method)
+        key = (int(viewport[0]), int(viewport[1]), layers, int(count))
+        targets = st.logic_op_targets(key, lambda: LogicOpTargets(st, key[:2], layers, count))
         extra = ("LOGIC_OP", f"NATT {targets.count}", "LAYERED")
     prog, clip, nv = triangle_program(st, method, opts, use_alpha, shape, extra)
     uniforms = [("u_eps", EPS), ("u_grow", 0.0 if nv else 1.0), ("u_threshold", float(np.float32(threshold)))]

@@ -1,0 +1,378 @@
+"""Input checks and grid placement: the bottom layer every front end and
+backend builds on.
+
+Every public function of hivox validates its arguments here, before any
+kernel runs, and every error names the argument and what is wrong with it
+(a sentence a user can act on).  Nothing here imports a backend or a front
+end: the arrows point down to this module.
+
+Method codes
+------------
+``METHODS`` maps the public method names to the codes the kernels take:
+0 conservative, 1 paper, 2 single-axis (see :mod:`hivox.voxelize`).
+"""
+
+import math
+
+import numpy as np
+
+from numba import prange
+
+from ._jit import pjit
+
+METHODS = {"conservative": 0, "paper": 1, "single-axis": 2}
+SAMPLING_METHODS = ("paper", "single-axis")
+DEFAULT_RESOLUTION = 128
+
+
+def check_method(method, name="method"):
+    """The kernel code of voxelization method ``method``."""
+    if not isinstance(method, str) or method not in METHODS:
+        raise ValueError(f"`{name}` must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
+    return METHODS[method]
+
+
+def is_gpu_array(a):
+    """Whether ``a`` is a GPU array rather than host memory: it exports
+    ``__cuda_array_interface__``, is a numba device array (the numba-cuda
+    simulator's too), or says through DLPack that it lives on a CUDA device."""
+    if isinstance(a, np.ndarray):
+        return False
+    if hasattr(a, "__cuda_array_interface__") or getattr(a, "__cuda_ndarray__", False):
+        return True
+    dlpack_device = getattr(a, "__dlpack_device__", None)
+    if callable(dlpack_device):
+        try:
+            return int(dlpack_device()[0]) in (2, 13)     # kDLCUDA, kDLCUDAManaged
+        except Exception:  # noqa: BLE001 - not a usable DLPack producer: host input
+            return False
+    return False
+
+
+def as_points(points, name, width=3):
+    """Validate an (N, width) finite float array (host arrays only)."""
+    try:
+        a = np.asarray(points)
+    except Exception as exc:  # noqa: BLE001 - report what the user passed
+        raise TypeError(f"`{name}` must be an array of shape (N, {width}), got {type(points).__name__}") from exc
+    if a.size == 0 and a.ndim == 1:
+        a = np.zeros((0, width))             # an empty list: no points
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise TypeError(f"`{name}` must hold real numbers, got dtype {a.dtype}")
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"`{name}` must have shape (N, {width}), got {a.shape}")
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    finite_bounds(a, name)
+    return a
+
+
+def finite_bounds(a, name):
+    """Bounding box (2, 3) of the (N, 3) float64 array ``a``, computed in the
+    same parallel pass that checks every value is finite (ValueError naming
+    ``name`` and the first bad row otherwise); None when ``a`` is empty."""
+    if a.shape[0] == 0:
+        return None
+    if a.shape[1] != 3:
+        if not np.all(np.isfinite(a)):
+            bad = int(np.argwhere(~np.isfinite(a))[0, 0])
+            raise ValueError(f"`{name}` must be finite, but row {bad} is {a[bad].tolist()}")
+        return None
+    lo, hi, bad = bounds_and_first_bad(a)
+    if bad >= 0:
+        raise ValueError(f"`{name}` must be finite, but row {bad} is {a[bad].tolist()}")
+    return np.stack([lo, hi])
+
+
+def as_faces(faces, n_vertices, name="faces"):
+    a = np.asarray(faces)
+    if a.size == 0 and (a.ndim == 1 or (a.ndim == 2 and a.shape[1] == 3)):
+        return np.zeros((0, 3), np.int64)    # no triangles (an empty list has dtype float)
+    if a.dtype == object or not np.issubdtype(a.dtype, np.integer):
+        raise TypeError(f"`{name}` must be integer vertex indices, got dtype {a.dtype}")
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"`{name}` must have shape (F, 3), got {a.shape}")
+    a = np.ascontiguousarray(a, dtype=np.int64)
+    if a.size:
+        lo, hi = int(a.min()), int(a.max())
+        if lo < 0:
+            raise ValueError(f"`{name}` holds a negative vertex index ({lo})")
+        if hi >= n_vertices:
+            raise ValueError(f"`{name}` holds vertex index {hi}, but there are only {n_vertices} vertices")
+    return a
+
+
+# --------------------------------------------------------------- placement
+
+def as_bounds(bounds, points):
+    """``bounds`` checked as a (2, 3) finite box, or the bounding box of
+    ``points`` (the unit cube when there are none)."""
+    if bounds is None:
+        if points.shape[0] == 0:
+            return np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+        return finite_bounds(points, "points")
+    b = np.asarray(bounds, dtype=np.float64)
+    if b.shape != (2, 3):
+        raise ValueError(f"`bounds` must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
+    if not np.all(np.isfinite(b)):
+        raise ValueError(f"`bounds` must be finite, got {b.tolist()}")
+    if np.any(b[1] < b[0]):
+        raise ValueError(f"`bounds` max must be >= min on every axis, got {b.tolist()}")
+    return b
+
+
+def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True):
+    """Grid placement ``(shape, origin, pitch)`` for the voxelizers.
+
+    - ``resolution=N``: N^3 cubic voxels over the cube enclosing ``bounds``,
+      centred on it.
+    - ``resolution=(nx, ny, nz)``: exactly that shape over ``bounds``
+      (per-axis pitch).  An axis along which ``bounds`` is flat gets the
+      largest pitch of the other axes, centred.
+    - ``pitch=h`` (or 3 values): shape ``ceil(extent / h)`` per axis (at
+      least 1), origin at the ``bounds`` min.
+    ``bounds`` defaults to the bounding box of ``points``.
+    ``check_memory=False`` skips the check that the words fit in memory
+    (:func:`hivox.voxelize_tiled` places grids it never holds whole).
+    """
+    if resolution is not None and pitch is not None:
+        raise ValueError("give `resolution` or `pitch`, not both")
+    b = as_bounds(bounds, points)
+    lo, hi = b
+    extent = hi - lo
+    if pitch is not None:
+        p = np.asarray(pitch, dtype=np.float64)
+        if p.ndim == 0:
+            p = np.full(3, float(p))
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or np.any(p <= 0):
+            raise ValueError(f"`pitch` must be a positive number or 3 positive numbers, got {pitch!r}")
+        shape = tuple(max(1, int(math.ceil(e / h - 1e-9))) for e, h in zip(extent, p))
+        shape = check_shape(shape, check_memory=check_memory)
+        return (shape,) + _cover(lo, hi, shape, lo.copy(), p)
+    if resolution is None:
+        resolution = DEFAULT_RESOLUTION
+    res = np.asarray(resolution)
+    if res.dtype == object or not np.issubdtype(res.dtype, np.integer) and not (
+            np.issubdtype(res.dtype, np.floating) and np.all(res == np.round(res))):
+        raise TypeError(f"`resolution` must be a positive integer or 3 positive integers, got {resolution!r}")
+    if res.ndim == 0:
+        n = int(res)
+        if n < 1:
+            raise ValueError(f"`resolution` must be positive, got {resolution!r}")
+        size = float(extent.max())
+        if size == 0.0:
+            raise ValueError(f"`bounds` are empty (zero extent on every axis: {b.tolist()}); "
+                             "give `bounds` with a volume or use `pitch`")
+        h = size / n
+        centre = 0.5 * (lo + hi)
+        shape = check_shape((n, n, n), "resolution", check_memory)
+        return (shape,) + _cover(lo, hi, shape, centre - 0.5 * n * h, np.full(3, h))
+    if res.shape != (3,) or np.any(res < 1):
+        raise ValueError(f"`resolution` must be a positive integer or 3 positive integers, got {resolution!r}")
+    shape = check_shape(tuple(int(r) for r in res), "resolution", check_memory)
+    n = np.asarray(shape, dtype=np.float64)
+    p = extent / n
+    if np.all(p == 0.0):
+        raise ValueError(f"`bounds` are empty (zero extent on every axis: {b.tolist()}); "
+                         "give `bounds` with a volume or use `pitch`")
+    flat = p == 0.0
+    p[flat] = p.max()
+    centre = 0.5 * (lo + hi)
+    origin = np.where(flat, centre - 0.5 * n * p, lo)
+    return (shape,) + _cover(lo, hi, shape, origin, p)
+
+
+def _cover(lo, hi, shape, origin, pitch):
+    """``(origin, pitch)`` nudged by a few ulps so that the grid units of the
+    bounds, ``(lo - origin) / pitch`` and ``(hi - origin) / pitch`` computed
+    exactly as the kernels compute them, lie in ``[0, n]``: without this,
+    rounding puts the extremes of the input (a mesh's bounding faces, the
+    extreme points) a hair outside the grid, where they are clipped."""
+    origin = np.array(origin, dtype=np.float64)
+    pitch = np.array(pitch, dtype=np.float64)
+    for a in range(3):
+        step = 1.0
+        for _ in range(64):     # steps of 1, 2, 4, ... ulps
+            low_ok = (lo[a] - origin[a]) / pitch[a] >= 0.0
+            high_ok = (hi[a] - origin[a]) / pitch[a] <= shape[a]
+            if low_ok and high_ok:
+                break
+            if not low_ok:
+                origin[a] -= step * np.spacing(max(abs(origin[a]), abs(lo[a]), pitch[a]))
+            if not high_ok:
+                pitch[a] += step * np.spacing(pitch[a])
+            step *= 2.0
+    return origin, pitch
+
+
+def alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):
+    """Per-corner (F, 3, 2) float64 texture coordinates and the (H, W) float32
+    alpha image of alpha-tested triangles, or (None, None) without them."""
+    if uv is None and texture is None:
+        return None, None
+    if uv is None or texture is None:
+        raise ValueError("alpha testing needs both `uv` and `texture`")
+    if method not in SAMPLING_METHODS:
+        raise ValueError(f"alpha-tested triangles need a sampling method ({', '.join(map(repr, SAMPLING_METHODS))}); "
+                         f"method={method!r} keeps every voxel a triangle touches")
+    u = np.asarray(uv, dtype=np.float64)
+    if u.ndim == 2 and u.shape == (n_vertices, 2):
+        u = u[faces]
+    elif not (u.ndim == 3 and u.shape == (faces.shape[0], 3, 2)):
+        raise ValueError(f"`uv` must be per-vertex ({n_vertices}, 2) or per-corner "
+                         f"({faces.shape[0]}, 3, 2), got shape {u.shape}")
+    if not np.all(np.isfinite(u)):
+        raise ValueError("`uv` must be finite")
+    t = np.asarray(texture)
+    if t.ndim == 3 and t.shape[2] == 4:
+        t = t[:, :, 3]
+    elif t.ndim != 2:
+        raise ValueError(f"`texture` must be (H, W) alpha or (H, W, 4) RGBA, got shape {t.shape}")
+    if t.shape[0] < 1 or t.shape[1] < 1:
+        raise ValueError(f"`texture` must not be empty, got shape {t.shape}")
+    alpha = t.astype(np.float32) / 255.0 if t.dtype == np.uint8 else t.astype(np.float32)
+    thr = float(alpha_threshold)
+    if not math.isfinite(thr):
+        raise ValueError(f"`alpha_threshold` must be finite, got {alpha_threshold!r}")
+    return np.ascontiguousarray(u), np.ascontiguousarray(alpha)
+
+
+def check_out_placement(resolution, pitch, bounds, name="out"):
+    """A given ``out`` (or ``like``) grid fixes the placement: the placement
+    arguments must then be left unset."""
+    if resolution is not None or pitch is not None or bounds is not None:
+        raise ValueError(f"`{name}` fixes the placement: leave `resolution`, `pitch` and "
+                         f"`bounds` unset")
+
+
+# ---------------------------------------------------------- grid shape and memory
+
+WORD_BITS = 32
+
+
+def words_shape(shape):
+    """Shape ``(nx, ny, ceil(nz / 32))`` of the words of a grid of ``shape``."""
+    nx, ny, nz = shape
+    return (nx, ny, -(-nz // WORD_BITS))
+
+
+def words_nbytes(shape):
+    s = words_shape(shape)
+    return 4 * s[0] * s[1] * s[2]
+
+
+def available_memory():
+    """Bytes of memory available to allocate, from /proc/meminfo where the OS
+    has it, else total physical memory (None when unknown)."""
+    import os
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def human_bytes(n):
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024.0
+
+
+def check_shape(shape, name="shape", check_memory=True):
+    """Validate a grid shape and (unless ``check_memory=False``, for tiled
+    grids that never hold all their words) that its words fit in memory."""
+    try:
+        shape = tuple(int(s) for s in shape)
+    except TypeError:
+        raise TypeError(f"`{name}` must be three positive integers, got {shape!r}") from None
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"`{name}` must be three positive integers, got {shape!r}")
+    need = words_nbytes(shape)
+    have = available_memory() if check_memory else None
+    if have is not None and need > have:
+        raise MemoryError(
+            f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {human_bytes(need)} of words, "
+            f"but only {human_bytes(have)} of memory is available; lower the resolution or use "
+            f"hivox.voxelize_tiled")
+    return shape
+
+
+# ------------------------------------------------- finite check and bounds (fast)
+
+@pjit
+def _bounds_rows(points, lo, hi, bad):
+    """Per-chunk min/max and first non-finite row of an (N, 3) array."""
+    n = points.shape[0]
+    chunks = lo.shape[0]
+    step = (n + chunks - 1) // chunks
+    for c in prange(chunks):
+        l0 = l1 = l2 = np.inf
+        h0 = h1 = h2 = -np.inf
+        first = -1
+        for p in range(c * step, min((c + 1) * step, n)):
+            x, y, z = points[p, 0], points[p, 1], points[p, 2]
+            if first < 0 and not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+                first = p
+            l0 = min(l0, x)
+            l1 = min(l1, y)
+            l2 = min(l2, z)
+            h0 = max(h0, x)
+            h1 = max(h1, y)
+            h2 = max(h2, z)
+        lo[c, 0], lo[c, 1], lo[c, 2] = l0, l1, l2
+        hi[c, 0], hi[c, 1], hi[c, 2] = h0, h1, h2
+        bad[c] = first
+
+
+def bounds_and_first_bad(points):
+    """(lo, hi, first non-finite row or -1) of an (N, 3) float64 array, in
+    one parallel pass."""
+    chunks = max(1, min(64, points.shape[0] // 4096))
+    lo = np.empty((chunks, 3))
+    hi = np.empty((chunks, 3))
+    bad = np.empty(chunks, np.int64)
+    _bounds_rows(points, lo, hi, bad)
+    firsts = bad[bad >= 0]
+    return lo.min(axis=0), hi.max(axis=0), int(firsts.min()) if firsts.size else -1
+
+
+# ------------------------------------------------------------ level storage
+
+def levels_size(shapes):
+    """Words of arrays of ``shapes`` stored back to back (see level_views)."""
+    return sum(int(np.prod(s)) for s in shapes)
+
+
+def level_views(flat, shapes):
+    """Views of the 1-D word array ``flat`` as arrays of ``shapes``, back to
+    back from its start (the storage of a hierarchy's levels)."""
+    views, lo = [], 0
+    for s in shapes:
+        n = int(np.prod(s))
+        views.append(flat[lo:lo + n].reshape(tuple(int(x) for x in s)))
+        lo += n
+    return views
+
+
+def levels_shapes(shape):
+    """Shapes of the xy-mip pyramid's levels 0..K (see :mod:`hivox.hierarchy`)."""
+    nx, ny, nz = shape
+    out = [(nx, ny, nz)]
+    while out[-1][0] > 1 or out[-1][1] > 1:
+        x, y, _ = out[-1]
+        out.append((-(-x // 2), -(-y // 2), nz))
+    return out
+
+
+def octree_shapes(shape):
+    """Shapes of the octree's levels 0.. until 1 x 1 x 1."""
+    out = [tuple(shape)]
+    while max(out[-1]) > 1:
+        out.append(tuple(-(-s // 2) for s in out[-1]))
+    return out

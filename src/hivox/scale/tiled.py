@@ -1,0 +1,797 @@
+"""Grids larger than memory: voxelized tile by tile into a chunked Zarr store,
+and read back lazily.
+
+``voxelize_tiled`` splits the grid into tiles of ``tile = (tx, ty, tz)``
+voxels (the paper's tiling of depth ranges, generalized to 3D), bins the
+triangles to the tiles they may touch (vectorized, closed bounding boxes
+padded by ``BIN_PAD`` voxel, so a triangle on a tile face belongs to both
+tiles), voxelizes each tile into its own words and writes them to one Zarr
+array chunked by tile.  Tiles left empty are never written: the store is
+sparse, with fill value 0.  With a Dask ``client`` the tiles run as tasks on
+the cluster (each task writes its own chunks).
+
+Bit-identical to :func:`hivox.voxelize`
+---------------------------------------
+The grid is placed once, by :func:`hivox.voxelize.place` (the same
+``resolution`` / ``pitch`` / ``bounds`` give the same shape, origin and
+pitch), and the vertices are converted to the WHOLE grid's units once, with
+the same routine :func:`hivox.voxelize` uses.  A tile is a window of that
+grid: the kernel below runs the per-row steps of :mod:`hivox._kernels.raster`
+in absolute grid units (voxel centres ``i + 0.5`` of the whole grid, the
+whole grid's closed max face) and keeps the voxels inside the window.  So
+every decision is the one the in-memory voxelizer makes, and the tiles
+together hold exactly its words.  ``tz`` must be a multiple of 32 (a tile
+holds whole words) unless one tile spans all of z.
+
+Store layout (a Zarr v3 group)
+------------------------------
+``attrs["hivox"]``
+    ``format`` ("hivox-tiled"), ``version``, ``shape``, ``origin``, ``pitch``,
+    ``tile``, ``tiles`` (tile counts per axis), ``method``, ``voxels``,
+    ``nonempty_tiles``, ``pyramids`` (whether per-tile pyramids are stored),
+    ``complete`` (False until the last tile is written).
+``words``
+    ``(nx, ny, ceil(nz/32))`` uint32, chunks ``(tx, ty, tz/32)``: the grid's
+    words (the convention of :mod:`hivox.grid`).
+``pyramids``
+    ``(tiles..., P)`` uint32, one chunk per tile: the tile's own
+    :class:`hivox.Hierarchy` (xy-mip ``levels`` 1.. then ``octree`` 1.., each
+    level's words in C order, packed one after the other as the traversal
+    packs them: :func:`pack_pyramid`), so a tile's whole pyramid is one read.
+    Traversals use it instead of rebuilding it.
+``tiles/words``, ``tiles/levels/<k>``, ``tiles/octree/<k>``, ``tiles/voxels``
+    The top pyramid: a :class:`hivox.BitGrid` over the tiles (bit set =
+    tile non-empty; pitch = tile size * pitch), its hierarchy, and the voxel
+    count of every tile.  Queries skip empty tiles without reading them.
+
+``hivox.open(path)`` returns a :class:`TiledGrid` whose ``contains``,
+``occluded`` and ``first_hit`` read only the tiles the points and rays need
+(``TiledGrid.reads`` counts tile reads).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+
+import numpy as np
+from numba import prange
+
+from .. import _devices
+from .._inputs import (WORD_BITS, alpha_inputs, as_faces, as_points, check_method, check_shape,
+                       levels_shapes, octree_shapes, place, words_nbytes,
+                       words_shape)
+from .._jit import jit, pjit
+from .._kernels.traverse import box_entry
+from .._optional import require
+from ..grid import BitGrid
+from ..io.mesh import load_mesh
+
+FORMAT = "hivox-tiled"
+VERSION = 1
+BIN_PAD = 1.0        # voxels: bins are padded so rounding can never drop a triangle
+QUERY_PAD = 1e-7     # tiles: rays are tested against tiles padded by this
+DEFAULT_TILE = (256, 256, 256)
+
+
+def require_zarr(what="tiled grids"):
+    zarr = require("zarr", what)
+    if int(zarr.__version__.split(".")[0]) < 3:
+        raise ImportError(f"{what} need zarr 3 or newer, found {zarr.__version__}: "
+                          "pip install 'zarr>=3'")
+    return zarr
+
+
+def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=None, threshold=0.5,
+                    device="cpu"):
+    """Words (size[0], size[1], ceil(size[2]/32)) of the window of a
+    ``shape`` grid starting at voxel ``start`` (start[2] a multiple of 32),
+    from triangles with vertices in the whole grid's units, on ``device``:
+    the backend's one triangle driver, which takes the whole grid as the
+    window (0, 0, 0), so a tiled grid holds exactly the untiled voxels."""
+    words = np.zeros(words_shape(size), np.uint32)
+    if faces.shape[0]:
+        _devices.backend(device).require("tiles", "tiled voxelization").voxelize_window(
+            verts, faces, words, shape, start, method, uv, alpha, threshold)
+    return words
+
+
+# ================================================================== tiling
+
+def as_tile(tile, shape):
+    """The tile shape for a grid of ``shape``: each axis clamped to the grid;
+    z a multiple of 32 unless one tile spans all of z."""
+    t = np.asarray(tile)
+    if t.dtype == object or not np.issubdtype(t.dtype, np.integer):
+        raise TypeError(f"`tile` must be a positive integer or 3 positive integers, got {tile!r}")
+    if t.ndim == 0:
+        t = np.full(3, int(t))
+    if t.shape != (3,) or np.any(t < 1):
+        raise ValueError(f"`tile` must be a positive integer or 3 positive integers, got {tile!r}")
+    t = tuple(min(int(a), int(n)) for a, n in zip(t, shape))
+    if t[2] < shape[2] and t[2] % WORD_BITS:
+        raise ValueError(f"`tile` z size must be a multiple of 32 (a tile holds whole words of "
+                         f"32 z voxels) or cover the grid's nz={shape[2]}, got {t[2]}")
+    check_shape(t, "tile")
+    return t
+
+
+def tiles_shape(shape, tile):
+    return tuple(-(-int(n) // int(t)) for n, t in zip(shape, tile))
+
+
+def tile_window(index, shape, tile):
+    """(start, size) in voxels of tile ``index`` (3 ints)."""
+    start = tuple(int(a) * int(t) for a, t in zip(index, tile))
+    size = tuple(min(int(t), int(n) - s) for t, n, s in zip(tile, shape, start))
+    return start, size
+
+
+@pjit
+def _bin_ranges(verts, faces, shape, tile, nt, pad, t0, t1, counts):
+    """Per face: the range of tiles its padded closed bounding box meets
+    (t0..t1 per axis) and how many tiles that is (0: outside the grid)."""
+    for f in prange(faces.shape[0]):
+        n = 1
+        for a in range(3):
+            x0 = verts[faces[f, 0], a]
+            x1 = verts[faces[f, 1], a]
+            x2 = verts[faces[f, 2], a]
+            lo = min(x0, min(x1, x2)) - pad
+            hi = max(x0, max(x1, x2)) + pad
+            if hi < 0.0 or lo > shape[a]:
+                n = 0
+            a0 = min(max(int(np.floor(lo / tile[a])), 0), nt[a] - 1)
+            a1 = min(max(int(np.floor(hi / tile[a])), 0), nt[a] - 1)
+            t0[f, a] = a0
+            t1[f, a] = a1
+            n *= a1 - a0 + 1
+        counts[f] = n
+
+
+@pjit
+def _bin_fill(t0, t1, nt, offsets, pair_tile, pair_face):
+    for f in prange(t0.shape[0]):
+        p = offsets[f]
+        if offsets[f + 1] == p:
+            continue
+        for a in range(t0[f, 0], t1[f, 0] + 1):
+            for b in range(t0[f, 1], t1[f, 1] + 1):
+                for c in range(t0[f, 2], t1[f, 2] + 1):
+                    pair_tile[p] = (a * nt[1] + b) * nt[2] + c
+                    pair_face[p] = f
+                    p += 1
+
+
+def bin_triangles(verts, faces, shape, tile, pad=BIN_PAD):
+    """Which tiles each triangle may touch: its closed bounding box (grid
+    units), padded by ``pad`` voxel, against the closed tile boxes.
+
+    Returns ``(tiles, starts, face_ids)``: the linear indices (C order over
+    the tile grid) of the tiles that received triangles, increasing, and
+    the faces of tile ``tiles[n]`` as ``face_ids[starts[n]:starts[n+1]]``
+    (in increasing face order).  Triangles entirely outside the grid are
+    dropped.
+    """
+    nt = np.asarray(tiles_shape(shape, tile), np.int64)
+    F = faces.shape[0]
+    t0 = np.empty((F, 3), np.int64)
+    t1 = np.empty((F, 3), np.int64)
+    counts = np.empty(F, np.int64)
+    if F:
+        _bin_ranges(verts, faces, np.asarray(shape, np.float64), np.asarray(tile, np.float64),
+                    nt, float(pad), t0, t1, counts)
+    offsets = np.zeros(F + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    pt = np.empty(offsets[-1], np.int64)
+    pf = np.empty(offsets[-1], np.int64)
+    if F:
+        _bin_fill(t0, t1, nt, offsets, pt, pf)
+    order = np.argsort(pt, kind="stable")               # faces stay in increasing order
+    pt, pf = pt[order], pf[order]
+    tiles, first = np.unique(pt, return_index=True)
+    starts = np.append(first, pt.shape[0]).astype(np.int64)
+    return tiles.astype(np.int64), starts, pf
+
+
+# ----------------------------------------------------------- pyramids layout
+
+def pyramid_shapes(size):
+    """Shapes of levels 1.. of the two pyramids of a tile of ``size`` voxels
+    (the xy-mip ``levels`` first, then the ``octree``), as stored."""
+    return levels_shapes(size)[1:], octree_shapes(size)[1:]
+
+
+def pyramid_words(size):
+    """Words of a tile's packed pyramid: its levels 1.. then octree 1..,
+    each level's words in C order, one after the other."""
+    levels, octree = pyramid_shapes(size)
+    return sum(int(np.prod(words_shape(s))) for s in levels + octree)
+
+
+def pack_pyramid(h):
+    """A tile hierarchy's levels 1.. and octree 1.. as one flat word array."""
+    parts = [np.ascontiguousarray(g.words).ravel() for g in h.levels[1:] + h.octree[1:]]
+    return np.concatenate(parts) if parts else np.zeros(0, np.uint32)
+
+
+def unpack_pyramid(flat, grid):
+    """The :class:`hivox.Hierarchy` of tile ``grid`` from its packed pyramid."""
+    from ..hierarchy import Hierarchy
+    levels_s, octree_s = pyramid_shapes(grid.shape)
+    levels, octree = [grid], [grid]
+    off = 0
+    for shapes, out, scale in ((levels_s, levels, (1, 1, 0)), (octree_s, octree, (1, 1, 1))):
+        for k, s in enumerate(shapes, start=1):
+            ws = words_shape(s)
+            n = int(np.prod(ws))
+            w = np.ascontiguousarray(flat[off:off + n]).reshape(ws)
+            off += n
+            p = grid.pitch * np.array([2.0 ** (k * f) for f in scale])
+            out.append(BitGrid(w, s, grid.origin, p))
+    return Hierarchy(grid, levels, octree)
+
+
+# ================================================================ the task
+
+def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=None, threshold=0.5,
+              pyramids=True, device="cpu", run=""):
+    """Voxelize tile ``index`` (3 ints) from ``faces`` (the ones binned to
+    it; ``verts`` in the whole grid's units) and write its chunks into the
+    Zarr group ``store``; nothing is written for an empty tile.  Returns
+    ``(index, voxels)``.  A plain function of picklable arguments: a Dask
+    task.  ``run`` names the voxelization (arrays opened for one run are
+    never reused by another that overwrote the store)."""
+    from .batch import limit_threads
+    limit_threads()
+    start, size = tile_window(index, shape, tile)
+    words = voxelize_window(verts, faces, shape, start, size, method, uv, alpha, threshold, device)
+    voxels = _devices.backend("cpu").count(words)
+    if voxels == 0:
+        return tuple(index), 0
+    arrays = _arrays(store, run)
+    w0 = start[2] // WORD_BITS
+    arrays["words"][start[0]:start[0] + size[0], start[1]:start[1] + size[1],
+                    w0:w0 + words.shape[2]] = words
+    if pyramids:
+        from ..hierarchy import Hierarchy
+        flat = pack_pyramid(Hierarchy.build(BitGrid(words, size)))
+        if flat.size:
+            arrays["pyramids"][index[0], index[1], index[2], :flat.size] = flat
+    return tuple(index), int(voxels)
+
+
+_ARRAYS = OrderedDict()
+
+
+def _arrays(store, run):
+    """The store's ``words`` and ``pyramids`` arrays, opened once per run and
+    process (a Dask worker runs many tiles of one store)."""
+    zarr = require_zarr()
+    group = store if isinstance(store, zarr.Group) else None
+    key = (run, str(group.store_path) if group is not None else os.fspath(store)
+           if isinstance(store, (str, os.PathLike)) else id(store))
+    got = _ARRAYS.get(key)
+    if got is None:
+        if group is None:
+            group = zarr.open_group(store=store, mode="r+")
+        got = {name: group[name] for name in ("words", "pyramids") if name in group}
+        _ARRAYS[key] = got
+        while len(_ARRAYS) > 8:
+            _ARRAYS.popitem(last=False)
+    return got
+
+
+# ============================================================ voxelize_tiled
+
+def _create_store(store, overwrite, shape, tile, pyramids):
+    zarr = require_zarr()
+    if isinstance(store, zarr.Group):
+        root = store
+        if len(list(root.keys())) and not overwrite:
+            raise FileExistsError("`store` group is not empty; pass overwrite=True to replace it")
+        if overwrite:
+            for key in list(root.keys()):
+                del root[key]
+    else:
+        if isinstance(store, (str, os.PathLike)):
+            store = os.fspath(store)
+        try:
+            root = zarr.open_group(store=store, mode="w" if overwrite else "w-")
+        except (FileExistsError, zarr.errors.ContainsGroupError, zarr.errors.ContainsArrayError):
+            raise FileExistsError(f"`store` {store!r} already holds data; pass overwrite=True "
+                                  "to replace it") from None
+    tw = -(-tile[2] // WORD_BITS)
+    nt = tiles_shape(shape, tile)
+    kw = dict(dtype="uint32", fill_value=0)
+    root.create_array("words", shape=words_shape(shape), chunks=(tile[0], tile[1], tw), **kw)
+    if pyramids:
+        n = max(1, pyramid_words(tile))
+        root.create_array("pyramids", shape=tuple(nt) + (n,), chunks=(1, 1, 1, n), **kw)
+    return root
+
+
+def _write_top(root, tile_voxels, origin, pitch, tile):
+    """The top pyramid over the tiles and the per-tile voxel counts."""
+    from ..hierarchy import Hierarchy
+    occ = BitGrid.from_dense(tile_voxels > 0, origin, pitch * np.asarray(tile, np.float64))
+    h = Hierarchy.build(occ)
+    root.create_array("tiles/voxels", data=tile_voxels.astype(np.int64))
+    root.create_array("tiles/words", data=occ.words)
+    for k, g in enumerate(h.levels[1:], start=1):
+        root.create_array(f"tiles/levels/{k}", data=g.words)
+    for k, g in enumerate(h.octree[1:], start=1):
+        root.create_array(f"tiles/octree/{k}", data=g.words)
+
+
+def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitch=None, bounds=None,
+                   tile=DEFAULT_TILE, method="conservative", device="cpu", client=None, uv=None,
+                   texture=None, alpha_threshold=0.5, pyramids=True, overwrite=False,
+                   progress=False):
+    """Voxelize a mesh tile by tile into a Zarr store: for grids larger than
+    memory, bit-identical to :func:`hivox.voxelize` with the same arguments.
+
+    Parameters
+    ----------
+    mesh_or_vertices, faces, resolution, pitch, bounds, method, uv, texture, alpha_threshold
+        As in :func:`hivox.voxelize` (the grid's words never need to fit in
+        memory: only one tile per worker at a time does).
+    store : path, zarr store or zarr.Group
+        Where the grid goes (a path makes a local Zarr v3 store; with a Dask
+        ``client`` the workers must reach it, e.g. a shared folder).
+    tile : int or (3,) ints
+        Tile shape in voxels (default 256^3); z a multiple of 32 unless it
+        covers the grid's nz.  A tile's words (tx*ty*tz/8 bytes) and pyramid
+        are what a worker holds at once.
+    device : {"cpu", "cuda", "cuda:N"}
+        Where tiles are voxelized (the words come back to the host to be
+        written).  With a ``client`` and a CUDA device every tile task asks
+        for the resource ``GPU=1`` and runs on its worker's own card (see
+        :func:`hivox.batch.local_gpu_cluster`).
+    client : dask.distributed.Client, optional
+        Run the tiles as tasks on this cluster (the triangles are broadcast
+        once; each task writes its own chunks).
+    pyramids : bool
+        Store per-tile pyramids beside the words (default).
+    overwrite : bool
+        Replace what ``store`` holds (otherwise a non-empty store is an error).
+    progress : bool
+        A progress bar over tiles (tqdm, when installed).
+
+    Returns
+    -------
+    TiledGrid
+        The grid, opened lazily on ``store``.
+    """
+    require_zarr()
+    code = check_method(method)
+    backend = _devices.backend(device).require("tiles", "tiled voxelization")
+    device = backend.name         # a missing numba-cuda or GPU is a clear error here
+    vertices, faces = load_mesh(mesh_or_vertices, faces)
+    vertices = as_points(vertices, "vertices")
+    faces = as_faces(faces, vertices.shape[0])
+    uv_c, alpha = alpha_inputs(uv, texture, faces, vertices.shape[0], alpha_threshold, method)
+    shape, origin, pitch_v = place(vertices, resolution=resolution, pitch=pitch, bounds=bounds,
+                                   check_memory=False)
+    tile = as_tile(tile, shape)
+    # the whole grid's units, by the conversion hivox.voxelize uses
+    verts = backend.to_grid_units(vertices, origin, pitch_v) if vertices.shape[0] else vertices
+    threshold = float(alpha_threshold)
+
+    if client is not None:
+        from .batch import _check_resources, task_resources
+        _check_resources(client, task_resources(device))
+
+    tiles, starts, face_ids = bin_triangles(verts, faces, shape, tile)
+    nt = tiles_shape(shape, tile)
+    root = _create_store(store, overwrite, shape, tile, pyramids)
+    import uuid
+    run = uuid.uuid4().hex
+    meta = dict(format=FORMAT, version=VERSION, shape=list(shape), origin=origin.tolist(),
+                pitch=pitch_v.tolist(), tile=list(tile), tiles=list(nt), method=method,
+                pyramids=bool(pyramids), run=run, complete=False)
+    root.attrs["hivox"] = meta
+
+    tile_voxels = np.zeros(nt, np.int64)
+    jobs = [(tuple(int(v) for v in np.unravel_index(t, nt)), starts[n], starts[n + 1])
+            for n, t in enumerate(tiles)]
+    bar = _progress(progress, len(jobs))
+    try:
+        if client is None:
+            for index, s, e in jobs:
+                sub = faces[face_ids[s:e]]
+                _, v = tile_task(root, index, verts, sub, shape, tile, code,
+                                 None if uv_c is None else uv_c[face_ids[s:e]], alpha, threshold,
+                                 pyramids, device, run)
+                tile_voxels[index] = v
+                if bar is not None:
+                    bar.update(1)
+        else:
+            _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, threshold,
+                          shape, tile, code, pyramids, device, run, tile_voxels, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    _write_top(root, tile_voxels, origin, pitch_v, tile)
+    meta.update(voxels=int(tile_voxels.sum()), nonempty_tiles=int(np.count_nonzero(tile_voxels)),
+                complete=True)
+    root.attrs["hivox"] = meta
+    return TiledGrid(root)
+
+
+def _progress(progress, total):
+    if not progress:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        return None
+    import sys
+    return tqdm(total=total, unit="tile", desc="tiles", file=sys.stderr, dynamic_ncols=True)
+
+
+def _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, threshold, shape, tile,
+                  code, pyramids, device, run, tile_voxels, bar):
+    from distributed import as_completed
+    from .batch import task_resources
+    import uuid
+    resources = task_resources(device)
+    verts_f = client.scatter(verts, broadcast=True)
+    alpha_f = None if alpha is None else client.scatter(alpha, broadcast=True)
+    token = uuid.uuid4().hex[:8]
+    futures = []
+    for index, s, e in jobs:
+        sel = face_ids[s:e]
+        futures.append(client.submit(
+            tile_task, root, index, verts_f, faces[sel], shape, tile, code,
+            None if uv_c is None else uv_c[sel], alpha_f, threshold, pyramids, device, run,
+            key=f"hivox-tile-{token}-{index[0]}-{index[1]}-{index[2]}", resources=resources,
+            pure=False))
+    for fut in as_completed(futures):
+        index, v = fut.result()
+        tile_voxels[index] = v
+        if bar is not None:
+            bar.update(1)
+
+
+# ================================================================ reading
+
+class TiledGrid:
+    """A tiled grid in a Zarr store, read lazily, tile by tile.
+
+    Attributes
+    ----------
+    shape, origin, pitch : the grid's placement (:mod:`hivox.grid`)
+    tile : (3,) ints, the tile shape; ``tiles`` : tile counts per axis
+    tile_voxels : (tiles) int64, set voxels per tile (0: empty, never read)
+    occupancy : BitGrid over the tiles (the top pyramid's level 0)
+    reads : int, tile reads so far (a tile's words, or its stored pyramid)
+
+    ``cache_tiles`` tiles are kept in memory (least recently used dropped).
+    """
+
+    def __init__(self, group, *, cache_tiles=64):
+        zarr = require_zarr()
+        if not isinstance(group, zarr.Group):
+            raise TypeError(f"expected a zarr.Group, got {type(group).__name__}")
+        meta = dict(group.attrs.get("hivox", {}))
+        if meta.get("format") != FORMAT:
+            raise ValueError("not a hivox tiled grid (no hivox-tiled attributes in the store)")
+        if int(meta.get("version", 0)) > VERSION:
+            raise ValueError(f"tiled grid format version {meta['version']} is newer than this hivox "
+                             f"reads ({VERSION})")
+        if not meta.get("complete"):
+            raise ValueError("the tiled grid is incomplete (its voxelization was interrupted); "
+                             "voxelize it again with overwrite=True")
+        self.group = group
+        self.meta = meta
+        self.shape = tuple(int(s) for s in meta["shape"])
+        self.origin = np.asarray(meta["origin"], np.float64)
+        self.pitch = np.asarray(meta["pitch"], np.float64)
+        self.tile = tuple(int(s) for s in meta["tile"])
+        self.tiles = tuple(int(s) for s in meta["tiles"])
+        self.method = meta.get("method")
+        self.has_pyramids = bool(meta.get("pyramids"))
+        self._words = group["words"]
+        self._pyramids = group["pyramids"] if self.has_pyramids else None
+        self.tile_voxels = np.asarray(group["tiles/voxels"][...], np.int64)
+        occ_words = np.asarray(group["tiles/words"][...], np.uint32)
+        self.occupancy = BitGrid(occ_words, self.tiles, self.origin,
+                                 self.pitch * np.asarray(self.tile, np.float64))
+        self._top = self._load_top()
+        self.cache_tiles = int(cache_tiles)
+        self._cache = OrderedDict()
+        self.reads = 0
+
+    # ---------------------------------------------------------------- placement
+    @property
+    def bounds(self):
+        return np.stack([self.origin, self.origin + np.asarray(self.shape) * self.pitch])
+
+    @property
+    def nbytes(self):
+        """Bytes of the whole grid's words (what loading it would take)."""
+        return words_nbytes(self.shape)
+
+    def count(self):
+        return int(self.tile_voxels.sum())
+
+    def nonempty_tiles(self):
+        """(K, 3) indices of the tiles holding set voxels."""
+        return np.argwhere(self.tile_voxels > 0)
+
+    def tile_window(self, index):
+        """(start, size) in voxels of tile ``index``."""
+        return tile_window(index, self.shape, self.tile)
+
+    # ---------------------------------------------------------------- tiles
+    def _load_top(self):
+        """The top pyramid over the tiles (stored octree levels) as dense
+        occupancy arrays packed for the ray/tile search."""
+        dense = [self.tile_voxels > 0]
+        for k, s in enumerate(octree_shapes(self.tiles)[1:], start=1):
+            w = np.asarray(self.group[f"tiles/octree/{k}"][...], np.uint32)
+            dense.append(BitGrid(w, s).to_dense())
+        meta = np.zeros((len(dense), 4), np.int64)
+        off = 0
+        for k, d in enumerate(dense):
+            meta[k] = off, d.shape[0], d.shape[1], d.shape[2]
+            off += d.size
+        flat = np.concatenate([d.ravel() for d in dense]).astype(np.uint8)
+        return flat, meta
+
+    def tile_words(self, index):
+        """Words of tile ``index`` (an empty tile is zeros, not read)."""
+        index = tuple(int(i) for i in index)
+        start, size = self.tile_window(index)
+        if self.tile_voxels[index] == 0:
+            return np.zeros(words_shape(size), np.uint32)
+        w0 = start[2] // WORD_BITS
+        self.reads += 1
+        words = self._words[start[0]:start[0] + size[0], start[1]:start[1] + size[1],
+                            w0:w0 + words_shape(size)[2]]
+        return np.ascontiguousarray(words, np.uint32)
+
+    def tile_grid(self, index):
+        """Tile ``index`` as an in-memory BitGrid placed where it lies."""
+        return self._cached(tuple(int(i) for i in index)).grid
+
+    def tile_hierarchy(self, index):
+        """Tile ``index``'s :class:`hivox.Hierarchy`, from the stored per-tile
+        pyramid (built from its words when the store has none)."""
+        return self._cached(tuple(int(i) for i in index))
+
+    def _cached(self, index):
+        h = self._cache.get(index)
+        if h is not None:
+            self._cache.move_to_end(index)
+            return h
+        h = self._read_tile(index)
+        self._cache[index] = h
+        while len(self._cache) > max(1, self.cache_tiles):
+            self._cache.popitem(last=False)
+        return h
+
+    def _read_tile(self, index):
+        from ..hierarchy import Hierarchy
+        start, size = self.tile_window(index)
+        origin = self.origin + np.asarray(start, np.float64) * self.pitch
+        grid = BitGrid(self.tile_words(index), size, origin, self.pitch)
+        if not self.has_pyramids or self.tile_voxels[index] == 0:
+            return Hierarchy.build(grid)
+        n = pyramid_words(size)
+        flat = np.asarray(self._pyramids[index[0], index[1], index[2], :n], np.uint32)
+        return unpack_pyramid(flat, grid)
+
+    def to_grid(self):
+        """The whole grid in memory (when it fits)."""
+        words = np.zeros(words_shape(check_shape(self.shape)), np.uint32)
+        for index in self.nonempty_tiles():
+            start, size = self.tile_window(index)
+            w0 = start[2] // WORD_BITS
+            w = self.tile_words(index)
+            words[start[0]:start[0] + size[0], start[1]:start[1] + size[1], w0:w0 + w.shape[2]] = w
+        return BitGrid(words, self.shape, self.origin, self.pitch)
+
+    # ---------------------------------------------------------------- queries
+    def contains(self, points):
+        """Whether each world point (P, 3) lies in a set voxel (the rules of
+        :meth:`hivox.BitGrid.contains`); reads only the tiles holding points."""
+        pts = as_points(points, "points")
+        idx = _devices.backend("cpu").voxel_indices((pts - self.origin) / self.pitch, self.shape)
+        out = np.zeros(pts.shape[0], np.bool_)
+        valid = np.all(idx >= 0, axis=1)
+        sel = np.nonzero(valid)[0]
+        if sel.size == 0:
+            return out
+        tid = idx[sel] // np.asarray(self.tile)
+        lin = np.ravel_multi_index(tid.T, self.tiles)
+        keep = self.tile_voxels.ravel()[lin] > 0
+        sel, lin, tid = sel[keep], lin[keep], tid[keep]
+        order = np.argsort(lin, kind="stable")
+        sel, lin, tid = sel[order], lin[order], tid[order]
+        bounds = np.flatnonzero(np.diff(lin)) + 1
+        for group in np.split(np.arange(sel.size), bounds):
+            if group.size == 0:
+                continue
+            index = tuple(tid[group[0]])
+            words = self.tile_grid(index).words
+            start, _ = self.tile_window(index)
+            loc = idx[sel[group]] - np.asarray(start)
+            w = words[loc[:, 0], loc[:, 1], loc[:, 2] >> 5]
+            out[sel[group]] = ((w >> (loc[:, 2] & 31).astype(np.uint32)) & 1).astype(np.bool_)
+        return out
+
+    def _candidates(self, q0, qd, tmax):
+        """(ray, tile linear index, entry t) of every (ray, non-empty tile)
+        whose padded closed box the ray meets, sorted by ray then t."""
+        flat, meta = self._top
+        ray, tl, t = _ray_tiles(q0, qd, tmax, flat, meta, QUERY_PAD)
+        order = np.lexsort((t, ray))
+        return ray[order], tl[order], t[order]
+
+    def _walk(self, q0, qd, tmax, visit, stop):
+        """Visit, front to back, the non-empty tiles each ray meets:
+        ``visit(tile_index, rays)`` for rays grouped by tile, wave by wave
+        (each active ray's next tile); ``stop(rays, next_t)`` says which rays
+        need no further tile."""
+        ray, tl, t = self._candidates(q0, qd, tmax)
+        n = q0.shape[0]
+        first = np.searchsorted(ray, np.arange(n), side="left")
+        last = np.searchsorted(ray, np.arange(n), side="right")
+        pos = first.copy()
+        active = np.nonzero(pos < last)[0]
+        while active.size:
+            cur = tl[pos[active]]
+            order = np.argsort(cur, kind="stable")
+            active, cur = active[order], cur[order]
+            cuts = np.flatnonzero(np.diff(cur)) + 1
+            for group in np.split(np.arange(active.size), cuts):
+                index = np.unravel_index(int(cur[group[0]]), self.tiles)
+                visit(tuple(int(i) for i in index), active[group])
+            pos[active] += 1
+            active = active[pos[active] < last[active]]
+            if active.size:
+                active = active[~stop(active, t[pos[active]])]
+        return None
+
+    def _rays_in_tile_units(self, origins, vectors):
+        scale = self.pitch * np.asarray(self.tile, np.float64)
+        return (origins - self.origin) / scale, vectors / scale
+
+    def occluded(self, origins, ends):
+        """:func:`hivox.occluded` on the tiled grid: whether each closed
+        segment meets a set voxel.  Tiles are read front to back along the
+        segments, and a segment stops reading once it is occluded."""
+        from ..trace import as_ray_pair
+        from ..trace import occluded as trace_occluded
+        o, e = as_ray_pair(origins, ends, "ends")
+        out = np.zeros(o.shape[0], np.bool_)
+        q0, qd = self._rays_in_tile_units(o, e - o)
+
+        def visit(index, rays):
+            out[rays] |= trace_occluded(self.tile_hierarchy(index), o[rays], e[rays])
+
+        self._walk(q0, qd, np.ones(o.shape[0]), visit, lambda rays, _t: out[rays])
+        return out
+
+    def first_hit(self, origins, directions, t_max=np.inf):
+        """:func:`hivox.first_hit` on the tiled grid: ``(t, voxel)`` of the
+        first set voxel along each ray (voxel indices of the whole grid).
+        Tiles are read in the order the rays enter them; a ray stops once it
+        has a hit before the next tile's entry."""
+        from ..trace import as_ray_pair, as_t_max
+        from ..trace import first_hit as trace_first_hit
+        o, d = as_ray_pair(origins, directions, "directions")
+        tm = as_t_max(t_max, o.shape[0])
+        best_t = np.full(o.shape[0], np.inf)
+        best_v = np.full((o.shape[0], 3), -1, np.int64)
+        q0, qd = self._rays_in_tile_units(o, d)
+
+        def visit(index, rays):
+            t, v = trace_first_hit(self.tile_hierarchy(index), o[rays], d[rays], tm[rays])
+            better = t < best_t[rays]
+            r = rays[better]
+            best_t[r] = t[better]
+            start, _ = self.tile_window(index)
+            best_v[r] = v[better] + np.asarray(start, np.int64)
+
+        self._walk(q0, qd, tm, visit, lambda rays, next_t: best_t[rays] < next_t)
+        return best_t, best_v
+
+    def close(self):
+        self._cache.clear()
+
+    def __repr__(self):
+        nx, ny, nz = self.shape
+        done = int(np.count_nonzero(self.tile_voxels))
+        return (f"TiledGrid(shape=({nx}, {ny}, {nz}), tile={self.tile}, "
+                f"nonempty_tiles={done}/{self.tile_voxels.size}, origin={self.origin.tolist()}, "
+                f"pitch={self.pitch.tolist()})")
+
+
+# ------------------------------------------------------ ray / tile search
+
+@jit
+def _ray_tiles(q0, qd, tmax, flat, meta, pad):
+    """Every (ray, tile, entry t) with the tile non-empty and its closed box,
+    padded by ``pad`` tile, met by the ray (tile units): a descent of the
+    top pyramid (octree over tile occupancy) from its 1x1x1 root, skipping
+    empty nodes without looking below them."""
+    n_levels = meta.shape[0]
+    cap = max(16, 4 * q0.shape[0])
+    out_r = np.empty(cap, np.int64)
+    out_t = np.empty(cap, np.int64)
+    out_p = np.empty(cap, np.float64)
+    m = 0
+    stack = np.empty((8 * n_levels + 8, 4), np.int64)
+    nt0, nt1, nt2 = meta[0, 1], meta[0, 2], meta[0, 3]
+    for r in range(q0.shape[0]):
+        sp = 0
+        stack[0, 0] = n_levels - 1
+        stack[0, 1] = 0
+        stack[0, 2] = 0
+        stack[0, 3] = 0
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            k, I, J, K = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+            off, s1, s2 = meta[k, 0], meta[k, 2], meta[k, 3]
+            if flat[off + (I * s1 + J) * s2 + K] == 0:
+                continue
+            size = 1 << k
+            t = box_entry(q0[r, 0], q0[r, 1], q0[r, 2], qd[r, 0], qd[r, 1], qd[r, 2], tmax[r],
+                             I * size - pad, J * size - pad, K * size - pad,
+                             min((I + 1) * size, nt0) + pad, min((J + 1) * size, nt1) + pad,
+                             min((K + 1) * size, nt2) + pad)
+            if t < 0.0:
+                continue
+            if k == 0:
+                if m == cap:
+                    cap *= 2
+                    nr = np.empty(cap, np.int64)
+                    nt = np.empty(cap, np.int64)
+                    npar = np.empty(cap, np.float64)
+                    nr[:m] = out_r[:m]
+                    nt[:m] = out_t[:m]
+                    npar[:m] = out_p[:m]
+                    out_r, out_t, out_p = nr, nt, npar
+                out_r[m] = r
+                out_t[m] = (I * s1 + J) * s2 + K
+                out_p[m] = t
+                m += 1
+                continue
+            c0, c1, c2 = meta[k - 1, 1], meta[k - 1, 2], meta[k - 1, 3]
+            for ci in range(2 * I, min(2 * I + 2, c0)):
+                for cj in range(2 * J, min(2 * J + 2, c1)):
+                    for ck in range(2 * K, min(2 * K + 2, c2)):
+                        stack[sp, 0] = k - 1
+                        stack[sp, 1] = ci
+                        stack[sp, 2] = cj
+                        stack[sp, 3] = ck
+                        sp += 1
+    return out_r[:m].copy(), out_t[:m].copy(), out_p[:m].copy()
+
+
+def open_tiled(store, *, cache_tiles=64):
+    """Open a tiled grid written by :func:`voxelize_tiled` (a path, zarr
+    store or group) for lazy reading: :class:`TiledGrid`."""
+    zarr = require_zarr("opening tiled grids")
+    if isinstance(store, zarr.Group):
+        return TiledGrid(store, cache_tiles=cache_tiles)
+    if isinstance(store, (str, os.PathLike)):
+        store = os.fspath(store)
+        if not os.path.exists(store) and "://" not in store:
+            raise FileNotFoundError(f"no tiled grid at {store}")
+        if os.path.isfile(store):
+            raise ValueError(f"{store} is a file; hivox.open reads tiled grids (Zarr folders) - "
+                             "use hivox.load for .npz/.binvox/... files")
+    try:
+        group = zarr.open_group(store=store, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as exc:
+        raise ValueError(f"{store!r} is not a Zarr group written by hivox.voxelize_tiled ({exc})") from None
+    return TiledGrid(group, cache_tiles=cache_tiles)
+
+
+__all__ = ["voxelize_tiled", "open_tiled", "TiledGrid", "bin_triangles", "voxelize_window",
+           "tile_task", "as_tile", "tile_window", "tiles_shape", "FORMAT", "VERSION"]

@@ -1,0 +1,107 @@
+"""The CUDA kernels of the ray queries and the shadow renderer against the
+CPU drivers and the float64 reference, on tiny inputs with tiny thread blocks
+(8 threads: every launch spans several blocks).  Marked ``cuda``: run on a GPU
+and in the numba-cuda simulator (see conftest.py).  The compiled code itself
+(no local memory, no float64 FMA) is checked by tests/test_ptx.py."""
+
+import numpy as np
+import pytest
+
+import hivox
+import ref_trace as R
+from hivox import trace
+from hivox._config import override
+from hivox.backends.cpu import trace as trace_cpu
+from hivox.grid import BitGrid
+from hivox.hierarchy import Hierarchy
+from hivox.rendering import shadows
+
+pytestmark = [pytest.mark.cuda,
+              pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")]
+
+def _cuda_trace():
+    """The CUDA drivers (imported here: numba-cuda only where CUDA runs)."""
+    from hivox.backends.cuda import trace as T
+    return T
+
+
+@pytest.fixture
+def small_blocks():
+    with override(trace_threads=8):       # every launch spans several blocks
+        yield
+
+
+def test_queries_match_cpu_and_reference(small_blocks):
+    from numba import cuda
+    rng = np.random.default_rng(7)
+    dense = rng.random((7, 5, 37)) < 0.12          # odd sizes, nz past one word
+    g = BitGrid.from_dense(dense, origin=(0.5, -1.0, 0.25), pitch=(0.5, 0.5, 0.25))
+    h = g.hierarchy()
+
+    def gu(p):
+        return (p - g.origin) / g.pitch
+
+    lo = g.origin - 1.0
+    hi = g.bounds[1] + 1.0
+    n = 150
+    o = rng.uniform(lo, hi, (n, 3))
+    e = rng.uniform(lo, hi, (n, 3))
+    # adversarial rows: axis-aligned on faces, +/-0, zero length, outside
+    start = [[1, 2, 3], [2, 2, 0], [0, 0, 0], [3, 1, 5], [-1, -1, -1], [7, 5, 37]]
+    step = [[5, 0, 0], [0, 0, 37], [7, 5, 37], [0, 0, 0], [-1, 0, 0], [-7, -5, -37]]
+    o[:6] = g.origin + np.array(start) * g.pitch
+    e[:6] = o[:6] + np.array(step) * g.pitch
+
+    ref = R.segment_occluded(dense, gu(o), gu(e))
+    rob = R.robust(dense, gu(o), gu(e) - gu(o), 1.0)
+    rob[:6] = True
+    for traversal in trace.TRAVERSALS:
+        p_gpu = trace.pack(h, traversal, device="cuda")
+        p_cpu = trace.pack(h, traversal, device="cpu")
+        occ_gpu = _cuda_trace().occluded(p_gpu, o, e)
+        occ_cpu = trace_cpu.occluded(p_cpu, o, e)
+        np.testing.assert_array_equal(occ_gpu, occ_cpu)
+        np.testing.assert_array_equal(occ_gpu[rob], ref[rob])
+        d = e - o
+        d[1] = (-0.0, -0.0, 1.0)       # the notorious -0 components
+        d[4] = (1e-9, -1e-9, 0.5)
+        tm = np.full(n, 1.0)
+        tm[7] = np.inf
+        t_gpu, v_gpu = _cuda_trace().first_hit(p_gpu, o, d, tm)
+        t_cpu, v_cpu = trace_cpu.first_hit(p_cpu, o, d, tm)
+        np.testing.assert_array_equal(t_gpu, t_cpu)
+        np.testing.assert_array_equal(v_gpu, v_cpu)
+        t_ref, _ = R.box_hits(dense, gu(o), d / g.pitch, tm)
+        ok = R.robust(dense, gu(o), d / g.pitch, tm)
+        np.testing.assert_allclose(t_gpu[ok], t_ref[ok], rtol=0, atol=1e-9)
+        assert ok.sum() > 0.9 * n
+
+    # a hierarchy whose words already live on the device: the on-device pack
+    dev_levels = [BitGrid(cuda.to_device(lv.words), lv.shape, lv.origin, lv.pitch, device="cuda:0")
+                  for lv in h.levels]
+    hd = Hierarchy(dev_levels[0], dev_levels, dev_levels[:1])
+    p_dev = trace.pack(hd, "hierarchical")
+    np.testing.assert_array_equal(np.asarray(p_dev.pyr.copy_to_host()),
+                                  np.asarray(trace.pack(h, "hierarchical", "cpu").pyr))
+    np.testing.assert_array_equal(_cuda_trace().occluded(p_dev, o, e), occ_cpu)
+
+
+def test_renderer_passes_match_cpu(small_blocks):
+    """The visibility buffer and the shadow pass, CUDA against the CPU, for
+    both thread mappings."""
+    from numba import cuda
+    v, f = hivox.scenes.spheres(n=2, slices=5, stacks=4, radius=0.08, spacing=0.2, amplitude=0.1)
+    grid = hivox.voxelize(v, f, resolution=12)
+    kw = dict(image_size=(13, 9), grid=grid, bias=1.0)
+    sc_cpu = shadows.ShadowScene((v, f), device="cpu", **kw)
+    sc_gpu = shadows.ShadowScene((v, f), device="cuda", **kw)
+    k_cpu = sc_cpu.rasterize()
+    k_gpu = sc_gpu.rasterize().copy_to_host()
+    np.testing.assert_array_equal(k_gpu, k_cpu)
+    assert (k_cpu != shadows.np.iinfo(np.int64).max).sum() > 20
+    img_c, vis_c = sc_cpu.shade(k_cpu, 3, seed=1)
+    for mapping in _cuda_trace().MAPPINGS:       # a thread per ray, a thread per pixel
+        img_g, vis_g = sc_gpu.shade(cuda.to_device(k_cpu), 3, seed=1, mapping=mapping)
+        np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
+        np.testing.assert_array_equal(img_g.copy_to_host(), img_c)
+    assert (vis_c >= 0).sum() > 0
