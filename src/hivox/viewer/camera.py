@@ -172,10 +172,11 @@ def occupied_box(words, shape):
 
 
 def default_camera(shape, origin, pitch, words=None, *, up="z", projection="perspective",
-                   fov=DEFAULT_FOV, azimuth=DEFAULT_AZIMUTH, elevation=DEFAULT_ELEVATION):
+                   fov=DEFAULT_FOV, azimuth=DEFAULT_AZIMUTH, elevation=DEFAULT_ELEVATION,
+                   aspect=1.0):
     """A three-quarter view of the set voxels' box (the whole grid box when
-    none are set or ``words`` is None), framed so its bounding sphere fills
-    the picture's height."""
+    none are set or ``words`` is None), framed by :func:`fit_distance` for a
+    picture ``aspect`` = width / height."""
     if up not in AXES:
         raise ValueError(f"`up` must be 'x', 'y' or 'z', got {up!r}")
     origin = np.asarray(origin, np.float64)
@@ -184,8 +185,25 @@ def default_camera(shape, origin, pitch, words=None, *, up="z", projection="pers
     if box is None:
         box = np.array([[0, 0, 0], list(shape)], np.float64)
     lo, hi = origin + box[0] * pitch, origin + box[1] * pitch
-    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-12)
-    distance = radius / math.sin(math.radians(fov) * 0.5) * 1.02
-    return check_camera({"target": (0.5 * (lo + hi)).tolist(), "distance": distance,
-                         "azimuth": float(azimuth), "elevation": float(elevation), "fov": float(fov),
-                         "projection": projection, "up": up})
+    cam = {"target": (0.5 * (lo + hi)).tolist(), "distance": 1.0, "azimuth": float(azimuth),
+           "elevation": float(elevation), "fov": float(fov), "projection": projection, "up": up}
+    cam = check_camera(cam)
+    cam["distance"] = fit_distance(cam, lo, hi, aspect)
+    return cam
+
+
+def fit_distance(camera, lo, hi, aspect=1.0):
+    """The nearest eye distance from which every corner of the world box
+    ``[lo, hi]`` lies in the picture: ``|x| <= (distance + depth) tan(fov/2)
+    aspect`` and ``|y| <= (distance + depth) tan(fov/2)`` per corner (x right,
+    y up, depth away from the eye, from the target), plus 8 %; never inside
+    the box.  viewer.js's ``fitDistance`` is the same function."""
+    _, view, right, sup = basis(camera)
+    th = math.tan(math.radians(camera["fov"]) * 0.5)
+    target = np.asarray(camera["target"], np.float64)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                        for i in (0, 1) for j in (0, 1) for k in (0, 1)]) - target
+    reach = np.maximum(np.abs(corners @ right) / (th * float(aspect)),
+                       np.abs(corners @ sup) / th) - corners @ view
+    return max(1.08 * float(reach.max()), 0.6 * float(np.linalg.norm(hi - lo)), 1e-12)

@@ -31,7 +31,7 @@ from importlib import resources
 
 import numpy as np
 
-from .camera import AXES, default_camera, check_camera
+from .camera import AXES, check_camera, default_camera, occupied_box
 
 DEFAULT_MAX_BYTES = 64 * 2 ** 20           # 512^3 (22 MiB) fits, 768^3 (74 MiB) does not
 DEFAULT_MAX_TEXTURE_SIZE = 2048
@@ -289,8 +289,12 @@ def build(obj, *, level=None, pyramid="octree", title=None, max_bytes=DEFAULT_MA
         else:
             mesh_meta = {"triangles": int(len(f)), "vertices": vm, "faces": fm}
             mesh_b64 = (vb, fb)
+    fit = None
     if camera is None:
         camera = default_camera(shown.shape, shown.origin, shown.pitch, words, up=up)
+        box = occupied_box(words, shown.shape)
+        box = np.array([[0, 0, 0], list(shown.shape)]) if box is None else box
+        fit = [(shown.origin + box[0] * shown.pitch).tolist(), (shown.origin + box[1] * shown.pitch).tolist()]
     meta = {
         "format": FORMAT,
         "title": title,
@@ -305,6 +309,7 @@ def build(obj, *, level=None, pyramid="octree", title=None, max_bytes=DEFAULT_MA
         "max_bytes": int(max_bytes),
         "max_texture_size": int(max_texture_size),
         "camera": camera,
+        "fit": fit,                # the page reframes `camera` on this world box for its aspect
         "initial": {"pyramid": pyramid, "level": int(j), "shadows": bool(shadows),
                     "mesh": mesh_mode if mesh_meta else "off"},
         "mesh": mesh_meta,
@@ -401,14 +406,14 @@ def page_meta(page):
 
 
 def write_page(obj, path, **options):
-    """Write :func:`page_html` of ``obj`` to ``path`` (``.html``/``.htm``)
-    atomically; never over ``obj``'s own file.  Returns the path."""
+    """Write :func:`page_html` of ``obj`` to ``path`` atomically (a
+    temporary file renamed into place).  ``path`` must end in ``.html`` or
+    ``.htm``, which no grid format uses, so a page never lands on an input
+    grid file.  Returns the path."""
     from ..io.atomic import atomic_open
     path = os.fspath(path)
     if os.path.splitext(path)[1].lower() not in (".html", ".htm"):
         raise ValueError(f"`path` must end in .html or .htm, got {path!r}")
-    if isinstance(obj, (str, os.PathLike)) and os.path.exists(path) and os.path.samefile(obj, path):
-        raise ValueError(f"`path` {path!r} is the input grid file; choose another name")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise FileNotFoundError(f"`path`'s folder does not exist: {folder}")

@@ -105,6 +105,18 @@
     return { lo, hi, centre: scale(add(lo, hi), 0.5), diag: norm(sub(hi, lo)) };
   }
 
+  // camera.py fit_distance: the nearest eye that sees the whole box [lo, hi]
+  function fitDistance(cam, lo, hi, aspect) {
+    const { view, right, sup } = cameraBasis(cam);
+    const th = Math.tan(rad(cam.fov) * 0.5);
+    let reach = -Infinity;
+    for (let c = 0; c < 8; c++) {
+      const p = sub([(c & 4 ? hi : lo)[0], (c & 2 ? hi : lo)[1], (c & 1 ? hi : lo)[2]], cam.target);
+      reach = Math.max(reach, Math.max(Math.abs(dot(p, right)) / (th * aspect), Math.abs(dot(p, sup)) / th) - dot(p, view));
+    }
+    return Math.max(1.08 * reach, 0.6 * norm(sub(hi, lo)), 1e-12);
+  }
+
   function worldUniforms(cam, W, H, grid) {
     const { toCam, view, right, sup } = cameraBasis(cam);
     const th = Math.tan(rad(cam.fov) * 0.5);
@@ -362,6 +374,15 @@
       this.bindInput();
       this.applyLevel();
       this.resize();
+      if (this.meta.fit) {
+        // the default camera, framed for this canvas's aspect (meta.camera was framed for a square)
+        this.homeCamera = Object.assign({}, this.meta.camera);
+        this.homeCamera.distance = fitDistance(this.homeCamera, this.meta.fit[0], this.meta.fit[1],
+          this.canvas.width / this.canvas.height);
+        this.state.camera = Object.assign({}, this.homeCamera);
+      } else {
+        this.homeCamera = Object.assign({}, this.meta.camera);
+      }
       this.render();
       const ro = typeof ResizeObserver === 'function' ? new ResizeObserver(() => this.requestRender()) : null;
       if (ro) ro.observe(this.root);
@@ -547,9 +568,14 @@
       return U;
     }
 
+    // headlight toward the eye; key light from above (the world's up axis),
+    // a little to the left and in front, so top faces read brighter
     lights() {
-      const { toCam, right, sup } = cameraBasis(this.state.camera);
-      const key = unit(add(add(toCam, scale(sup, 0.6)), scale(right, -0.45)));
+      const cam = this.state.camera;
+      const { toCam, right } = cameraBasis(cam);
+      const up = [0, 0, 0];
+      up[AXES[cam.up]] = 1;
+      const key = unit(add(add(scale(toCam, 0.45), scale(up, 0.85)), scale(right, -0.35)));
       return { head: toCam, key };
     }
 
@@ -1019,7 +1045,7 @@
       const br = el('div', 'hv-row hv-buttons');
       panel.appendChild(br);
       const reset = el('button', 'hv-button', 'reset view');
-      reset.addEventListener('click', () => this.setCamera(this.meta.camera));
+      reset.addEventListener('click', () => this.setCamera(this.homeCamera));
       br.appendChild(reset);
       const shot = el('button', 'hv-button', 'screenshot');
       shot.title = 'save the view as a PNG';
@@ -1140,7 +1166,7 @@
       }, { passive: false });
       c.tabIndex = 0;
       c.addEventListener('keydown', (e) => {
-        if (e.key === 'r') this.setCamera(this.meta.camera);
+        if (e.key === 'r') this.setCamera(this.homeCamera);
       });
     }
 
@@ -1246,9 +1272,11 @@
         notice: viewer.ui && !viewer.ui.notice.hidden ? viewer.ui.notice.textContent : '',
         count: viewer.levelInfo ? viewer.levelInfo.count : null,
         renderer: viewer.gl ? viewer.gl.getParameter(viewer.gl.RENDERER) : null,
+        background: PALETTE.background,
       };
     },
     getCamera() { return Object.assign({}, viewer.state.camera); },
+    fitDistance(cam, lo, hi, aspect) { return fitDistance(cam, lo, hi, aspect); },
     setCamera(cam) { viewer.setCamera(cam); viewer.render(); },
     // the grid-unit ray vectors of the camera model, float64, for W x H
     cameraUniforms(W, H) {

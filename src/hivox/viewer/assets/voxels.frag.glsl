@@ -94,7 +94,7 @@ void main() {
   // the faces of different axes keep a slightly different tone even
   // where both lights hit them alike
   float tone = h.axis == 2 ? 1.0 : (h.axis == 1 ? 0.94 : 0.88);
-  float light = 0.24 + 0.38 * head + 0.62 * key;
+  float light = 0.2 + 0.36 * head + 0.66 * key;
   vec3 c = base * light * tone;
   // mild depth cue
   float dist = length((p - o) * uPitch);
@@ -110,7 +110,7 @@ void main() {
     border[h.axis] = 1.0;
     float foot = (length(uOX) + h.t * length(uDX)) / min(size.x, size.z);   // cell units per pixel
     float edge = min(border.x, min(border.y, border.z));
-    if (foot < 0.2) {
+    if (foot < 0.125) {                // cells of 8 pixels or more
       c *= mix(0.72, 1.0, smoothstep(0.6 * foot, 1.2 * foot, edge));
     }
   }
