@@ -284,6 +284,48 @@ def test_hierarchy_levels_match_cpu(knot_loaded, knot_grid, pyramid, level):
     _js(driver, "setLevel(0, 'octree')")
 
 
+# rays exactly on faces, edges and column corners, every number exact in
+# float32 (small dyadic values): the page must answer as the CPU does, pixel
+# for pixel.  These are the cases the robustness rules of
+# _kernels/traverse.py exist for (closed start, closed z cells, side runs,
+# corner probe), which generic camera rays never meet.
+TIE_RAYS = {
+    # +x rays starting ON the face x = 10, on the y and z grid lines
+    "on-faces": dict(O0=[10, -0.5, -0.5], OX=[0, 1, 0], OY=[0, 0, 1], D0=[1, 0, 0]),
+    # -z rays along the vertical column edges (x, y integral: four side runs)
+    "on-edges": dict(O0=[-0.5, -0.5, 70], OX=[1, 0, 0], OY=[0, 1, 0], D0=[0, 0, -1]),
+    # diagonal rays through column corners (tx == ty at every crossing)
+    "through-corners": dict(O0=[-0.5, -40.5, -0.25], OX=[1, 1, 0], OY=[0, 0, 0.5],
+                            D0=[1, 1, 0.25]),
+    # -x rays from inside the grid, on half-integer y and integral z
+    "backward": dict(O0=[50, -0.25, -0.5], OX=[0, 0.5, 0], OY=[0, 0, 1], D0=[-1, 0.5, 0]),
+}
+
+
+@pytest.mark.parametrize("name", list(TIE_RAYS))
+def test_exact_ties_match_cpu(knot_loaded, knot_grid, name):
+    driver, meta, _ = knot_loaded
+    W, H = 80, 72
+    rays = {k: [float(v) for v in TIE_RAYS[name].get(k, [0, 0, 0])] for k in UNIFORMS}
+    _js(driver, "setLevel(0, 'octree')")
+    _js(driver, "setClip([0, 0, 0], [64, 64, 64])")
+    _js(driver, "setCanvasSize(arguments[0], arguments[1])", W, H)
+    _js(driver, "setRays(arguments[0])", rays)
+    try:
+        idx = _read_index(driver)
+    finally:
+        _js(driver, "setRays(null)")
+    o, d = pixel_rays(rays, W, H)
+    ref = BitGrid(knot_grid.words, knot_grid.shape)
+    _, vox = hivox.first_hit(ref, o, d)
+    vox = vox.reshape(H, W, 3)
+    hit = vox[..., 0] >= 0
+    assert hit.mean() > 0.05, "the rays miss the knot"
+    np.testing.assert_array_equal((idx[..., 0] & 1) == 1, hit, err_msg=f"{name}: hit/miss")
+    np.testing.assert_array_equal(np.where(hit[..., None], idx[..., 1:].astype(np.int64), -1), vox,
+                                  err_msg=f"{name}: cells")
+
+
 def test_clipping_planes_match_cpu(knot_loaded, knot_grid):
     """Cutting x < 30 and z > 40 away shows what the CPU walk sees in a grid
     with those voxels cleared; the cut faces are flagged."""

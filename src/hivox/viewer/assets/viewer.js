@@ -536,6 +536,8 @@
     }
 
     uniformsNow(W, H) {
+      // rays set directly in grid units (api.setRays, for tests of exact ties)
+      if (this.rayOverride) return this.rayOverride;
       return cameraUniforms(this.state.camera, W, H, this.grid);
     }
 
@@ -1283,6 +1285,10 @@
       return viewer.uniformsNow(W || viewer.canvas.width, H || viewer.canvas.height);
     },
     setCanvasSize(W, H) { viewer.fixedSize = [W, H]; viewer.render(); },
+    // grid-unit ray vectors {O0, OX, OY, D0, DX, DY} used instead of the
+    // camera's (null: the camera again); lets a test cast rays exactly on
+    // faces, edges and corners
+    setRays(rays) { viewer.rayOverride = rays; viewer.render(); },
     setLevel(level, pyramid) {
       if (pyramid) { viewer.state.pyramid = pyramid; viewer.ui.pyramid.value = pyramid; }
       viewer.state.level = level;
