@@ -42,7 +42,7 @@ CANVAS = (256, 192)
 CHROME_FLAGS = ("--headless=new", "--no-sandbox", "--use-angle=swiftshader",
                 "--enable-unsafe-swiftshader", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                "--window-size=900,640", "--force-device-scale-factor=1",
+                "--window-size=480,360", "--force-device-scale-factor=1",
                 "--disable-gpu-driver-bug-workarounds")
 
 
@@ -367,7 +367,9 @@ def test_mouse_orbits_and_wheel_zooms(knot_loaded):
     _set_camera(driver, meta["camera"], meta)
     before = _js(driver, "getCamera()")
     overlay = driver.find_element("css selector", ".hv-overlay")
-    ActionChains(driver).move_to_element(overlay).click_and_hold().move_by_offset(40, 15).release().perform()
+    left = -overlay.size["width"] // 2 + 40                 # left of the control panel
+    ActionChains(driver).move_to_element_with_offset(overlay, left, 0).click_and_hold() \
+        .move_by_offset(40, 15).release().perform()
     driver.execute_script(
         "document.querySelector('.hv-overlay').dispatchEvent(new WheelEvent('wheel', "
         "{deltaY: 120, bubbles: true, cancelable: true}))")
@@ -681,4 +683,4 @@ def test_screenshot(browser, knot_page, tmp_path):
         if os.environ.get("HIVOX_UPDATE_SCREENSHOT") == "1":
             shutil.copyfile(picture, os.path.join(ROOT, "docs", "img", "viewer.png"))
     finally:
-        browser.set_window_size(900, 640)
+        browser.set_window_size(480, 360)

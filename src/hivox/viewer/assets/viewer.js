@@ -384,9 +384,17 @@
         this.homeCamera = Object.assign({}, this.meta.camera);
       }
       this.render();
-      const ro = typeof ResizeObserver === 'function' ? new ResizeObserver(() => this.requestRender()) : null;
-      if (ro) ro.observe(this.root);
-      window.addEventListener('resize', () => this.requestRender());
+      // a new frame only when the canvas's size really changed
+      const onResize = () => {
+        const size = this.canvas.clientWidth + 'x' + this.canvas.clientHeight;
+        if (size !== this.cssSize) {
+          this.cssSize = size;
+          this.requestRender();
+        }
+      };
+      this.cssSize = this.canvas.clientWidth + 'x' + this.canvas.clientHeight;
+      if (typeof ResizeObserver === 'function') new ResizeObserver(onResize).observe(this.root);
+      window.addEventListener('resize', onResize);
     }
 
     initGL() {
