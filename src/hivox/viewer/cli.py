@@ -119,7 +119,10 @@ def load_source(args, is_grid):
         label = args.scene
     else:
         from hivox.voxelize import load_mesh
-        v, f = load_mesh(args.file)
+        try:
+            v, f = load_mesh(args.file)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (for a grid file that hivox wrote, pass --grid)") from exc
         label = os.path.basename(args.file)
     grid = hivox.voxelize(v, f, resolution=res, method=method, device=args.device)
     return grid, (None if args.no_mesh else (v, f)), f"{label} ({res}³, {method})"

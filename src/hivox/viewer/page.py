@@ -267,7 +267,6 @@ def build(obj, *, level=None, pyramid="octree", title=None, max_bytes=DEFAULT_MA
         embed_note = (f"level {b} embeds {_human(len(words_b64))} of data, over this page's "
                       f"max_embed_bytes of {_human(max_embed_bytes)}.")
         b += 1
-        top = len(level_shapes(*shown.shape[:2])) - 1
     if level is not None and pyramid == "octree" and level < b:
         raise ValueError(f"`level` must be at least {b}: {embed_note}")
     j = 0 if level is None else (level - b if pyramid == "octree" else level)

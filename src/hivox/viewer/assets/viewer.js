@@ -851,9 +851,10 @@
         ctx.stroke();
         const box = this.boxFor();
         if (box.cutLo.some(Boolean) || box.cutHi.some(Boolean)) {
+          // the kept part: the clip range (cells of the grid shown) in world units, within the grid box
           const g = this.grid;
-          const clo = [0, 1, 2].map((a) => g.origin[a] + Math.max(st.clip.lo[a], 0) * g.pitch[a]);
-          const chi = [0, 1, 2].map((a) => g.origin[a] + Math.min(st.clip.hi[a], src.shape[a] * src.pitch[a] / g.pitch[a]) * g.pitch[a]);
+          const clo = [0, 1, 2].map((a) => Math.max(g.origin[a] + st.clip.lo[a] * g.pitch[a], lo[a]));
+          const chi = [0, 1, 2].map((a) => Math.min(g.origin[a] + st.clip.hi[a] * g.pitch[a], hi[a]));
           ctx.strokeStyle = 'rgba(250, 160, 85, 0.8)';
           ctx.setLineDash([4 * dpr, 4 * dpr]);
           ctx.beginPath();
@@ -1072,7 +1073,9 @@
       ui.info.appendChild(el('div', 'hv-dim', `pitch ${s.pitch.map(fmtNum).join(' × ')} · origin (${s.origin.map(fmtNum).join(', ')})`));
       ui.levelLine = el('div', 'hv-level', '');
       ui.info.appendChild(ui.levelLine);
-      if (m.level > 0) {
+      if (m.notice) {
+        // the level the budget chose, named inside the info box (never silently)
+        ui.info.appendChild(ui.notice);
         ui.notice.hidden = false;
         ui.notice.textContent = m.notice;
       }
@@ -1174,6 +1177,15 @@
         this.state.camera.distance *= Math.exp(Math.max(-0.5, Math.min(0.5, dy * k)));
         this.requestRender();
       }, { passive: false });
+      // Safari's trackpad pinch (other browsers send wheel events with ctrlKey)
+      c.addEventListener('gesturestart', (e) => { e.preventDefault(); this.gesture = e.scale || 1; });
+      c.addEventListener('gesturechange', (e) => {
+        e.preventDefault();
+        const s = e.scale || 1;
+        if (this.gesture) this.state.camera.distance *= this.gesture / s;
+        this.gesture = s;
+        this.requestRender();
+      });
       c.tabIndex = 0;
       c.addEventListener('keydown', (e) => {
         if (e.key === 'r') this.setCamera(this.homeCamera);
@@ -1309,7 +1321,12 @@
       viewer.render();
     },
     setOptions(opts) {
-      for (const k of Object.keys(opts)) viewer.state[k] = opts[k];
+      for (const k of Object.keys(opts)) {
+        viewer.state[k] = opts[k];
+        const control = viewer.ui[k];
+        if (control && control.type === 'checkbox') control.checked = !!opts[k];
+        else if (control && control.tagName === 'SELECT') control.value = opts[k];
+      }
       viewer.render();
     },
     render() { viewer.render(); return viewer.frames; },
