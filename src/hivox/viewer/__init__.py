@@ -48,7 +48,16 @@ from .camera import default_camera, grid_uniforms, pixel_rays
 from .notebook import NotebookView, repr_html, show
 from .page import (DEFAULT_MAX_BYTES, DEFAULT_MAX_TEXTURE_SIZE, choose_level, page_html, page_meta,
                    texture_bytes, write_page)
-from .server import ViewerServer, serve
+
+
+def __getattr__(name):
+    # the HTTP server (http.server, webbrowser) is imported on first use, so
+    # `import hivox` (which re-exports `show`) stays light
+    if name in ("serve", "ViewerServer"):
+        from . import server
+        return getattr(server, name)
+    raise AttributeError(f"module 'hivox.viewer' has no attribute {name!r}")
+
 
 __all__ = ["page_html", "write_page", "serve", "show", "repr_html", "choose_level",
            "texture_bytes", "page_meta", "default_camera", "grid_uniforms", "pixel_rays",
