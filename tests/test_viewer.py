@@ -666,7 +666,7 @@ def test_view_command_serves_until_ctrl_c(tmp_path, knot_grid):
 def test_screenshot(browser, knot_page, tmp_path):
     """The README's picture of the viewer, and the page's own PNG button."""
     path, meta = knot_page
-    browser.set_window_size(1100, 720)
+    browser.set_window_size(1100, 800)
     try:
         _open(browser, _file_url(path))
         png = _js(browser, "screenshot()")
