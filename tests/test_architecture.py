@@ -16,7 +16,8 @@ Layers, bottom up (an arrow may only point down or sideways within a layer):
    strings itself.
 
 No import cycles, but the documented convenience methods of ``BitGrid``
-(``grid | other``, ``grid.save``, ``grid.to_trimesh``, ``grid.hierarchy``)
+(``grid | other``, ``grid.save``, ``grid.to_trimesh``, ``grid.hierarchy``, the
+notebook viewer ``grid._repr_html_``)
 and ``voxelize(..., fill=...)``, which reach the layers above by design.
 """
 
@@ -26,10 +27,11 @@ import os
 import pytest
 
 SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src", "hivox")
-FOUNDATIONS = ("hivox._config", "hivox._optional", "hivox._jit", "hivox._inputs")
+FOUNDATIONS = ("hivox._config", "hivox._optional", "hivox._jit", "hivox._inputs", "hivox._version")
 CONVENIENCES = {
     ("hivox.grid", "hivox.apps.ops"), ("hivox.grid", "hivox.io.formats"),
     ("hivox.grid", "hivox.io.convert"), ("hivox.grid", "hivox.hierarchy"),
+    ("hivox.grid", "hivox.viewer"),
     ("hivox.voxelize", "hivox.apps.fill"),
 }
 DEVICE_NAMES = ("cpu", "gl", "cuda")

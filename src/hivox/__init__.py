@@ -21,7 +21,8 @@ from .apps.collide import Collision, collide
 from .apps.distance import distance_field
 from .apps.repair import repair
 
-__version__ = "0.1.0"
+from ._version import __version__
+from .viewer import show
 
 __all__ = ["BitGrid", "Hierarchy", "voxelize", "voxelize_points", "voxelize_lines", "place",
            "scenes", "__version__",
@@ -29,4 +30,4 @@ __all__ = ["BitGrid", "Hierarchy", "voxelize", "voxelize_points", "voxelize_line
            "occluded", "first_hit", "render_shadows",
            "voxelize_tiled", "open", "TiledGrid",
            "interior", "fill_enclosed", "NotWatertightWarning", "resample", "collide", "Collision",
-           "distance_field", "repair", "ambient_occlusion"]
+           "distance_field", "repair", "ambient_occlusion", "show"]

@@ -72,7 +72,7 @@ class Config:
     #: sums and its shared memory, 64 doubles per thread for the paper's method)
     cuda_vox_block: int = 64
     #: HIVOX_CUDA_BIG_UNITS: rows x units (columns or pixels) above which a
-    #: triangle is cut into queued items shared by every block (0: 32 per thread)
+    #: triangle is cut into queued items shared by every block (0: 1024 per thread)
     cuda_big_units: int = 0
     #: HIVOX_CUDA_QUEUE: items the big-triangle queue holds (a fuller queue
     #: leaves triangles in their chunk: slower, never wrong)

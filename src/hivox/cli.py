@@ -486,6 +486,11 @@ def _cmd_shadows(args):
 
 # -------------------------------------------------------------------- repair
 
+def _add_view(sub):  # hivox/viewer/cli.py: the interactive WebGL2 viewer
+    from hivox.viewer.cli import add_parser
+    add_parser(sub)
+
+
 def _add_repair(sub):  # hivox/repair.py
     r = _sub(sub, "repair", "rebuild a watertight, manifold mesh from a broken one, through voxels")
     r.add_argument("input", metavar="IN", help="mesh file (anything trimesh reads)")
@@ -524,7 +529,7 @@ def _cmd_repair(args):
 
 
 COMMANDS = [_add_voxelize, _add_info, _add_convert, _add_render, _add_slices, _add_shadows,
-            _add_repair]
+            _add_repair, _add_view]
 
 
 def _parser():

@@ -246,6 +246,13 @@ class BitGrid:
         from .io.convert import to_cupy
         return to_cupy(self, **options)
 
+    def _repr_html_(self):
+        """The interactive viewer in notebooks (:func:`hivox.viewer.repr_html`:
+        size-capped through the pyramid; None, hence the plain repr, if the
+        page cannot be made)."""
+        from .viewer import repr_html
+        return repr_html(self)
+
     def __repr__(self):
         nx, ny, nz = self.shape
         return (f"BitGrid(shape=({nx}, {ny}, {nz}), origin={self.origin.tolist()}, "

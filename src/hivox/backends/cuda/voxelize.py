@@ -82,8 +82,10 @@ def block_size():
 
 
 def big_units():
-    """Rows x units above which a triangle is cut into queued items."""
-    return config.cuda_big_units or 32 * block_size()
+    """Rows x units above which a triangle is cut into queued items (about
+    1024 per thread: a queued item pays a serial setup and a claim, so only
+    triangles far bigger than a chunk's usual work are worth queueing)."""
+    return config.cuda_big_units or 1024 * block_size()
 
 
 # ------------------------------------------------------------------ the kernel
@@ -102,6 +104,7 @@ def pipeline(method, use_alpha):
     key = (int(method), bool(use_alpha), B, BIG, QCAP, SKIP, cap)
     if key in _PIPELINES:
         return _PIPELINES[key]
+    B2 = 2 * B
     passes = PASSES[int(method)]
     NPASS = len(passes)
     P0 = passes[0]
@@ -383,6 +386,9 @@ def pipeline(method, use_alpha):
         RF = cuda.shared.array((4, B), float64)     # per row: its step's doubles
         US = cuda.shared.array(B, int32)            # inclusive sums of the units
         SH = cuda.shared.array(4, int32)            # the queue item being drained
+        PF = cuda.shared.array((3, B2), int32)      # pending triangles: face, first, last row
+        FS = cuda.shared.array(B, int32)            # sums of the kept candidates
+        NP = cuda.shared.array(1, int32)            # pending triangles
         tid = cuda.threadIdx.x
         nf = faces.shape[0]
         jw1, kw1 = R.window_last(words, ny, nz, j0, k0)
@@ -392,31 +398,81 @@ def pipeline(method, use_alpha):
             counters[2 * (1 - slot)] = 0
             counters[2 * (1 - slot) + 1] = 0
         cbase = 2 * slot
-        # ---- the chunks: TPB triangles at a time, one per thread
-        for base in range(cuda.blockIdx.x * tpb, nf, cuda.gridDim.x * tpb):
-            f = base + tid
-            live = tid < tpb and f < nf
+        # ---- candidates, TPB per block and round: the ones with something to
+        # set (not every voxel of their box set already) are compacted into
+        # PF, and processed TPB at a time, one per thread: dense setup warps
+        if tid == 0:
+            NP[0] = 0
+        cuda.syncthreads()
+        rounds = (nf + tpb - 1) // tpb
+        for rnd in range(cuda.blockIdx.x, rounds, cuda.gridDim.x):
+            f = rnd * tpb + tid
+            keep = tid < tpb and f < nf
             r0 = 0
             r1 = -1
-            ax = ay = az = bx = by = bz = cx = cy = cz = 0.0
-            if live:
-                a = faces[f, 0]
-                b = faces[f, 1]
-                c = faces[f, 2]
-                ax, ay, az = verts[a, 0], verts[a, 1], verts[a, 2]
-                bx, by, bz = verts[b, 0], verts[b, 1], verts[b, 2]
-                cx, cy, cz = verts[c, 0], verts[c, 1], verts[c, 2]
+            if keep:
                 r0, r1 = R.window_rows(verts, faces, f, nx, i0, i1)
-                if r0 <= r1 and SKIP and R.box_already_set(ay, by, cy, az, bz, cz, r0, r1, words,
-                                                           ny, nz, i0, j0, k0):
-                    r1 = r0 - 1
-                live = r0 <= r1
-            for p in range(NPASS):
-                P = P0 if p == 0 else (P1 if p == 1 else P2)
-                pass_body(P, Kc, TI, RS, RI, RF, US, tid, live, f, r0, r1, ax, ay, az, bx, by,
-                          bz, cx, cy, cz, True, verts, faces, words, nx, ny, nz, i0, j0, k0,
-                          jw1, kw1, uv, alpha, threshold, counters, cbase, q_face, q_rows,
-                          q_ready)
+                if r0 <= r1 and SKIP:
+                    a = faces[f, 0]
+                    b = faces[f, 1]
+                    c = faces[f, 2]
+                    if R.box_already_set(verts[a, 1], verts[b, 1], verts[c, 1], verts[a, 2],
+                                         verts[b, 2], verts[c, 2], r0, r1, words, ny, nz,
+                                         i0, j0, k0):
+                        r1 = r0 - 1
+                keep = r0 <= r1
+            at, added = block_scan(FS, tid, 1 if keep else 0)
+            if keep:
+                q = NP[0] + at - 1
+                PF[0, q] = f
+                PF[1, q] = r0
+                PF[2, q] = r1
+            cuda.syncthreads()
+            if tid == 0:
+                NP[0] += added
+            cuda.syncthreads()
+            # a full batch (or, in the block's last round, what is left)
+            last = rnd + cuda.gridDim.x >= rounds
+            while NP[0] >= tpb or (last and NP[0] > 0):
+                n = min(NP[0], tpb)
+                live = tid < n
+                f = 0
+                r0 = 0
+                r1 = -1
+                ax = ay = az = bx = by = bz = cx = cy = cz = 0.0
+                if live:
+                    f = PF[0, tid]
+                    r0 = PF[1, tid]
+                    r1 = PF[2, tid]
+                    a = faces[f, 0]
+                    b = faces[f, 1]
+                    c = faces[f, 2]
+                    ax, ay, az = verts[a, 0], verts[a, 1], verts[a, 2]
+                    bx, by, bz = verts[b, 0], verts[b, 1], verts[b, 2]
+                    cx, cy, cz = verts[c, 0], verts[c, 1], verts[c, 2]
+                # the rest moves to the front (read all, then write)
+                rest = NP[0] - n
+                m0 = 0
+                m1 = 0
+                m2 = 0
+                if tid < rest:
+                    m0 = PF[0, n + tid]
+                    m1 = PF[1, n + tid]
+                    m2 = PF[2, n + tid]
+                cuda.syncthreads()
+                if tid < rest:
+                    PF[0, tid] = m0
+                    PF[1, tid] = m1
+                    PF[2, tid] = m2
+                if tid == 0:
+                    NP[0] = rest
+                cuda.syncthreads()
+                for p in range(NPASS):
+                    P = P0 if p == 0 else (P1 if p == 1 else P2)
+                    pass_body(P, Kc, TI, RS, RI, RF, US, tid, live, f, r0, r1, ax, ay, az, bx,
+                              by, bz, cx, cy, cz, True, verts, faces, words, nx, ny, nz, i0, j0,
+                              k0, jw1, kw1, uv, alpha, threshold, counters, cbase, q_face,
+                              q_rows, q_ready)
         # ---- the queue: items of the big triangles, one at a time with all threads
         while True:
             if tid == 0:
@@ -470,13 +526,15 @@ def pipeline(method, use_alpha):
 # ------------------------------------------------------------------ launches
 
 def schedule(dev, nf):
-    """(blocks, triangles per chunk): a chunk per block while that fills the
-    GPU (8 blocks per multiprocessor), smaller chunks for a mesh of few
-    triangles so that every block gets some."""
+    """(blocks, triangles per round): at most 8 blocks per multiprocessor,
+    each taking rounds of up to B candidate triangles (several rounds per
+    block on a mesh of many triangles, so the compacted batches are dense);
+    smaller rounds for a mesh of few triangles, so that every block gets
+    some."""
     B = block_size()
     want = 8 * dev.sms if not SIMULATOR else 3
     tpb = max(1, min(B, -(-nf // want)))
-    return max(1, min(-(-nf // tpb), 1 << 20)), tpb
+    return max(1, min(-(-nf // tpb), want)), tpb
 
 
 def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, shape=None,
