@@ -1,7 +1,8 @@
 """hivox.render_shadows: the visibility buffer against brute force, the
 shadow pass against hivox.occluded on the same segments, determinism,
-self-shadowing and the bias, accuracy against Embree at a small size, the
-PNG writer and the CLI."""
+self-shadowing and the bias, the resident frame pipeline (frames after
+changes equal fresh scenes, nothing reallocated), accuracy against Embree at
+a small size, the PNG writer and the CLI."""
 
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 
 import hivox
 import ref_trace as R
-from hivox.rendering import shadows
+from hivox.rendering import ao, shadows
 from hivox._kernels.vbuffer import EMPTY_KEY, FACE_MASK
 
 SMALL = dict(resolution=32, image_size=(48, 36))
@@ -60,6 +61,87 @@ def test_shadow_pass_is_occluded_on_its_segments(device):
         np.testing.assert_array_equal(img, shadows.render_shadows((v, f), spp=5, seed=3, **SMALL))
     assert img.shape == (36, 48, 3) and img.dtype == np.float32
     assert 0.0 <= img.min() and img.max() <= 1.0
+
+
+def _allocations(monkeypatch, device):
+    """A list that grows by one per device array allocated from now on (the
+    CUDA backend's allocators counted; the CPU's resident arrays are
+    compared by identity instead)."""
+    calls = []
+    if device == "cpu":
+        return calls
+    from numba import cuda
+    for name in ("device_array", "to_device", "device_array_like", "pinned_array", "mapped_array"):
+        fn = getattr(cuda, name, None)
+        if fn is not None:
+            def counted(*a, _fn=fn, _name=name, **k):
+                calls.append(_name)
+                return _fn(*a, **k)
+            monkeypatch.setattr(cuda, name, counted)
+    return calls
+
+
+def _resident(scene):
+    """(id, address) of every resident array of a scene."""
+    arrays = scene.buffers.arrays() + (scene.pyramid.pyr, scene.d_verts, scene.d_cam)
+    out = []
+    for a in arrays:
+        ai = getattr(a, "__cuda_array_interface__", None) or a.__array_interface__
+        out.append((id(a), ai["data"][0]))
+    return out
+
+
+FRAME_KW = dict(resolution=12, image_size=(13, 9))
+
+
+@pytest.mark.parametrize("kind", ["shadows", "ao"])
+def test_frames_after_changes_equal_fresh_scenes(device, kind, monkeypatch):
+    """A resident scene's frames after moving the light, the camera and the
+    mesh are bit for bit those of scenes made afresh with the same inputs,
+    and after the first frame nothing is allocated on the device: the
+    constants go into the resident arrays, the mesh is re-voxelized into
+    the same words and the pyramid rebuilt in place."""
+    v, f = hivox.scenes.spheres(n=2, slices=5, stacks=4, radius=0.08, spacing=0.2, amplitude=0.1)
+    Scene = shadows.ShadowScene if kind == "shadows" else ao.AOScene
+    extra = (lambda light: dict(light=light)) if kind == "shadows" else (
+        lambda light: dict(max_distance=0.15))
+    calls = _allocations(monkeypatch, device)
+    sc = Scene((v, f), device=device, **extra(None), **FRAME_KW)
+    light2 = shadows.AreaLight.facing((0.2, -0.6, 0.9), (0.0, 0.0, 0.0), 0.25)
+    cam2 = shadows.Camera.auto(sc.bounds, azimuth=20.0, elevation=45.0)
+    v2 = v * 0.9 + np.array([0.03, -0.02, 0.01])
+    first, _ = sc.render(2, seed=1)
+    assert calls or device == "cpu"          # the counter sees allocations
+    before = _resident(sc)
+
+    def frames(*changes):
+        del calls[:]
+        out = []
+        for change, arg in changes:
+            change(arg)
+            out.append(sc.render(2, seed=1))
+            assert _resident(sc) == before
+        assert calls == []
+        return out
+
+    def check(frame, fresh):
+        for a, b in zip(frame, fresh.render(2, seed=1)):
+            np.testing.assert_array_equal(a, b)
+
+    light = extra(None)
+    if kind == "shadows":
+        (lit,) = frames((sc.set_light, light2))
+        light = extra(light2)
+        check(lit, Scene((v, f), device=device, camera=sc.camera, **light, **FRAME_KW))
+    changed, moved = frames((sc.set_camera, cam2), (sc.update_mesh, v2))
+    check(changed, Scene((v, f), device=device, camera=cam2, **light, **FRAME_KW))
+    g = sc.grid
+    g2 = hivox.voxelize(v2, f, method="paper", out=hivox.BitGrid.empty(g.shape, g.origin, g.pitch))
+    check(moved, Scene((v2, f), device=device, camera=cam2, grid=g2, ground=sc.ground, **light,
+                       **FRAME_KW))
+    np.testing.assert_array_equal(sc.host_grid().words, g2.words)
+    # each change showed: a different picture every time
+    assert not np.array_equal(first, changed[0]) and not np.array_equal(changed[0], moved[0])
 
 
 def test_light_samples_are_stratified_and_seeded():

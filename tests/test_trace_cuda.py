@@ -14,7 +14,7 @@ from hivox._config import override
 from hivox.backends.cpu import trace as trace_cpu
 from hivox.grid import BitGrid
 from hivox.hierarchy import Hierarchy
-from hivox.rendering import shadows
+from hivox.rendering import ao, shadows
 
 pytestmark = [pytest.mark.cuda,
               pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")]
@@ -87,21 +87,20 @@ def test_queries_match_cpu_and_reference(small_blocks):
 
 
 def test_renderer_passes_match_cpu(small_blocks):
-    """The visibility buffer and the shadow pass, CUDA against the CPU, for
-    both thread mappings."""
-    from numba import cuda
+    """The visibility buffer and both renderers' frames, CUDA against the
+    CPU, bit for bit, for every schedule of the frame kernel: one ray per
+    thread (several chunks per pixel: the completion tally), a loop per
+    lane with one chunk, and with several."""
     v, f = hivox.scenes.spheres(n=2, slices=5, stacks=4, radius=0.08, spacing=0.2, amplitude=0.1)
     grid = hivox.voxelize(v, f, resolution=12)
     kw = dict(image_size=(13, 9), grid=grid, bias=1.0)
-    sc_cpu = shadows.ShadowScene((v, f), device="cpu", **kw)
-    sc_gpu = shadows.ShadowScene((v, f), device="cuda", **kw)
-    k_cpu = sc_cpu.rasterize()
-    k_gpu = sc_gpu.rasterize().copy_to_host()
-    np.testing.assert_array_equal(k_gpu, k_cpu)
-    assert (k_cpu != shadows.np.iinfo(np.int64).max).sum() > 20
-    img_c, vis_c = sc_cpu.shade(k_cpu, 3, seed=1)
-    for mapping in _cuda_trace().MAPPINGS:       # a thread per ray, a thread per pixel
-        img_g, vis_g = sc_gpu.shade(cuda.to_device(k_cpu), 3, seed=1, mapping=mapping)
-        np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
-        np.testing.assert_array_equal(img_g.copy_to_host(), img_c)
-    assert (vis_c >= 0).sum() > 0
+    for Scene in (shadows.ShadowScene, ao.AOScene):
+        sc_cpu = Scene((v, f), device="cpu", **kw)
+        sc_gpu = Scene((v, f), device="cuda", **kw)
+        img_c, vis_c = sc_cpu.draw(3, seed=1)
+        assert (vis_c >= 0).sum() > 20 and 0 < vis_c[vis_c >= 0].mean() < 1
+        for launch in (dict(mapping="ray"), dict(mapping="pixel"), dict(mapping="pixel", chunk=2)):
+            img_g, vis_g = sc_gpu.draw(3, seed=1, **launch)
+            np.testing.assert_array_equal(sc_gpu.host_keys(), sc_cpu.host_keys())
+            np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
+            np.testing.assert_array_equal(img_g.copy_to_host(), img_c)

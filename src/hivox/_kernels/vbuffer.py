@@ -1,6 +1,7 @@
-"""Per-fragment and per-pixel maths of the soft-shadow renderer, shared by the
-CPU and CUDA drivers (same rules as :mod:`hivox._kernels.traverse`: njit, no
-signature, no allocation, no NumPy calls).
+"""Per-fragment, per-pixel and per-ray maths of the soft-shadow and ambient
+occlusion renderers, shared by the CPU and CUDA drivers (same rules as
+:mod:`hivox._kernels.traverse`: njit, no signature, no allocation, no NumPy
+calls).
 
 Arrays passed in (float64 unless said):
 
@@ -15,9 +16,10 @@ Arrays passed in (float64 unless said):
     ``corner + a edge1 + b edge2``, ``a, b`` in ``[0, 1]``.
 ``params`` (12,)
     ``bias ambient n_object strata_x strata_y bg_r bg_g bg_b textured
-    1/strata_x 1/strata_y 0``: ``bias`` is the world distance the shadow-ray
-    origin is pushed along the normal; triangles ``>= n_object`` are
-    receivers only (the ground).
+    1/strata_x 1/strata_y max_distance``: ``bias`` is the world distance the
+    ray origin is pushed along the normal; triangles ``>= n_object`` are
+    receivers only (the ground); ``max_distance`` is the length of the
+    ambient-occlusion rays (world units; unused by the shadows).
 ``light_g`` (9,)
     the light's corner and edges in the occluder grid's units: the shadow
     rays are generated and traced in grid units (``ray_frame``).
@@ -26,7 +28,22 @@ Visibility buffer: one int64 key per pixel, ``(q << 32) | face`` with ``q``
 the depth quantized to 31 bits, so an atomic min keeps the nearest fragment
 (ties: the lowest face index, whatever the thread order).  Coverage is the
 closed ray-triangle test at the pixel centre (Moller-Trumbore), and the
-shading pass recomputes the exact float64 hit from the face index.
+shading recomputes the exact float64 hit from the face index.  The keys are
+therefore independent of the raster's schedule: any schedule that tests
+every pixel centre of a face's padded screen box (``face_box``) gives the
+same buffer.  The raster takes two passes: one work item per face, which
+tests the pixels of a small box itself and queues a large one as tiles of
+``TILE_W x TILE_H`` pixels (``queue_face``), then one work item per queued
+tile (``raster_tile``), so a face covering the screen (the ground) is spread
+over many threads.
+
+Renderers: a pixel's constant part (surface point, ray frame in grid units,
+jitter rotation, lighting terms) is computed once per pixel and work group
+(``pixel_setup`` / ``ao_setup``, into one column of a ``state`` array), its
+rays counted (``pixel_count`` / ``ao_count``, any split of the samples over
+threads), its colour written from the total (``pixel_finish`` /
+``ao_finish``).  Every body does the same float64 operations in the same
+order on every target, so CPU and CUDA images agree bit for bit.
 """
 
 import math
@@ -111,19 +128,145 @@ def fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, wi
     return (q << 32) | f
 
 
+# faces whose padded screen box holds more pixels than this are queued as tiles
+BIG_BOX = 128
+TILE_W, TILE_H = 16, 8           # a queued tile: TILE_W * TILE_H pixels, one thread each
+TILE_PIXELS = TILE_W * TILE_H
+# the raster queue's counter: (queued faces << QUEUE_SHIFT) | queued tiles, one
+# atomic add per face, so the faces' first tiles increase with their entry
+QUEUE_SHIFT = 39
+QUEUE_TILES = (1 << QUEUE_SHIFT) - 1
+QUEUE_MAX_FACES = 1 << 23        # more faces than this are never queued (raster in place)
+ENTRY = 7                        # a queue entry: face, first tile, x0, y0, x1, y1, tiles_x
+
+
+@jit(inline="always")
+def _screen(cam, verts, v, width, height):
+    """Camera depth and screen position (pixel units, centres at integers)
+    of vertex v."""
+    rx = verts[v, 0] - cam[0]
+    ry = verts[v, 1] - cam[1]
+    rz = verts[v, 2] - cam[2]
+    z = rx * cam[9] + ry * cam[10] + rz * cam[11]
+    x = rx * cam[3] + ry * cam[4] + rz * cam[5]
+    y = rx * cam[6] + ry * cam[7] + rz * cam[8]
+    return (z, (x / z / cam[12] + 1.0) * (width / 2.0) - 0.5,
+            (1.0 - y / z / cam[13]) * (height / 2.0) - 0.5)
+
+
+@jit(inline="always")
+def _pixel_lo(v, n):
+    """ceil(v - 1) clamped to [0, n - 1] (compared as floats first: no
+    out-of-range float is ever turned into an int)."""
+    v = v - 1.0
+    if not v > 0.0:
+        return 0
+    if v > n - 1:
+        return n - 1
+    return int(math.ceil(v))
+
+
+@jit(inline="always")
+def _pixel_hi(v, n):
+    """floor(v + 1) clamped to [-1, n - 1]."""
+    v = v + 1.0
+    if not v < n - 1:
+        return n - 1
+    if v < -1.0:
+        return -1
+    return int(math.floor(v))
+
+
 @jit
-def raster_item(cam, verts, faces, uv, alpha, threshold, n_alpha, item_face, item_row,
-                x_lo, x_hi, keys, width, height, it):
-    """Work item ``it`` of the visibility raster: one pixel row of one
-    triangle's screen box; each covered pixel's key is min-ed into ``keys``
-    (the nearest fragment wins, ties the lowest face, whatever the order)."""
-    f = item_face[it]
-    py = item_row[it]
-    for px in range(x_lo[it], x_hi[it] + 1):
-        key = fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py,
-                           width, height)
-        if key != EMPTY_KEY and key < keys[py * width + px]:
-            atomic_min_i64(keys, py * width + px, key)
+def face_box(cam, verts, faces, f, width, height):
+    """Pixel box ``(x0, x1, y0, y1)`` of face f: its vertices' screen bounds
+    padded by a pixel and clipped to the image (coverage is decided by the
+    exact test, so the box only has to hold every pixel centre the face
+    covers).  Empty (``x1 < x0``) when the face is off screen or crosses the
+    camera's near plane (such faces are not drawn)."""
+    z0, x0, y0 = _screen(cam, verts, faces[f, 0], width, height)
+    z1, x1, y1 = _screen(cam, verts, faces[f, 1], width, height)
+    z2, x2, y2 = _screen(cam, verts, faces[f, 2], width, height)
+    near = cam[14]
+    if not (z0 > near and z1 > near and z2 > near):
+        return 0, -1, 0, -1
+    xa = _pixel_lo(min(x0, x1, x2), width)
+    xb = _pixel_hi(max(x0, x1, x2), width)
+    ya = _pixel_lo(min(y0, y1, y2), height)
+    yb = _pixel_hi(max(y0, y1, y2), height)
+    if xb < xa or yb < ya:
+        return 0, -1, 0, -1
+    return xa, xb, ya, yb
+
+
+@jit(inline="always")
+def raster_pixel(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, keys, width,
+                 height):
+    """Min the key of face f at pixel (px, py) into ``keys`` (the nearest
+    fragment wins, ties the lowest face, whatever the order)."""
+    key = fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, width, height)
+    q = py * width + px
+    if key != EMPTY_KEY and key < keys[q]:
+        atomic_min_i64(keys, q, key)
+
+
+@jit
+def raster_box(cam, verts, faces, uv, alpha, threshold, n_alpha, f, x0, x1, y0, y1, keys, width,
+               height):
+    """Every pixel of face f's box, by one thread."""
+    for py in range(y0, y1 + 1):
+        for px in range(x0, x1 + 1):
+            raster_pixel(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, keys,
+                         width, height)
+
+
+@jit(inline="always")
+def box_tiles(x0, x1, y0, y1):
+    """(tiles_x, tiles) of a box cut into TILE_W x TILE_H tiles."""
+    tx = (x1 - x0) // TILE_W + 1
+    return tx, tx * ((y1 - y0) // TILE_H + 1)
+
+
+@jit(inline="always")
+def write_entry(entries, e, f, first, x0, x1, y0, y1, tiles_x):
+    entries[e, 0] = f
+    entries[e, 1] = first
+    entries[e, 2] = x0
+    entries[e, 3] = y0
+    entries[e, 4] = x1
+    entries[e, 5] = y1
+    entries[e, 6] = tiles_x
+
+
+@jit
+def find_entry(entries, n_entries, tile):
+    """The queue entry holding tile number ``tile``: the last one whose
+    first tile is <= it (first tiles increase with the entry index)."""
+    lo = 0
+    hi = n_entries - 1
+    while lo < hi:
+        mid = (lo + hi + 1) >> 1
+        if entries[mid, 1] <= tile:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@jit
+def raster_tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_entries, tile, lane,
+                keys, width, height):
+    """Pixel ``lane`` (0 .. TILE_PIXELS - 1, row major) of queued tile number
+    ``tile``."""
+    e = find_entry(entries, n_entries, tile)
+    t = tile - entries[e, 1]
+    tx = entries[e, 6]
+    ty = t // tx
+    px = entries[e, 2] + (t - ty * tx) * TILE_W + (lane % TILE_W)
+    py = entries[e, 3] + ty * TILE_H + lane // TILE_W
+    if px <= entries[e, 4] and py <= entries[e, 5]:
+        raster_pixel(cam, verts, faces, uv, alpha, threshold, n_alpha, entries[e, 0], px, py,
+                     keys, width, height)
 
 
 @jit(inline="always")
@@ -154,11 +297,11 @@ def pixel_rotation(seed, q):
 
 
 @jit(inline="always")
-def light_sample(light, params, r1, r2, k):
-    """Sample k of a pixel on the light: stratum k (row major) of the
+def stratum_point(params, r1, r2, k):
+    """Sample k of a pixel in the unit square: stratum k (row major) of the
     ``params[3] x params[4]`` grid, jittered inside it by point k of the R2
     sequence rotated by the pixel's (r1, r2).  Cheap on purpose (no integer
-    division): it runs once per shadow ray."""
+    division): it runs once per ray."""
     nsx = params[3]
     inv_x = params[9]
     ib = math.floor((k + 0.5) * inv_x)          # k // nsx, exact for k < 2^40
@@ -167,8 +310,13 @@ def light_sample(light, params, r1, r2, k):
     j1 -= math.floor(j1)
     j2 = r2 + (k + 1) * R2_A2
     j2 -= math.floor(j2)
-    a = (ia + j1) * inv_x
-    b = (ib + j2) * params[10]
+    return (ia + j1) * inv_x, (ib + j2) * params[10]
+
+
+@jit(inline="always")
+def light_sample(light, params, r1, r2, k):
+    """Sample k of a pixel on the light: ``stratum_point`` on its rectangle."""
+    a, b = stratum_point(params, r1, r2, k)
     return (light[0] + a * light[3] + b * light[6], light[1] + a * light[4] + b * light[7],
             light[2] + a * light[5] + b * light[8])
 
@@ -302,70 +450,68 @@ def _background(image, q, params):
     image[q, 2] = params[7]
 
 
-# per covered pixel, stored as rows of a (PIXEL_STATE, H*W) array (structure of
-# arrays: the 32 pixels of a warp read neighbouring addresses):
+# per covered pixel, one column of a (PIXEL_STATE, n) array (structure of
+# arrays: the pixels of a warp read neighbouring addresses):
 # ray_frame (7, grid units), A (3), B (3), r1, r2
 PIXEL_STATE = 15
 
 
 @jit
-def shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
-                width, height, seed, q, state, image, visible):
-    """First pass over pixel q: its surface point, its shadow-ray frame in
-    grid units (``ray_frame``), its jitter rotation and the lighting terms
-    ``A``, ``B`` (pixel = A + B x visible fraction, see ``_terms``), into
-    column q of ``state``; the background where no triangle covers it (visible = -1).
-    Split from the rays so that the ray kernel keeps few registers."""
+def pixel_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
+                width, height, seed, q, state, c):
+    """Pixel q's constant part into column c of ``state``: its shadow-ray
+    frame in grid units (``ray_frame``), its jitter rotation and the
+    lighting terms ``A``, ``B`` (pixel = A + B x visible fraction, see
+    ``_terms``).  False where no triangle covers the pixel."""
     ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
     if not ok:
-        _background(image, q, params)
-        visible[q] = -1.0
-        return
+        return False
     r, g, b = _albedo(uv, texture, colours, params, f, u, v)
     ar, ag, ab, br, bg, bb = _terms(light, params, r, g, b, px, py, pz, nx, ny, nz)
     gx, gy, gz, ngx, ngy, ngz, cg = ray_frame(params, origin, pitch, px, py, pz, nx, ny, nz)
     r1, r2 = pixel_rotation(seed, q)
-    state[0, q] = gx
-    state[1, q] = gy
-    state[2, q] = gz
-    state[3, q] = ngx
-    state[4, q] = ngy
-    state[5, q] = ngz
-    state[6, q] = cg
-    state[7, q] = ar
-    state[8, q] = ag
-    state[9, q] = ab
-    state[10, q] = br
-    state[11, q] = bg
-    state[12, q] = bb
-    state[13, q] = r1
-    state[14, q] = r2
-    visible[q] = 0.0
+    state[0, c] = gx
+    state[1, c] = gy
+    state[2, c] = gz
+    state[3, c] = ngx
+    state[4, c] = ngy
+    state[5, c] = ngz
+    state[6, c] = cg
+    state[7, c] = ar
+    state[8, c] = ag
+    state[9, c] = ab
+    state[10, c] = br
+    state[11, c] = bg
+    state[12, c] = bb
+    state[13, c] = r1
+    state[14, c] = r2
+    return True
 
 
 @jit
-def shade_finish(q, count, spp, state, image, visible):
-    """Last pass over pixel q: its colour from ``count`` of spp samples seen."""
-    if visible[q] < 0.0:
+def pixel_count(pyr, meta, top, nz, nw, light_g, params, state, c, k0, k1, step):
+    """How many of the samples k0, k0 + step, .. < k1 of the pixel in column
+    c of ``state`` are seen (``sample_visible``)."""
+    n = 0
+    for k in range(k0, k1, step):
+        if sample_visible(pyr, meta, top, nz, nw, light_g, params, state, c, k):
+            n += 1
+    return n
+
+
+@jit
+def pixel_finish(q, ok, count, spp, state, c, params, image, visible):
+    """Pixel q's colour from ``count`` of spp samples seen (the background
+    and visible = -1 where ``not ok``)."""
+    if not ok:
+        _background(image, q, params)
+        visible[q] = -1.0
         return
     vis = count / spp
-    image[q, 0] = state[7, q] + state[10, q] * vis
-    image[q, 1] = state[8, q] + state[11, q] * vis
-    image[q, 2] = state[9, q] + state[12, q] * vis
+    image[q, 0] = state[7, c] + state[10, c] * vis
+    image[q, 1] = state[8, c] + state[11, c] * vis
+    image[q, 2] = state[9, c] + state[12, c] * vis
     visible[q] = vis
-
-
-@jit
-def shade_rays(pyr, meta, top, nz, nw, light_g, params, spp, q, state, image, visible):
-    """The spp shadow rays of pixel q in one loop, then its colour (the CPU's
-    schedule, and the CUDA "pixel" mapping)."""
-    if visible[q] < 0.0:
-        return
-    count = 0
-    for k in range(spp):
-        if sample_visible(pyr, meta, top, nz, nw, light_g, params, state, q, k):
-            count += 1
-    shade_finish(q, count, spp, state, image, visible)
 
 
 @jit
@@ -381,3 +527,206 @@ def compose_pixel(cam, light, verts, faces, uv, texture, colours, keys, params, 
     image[q, 0] = ar + br * vis[q]
     image[q, 1] = ag + bg * vis[q]
     image[q, 2] = ab + bb * vis[q]
+
+
+# ------------------------------------------------------------ ambient occlusion
+
+# sin and cos by their Taylor polynomials on [0, pi/2] (the first omitted
+# terms are below 3e-16): libm's sin and cos are not the same function on
+# the CPU and on the GPU, plain + and * (rounded alike, no FMA) are.
+# Coefficients: (-1)^n / (2n + 1)! and (-1)^n / (2n)!.
+HALF_PI = 0.5 * math.pi
+
+
+@jit(inline="always")
+def _cos_sin_quarter(x):
+    """(cos x, sin x) for x in [0, pi/2]."""
+    x2 = x * x
+    s = -8.22063524662433e-18
+    s = s * x2 + 2.8114572543455206e-15
+    s = s * x2 - 7.647163731819816e-13
+    s = s * x2 + 1.6059043836821613e-10
+    s = s * x2 - 2.505210838544172e-08
+    s = s * x2 + 2.7557319223985893e-06
+    s = s * x2 - 0.0001984126984126984
+    s = s * x2 + 0.008333333333333333
+    s = s * x2 - 0.16666666666666666
+    s = s * x2 + 1.0
+    c = 4.110317623312165e-19
+    c = c * x2 - 1.5619206968586225e-16
+    c = c * x2 + 4.779477332387385e-14
+    c = c * x2 - 1.1470745597729725e-11
+    c = c * x2 + 2.08767569878681e-09
+    c = c * x2 - 2.755731922398589e-07
+    c = c * x2 + 2.48015873015873e-05
+    c = c * x2 - 0.001388888888888889
+    c = c * x2 + 0.041666666666666664
+    c = c * x2 - 0.5
+    c = c * x2 + 1.0
+    s = s * x
+    return c, s
+
+
+@jit
+def cos_sin_turn(b):
+    """(cos, sin) of the angle 2 pi b, b in [0, 1): the quadrant picked
+    exactly, the rest by ``_cos_sin_quarter``."""
+    t = 4.0 * b
+    qd = int(math.floor(t))
+    c, s = _cos_sin_quarter((t - qd) * HALF_PI)
+    if qd == 0:
+        return c, s
+    if qd == 1:
+        return -s, c
+    if qd == 2:
+        return -c, -s
+    return s, -c
+
+
+@jit
+def tangent_frame(nx, ny, nz):
+    """Two unit tangents (t, b) of unit normal n, (t, b, n) right-handed
+    (Duff et al. 2017, branchless but for the sign)."""
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
+
+
+@jit(inline="always")
+def hemisphere_local(params, r1, r2, k):
+    """Direction k of a pixel in its tangent frame, cosine weighted:
+    ``stratum_point`` (a, b) by Malley's method (the point (sqrt(a), 2 pi b)
+    of the unit disk lifted to the hemisphere)."""
+    a, b = stratum_point(params, r1, r2, k)
+    r = math.sqrt(a)
+    c, s = cos_sin_turn(b)
+    return r * c, r * s, math.sqrt(max(0.0, 1.0 - a))
+
+
+@jit
+def hemisphere_row(params, seed, normals, p, rays, out):
+    """The ``rays`` unit directions of point p (rows p * rays ..): the AO
+    renderer's directions for a given normal and jitter seed."""
+    nx = normals[p, 0]
+    ny = normals[p, 1]
+    nz = normals[p, 2]
+    tx, ty, tz, bx, by, bz = tangent_frame(nx, ny, nz)
+    r1, r2 = pixel_rotation(seed, p)
+    for k in range(rays):
+        lx, ly, lz = hemisphere_local(params, r1, r2, k)
+        r = p * rays + k
+        out[r, 0] = lx * tx + ly * bx + lz * nx
+        out[r, 1] = lx * ty + ly * by + lz * ny
+        out[r, 2] = lx * tz + ly * bz + lz * nz
+
+
+# per covered pixel: start (3, grid units), the tangent frame scaled to the
+# rays' length in grid units (T, B, N: 9), albedo (3), r1, r2
+AO_STATE = 17
+
+
+@jit
+def ao_setup(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch, width, height,
+             seed, q, state, c):
+    """Pixel q's constant part into column c of ``state``: the start of its
+    rays (the surface point pushed ``bias`` along the camera-facing normal,
+    grid units), its tangent frame scaled by ``max_distance`` in grid units
+    (a ray's end is start + lx T + ly B + lz N), its albedo and its jitter
+    rotation.  False where no triangle covers the pixel."""
+    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+    if not ok:
+        return False
+    r, g, b = _albedo(uv, texture, colours, params, f, u, v)
+    bias = params[0]
+    md = params[11]
+    tx, ty, tz, bx, by, bz = tangent_frame(nx, ny, nz)
+    state[0, c] = (px + bias * nx - origin[0]) / pitch[0]
+    state[1, c] = (py + bias * ny - origin[1]) / pitch[1]
+    state[2, c] = (pz + bias * nz - origin[2]) / pitch[2]
+    state[3, c] = md * tx / pitch[0]
+    state[4, c] = md * ty / pitch[1]
+    state[5, c] = md * tz / pitch[2]
+    state[6, c] = md * bx / pitch[0]
+    state[7, c] = md * by / pitch[1]
+    state[8, c] = md * bz / pitch[2]
+    state[9, c] = md * nx / pitch[0]
+    state[10, c] = md * ny / pitch[1]
+    state[11, c] = md * nz / pitch[2]
+    state[12, c] = r
+    state[13, c] = g
+    state[14, c] = b
+    r1, r2 = pixel_rotation(seed, q)
+    state[15, c] = r1
+    state[16, c] = r2
+    return True
+
+
+@jit(inline="always")
+def ao_end(params, state, c, k):
+    """End of ray k of the pixel in column c (grid units)."""
+    lx, ly, lz = hemisphere_local(params, state[15, c], state[16, c], k)
+    return (state[0, c] + lx * state[3, c] + ly * state[6, c] + lz * state[9, c],
+            state[1, c] + lx * state[4, c] + ly * state[7, c] + lz * state[10, c],
+            state[2, c] + lx * state[5, c] + ly * state[8, c] + lz * state[11, c])
+
+
+@jit
+def ao_free(pyr, meta, top, nz, nw, params, state, c, k):
+    """Whether ray k of the pixel in column c of ``state`` escapes (meets no
+    set voxel): the one per-ray body of the AO renderer."""
+    ex, ey, ez = ao_end(params, state, c, k)
+    return not segment_occluded(pyr, meta, top, nz, nw, state[0, c], state[1, c], state[2, c],
+                                ex, ey, ez)
+
+
+@jit
+def ao_count(pyr, meta, top, nz, nw, params, state, c, k0, k1, step):
+    """How many of the rays k0, k0 + step, .. < k1 of the pixel in column c
+    escape."""
+    n = 0
+    for k in range(k0, k1, step):
+        if ao_free(pyr, meta, top, nz, nw, params, state, c, k):
+            n += 1
+    return n
+
+
+@jit
+def ao_finish(q, ok, count, rays, state, c, params, image, visible):
+    """Pixel q's colour: albedo x the fraction of escaping rays (stored in
+    ``visible``); the background and -1 where ``not ok``."""
+    if not ok:
+        _background(image, q, params)
+        visible[q] = -1.0
+        return
+    vis = count / rays
+    image[q, 0] = state[12, c] * vis
+    image[q, 1] = state[13, c] * vis
+    image[q, 2] = state[14, c] * vis
+    visible[q] = vis
+
+
+@jit
+def ao_pixel_rays(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch, width,
+                  height, seed, q, rays, state, c, points, normals, starts, ends, row):
+    """Write the ``rays`` AO segments of covered pixel q from row ``row`` on:
+    the surface point and normal (world), and the start and end in grid
+    units, bit for bit what the renderer traces."""
+    ok, px, py, pz, nx, ny, nz, f, u, v = surface(cam, verts, faces, keys, width, height, q)
+    ao_setup(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch, width, height,
+             seed, q, state, c)
+    for k in range(rays):
+        ex, ey, ez = ao_end(params, state, c, k)
+        r = row + k
+        points[r, 0] = px
+        points[r, 1] = py
+        points[r, 2] = pz
+        normals[r, 0] = nx
+        normals[r, 1] = ny
+        normals[r, 2] = nz
+        starts[r, 0] = state[0, c]
+        starts[r, 1] = state[1, c]
+        starts[r, 2] = state[2, c]
+        ends[r, 0] = ex
+        ends[r, 1] = ey
+        ends[r, 2] = ez

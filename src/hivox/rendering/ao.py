@@ -12,11 +12,17 @@ cosine-weighted visibility integral, so no further weights are needed.
 
 Segments start ``bias`` voxels off the surface along the normal, for the
 reason :mod:`hivox.rendering.shadows` gives ("Self-shadowing": a surface's own
-conservative voxels reach sqrt(3) voxels from it); occluders closer than
-that are missed, so contact darkening thinner than the bias is lost, and the
-voxels' fatness adds occlusion.  :func:`compare_with_embree` measures both
-against exact triangle ray tracing of the same segments (from the true
-surface point), as the agreement fraction of the ray answers.
+voxels reach sqrt(1.5) voxels from it with the paper's sampled voxels, the
+default, sqrt(3) with conservative ones); occluders closer than that are
+missed, so contact darkening thinner than the bias is lost, and the voxels'
+fatness adds occlusion.  :func:`compare_with_embree` measures both against
+exact triangle ray tracing of the same segments (from the true surface
+point), as the agreement fraction of the ray answers.
+
+:class:`AOScene` keeps everything resident for a sequence of frames (the
+same pipeline as the shadows: a raster and one frame kernel per frame); the
+directions are generated in the kernel from the pixel's jitter
+(:func:`hemisphere_directions` gives the same ones for given normals).
 
 :func:`render_grid_ao` shades :func:`hivox.rendering.preview.render`'s picture of a grid by the
 same estimate (``hivox render --ao``), the grid being both what is seen and
@@ -30,6 +36,7 @@ import numpy as np
 
 from .. import _devices
 from .._inputs import as_points
+from .shadows import DEFAULT_METHOD, VoxelScene
 
 DEFAULT_IMAGE_SIZE = (1024, 768)
 DEFAULT_RADIUS = 0.5           # max_distance default: this fraction of the bounding radius
@@ -51,40 +58,27 @@ def _check_distance(value, name):
     return d
 
 
-def tangent_frames(normals):
-    """Two unit tangents per unit normal, (t, b, n) right-handed
-    (Duff et al. 2017, branchless and continuous except at n_z = -1 exactly)."""
-    n = np.asarray(normals, np.float64)
-    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
-    bt = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
-    return t, bt
+def _sample_params(rays):
+    """The shading parameters' sample grid for ``rays`` per point (the rest
+    unused by the sampling)."""
+    from .shadows import strata
+    p = np.zeros(12)
+    p[3], p[4] = strata(rays)
+    p[9], p[10] = 1.0 / p[3], 1.0 / p[4]
+    return p
 
 
 def hemisphere_directions(normals, rays, seed=0):
     """(P * rays, 3) cosine-weighted unit directions around each normal,
-    ``rays`` per normal (rows ``p * rays .. p * rays + rays - 1``), from a
-    jittered stratified grid of the unit square (Malley's method)."""
-    from .shadows import strata
+    ``rays`` per normal (rows ``p * rays .. p * rays + rays - 1``): the AO
+    renderer's own sampling (:mod:`hivox._kernels.vbuffer`), point p
+    jittered as pixel p: a stratified grid of the unit square, each point
+    jittered by the R2 sequence rotated per point (``seed``), mapped by
+    Malley's method into the tangent frame of Duff et al. (2017)."""
     rays = _check_rays(rays)
     n = np.asarray(normals, np.float64)
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    P = n.shape[0]
-    sx, sy = strata(rays)
-    cell = np.arange(rays)
-    cx, cy = cell % sx, cell // sx
-    rng = np.random.default_rng(seed)
-    jitter = rng.random((P, rays, 2))
-    u1 = (cx[None, :] + jitter[..., 0]) / sx
-    u2 = (cy[None, :] + jitter[..., 1]) / sy
-    r = np.sqrt(u1)
-    phi = 2.0 * np.pi * u2
-    lx, ly, lz = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1.0 - u1))
-    t, b = tangent_frames(n)
-    d = lx[..., None] * t[:, None, :] + ly[..., None] * b[:, None, :] + lz[..., None] * n[:, None, :]
-    return d.reshape(-1, 3)
+    return _devices.backend("cpu").trace.hemisphere(_sample_params(rays), int(seed), n, rays)
 
 
 def ao_segments(points, normals, *, rays=16, max_distance=1.0, offset=0.0, seed=0):
@@ -121,35 +115,63 @@ def occlusion(h, points, normals, *, rays=16, max_distance=1.0, bias=2.0, seed=0
     return 1.0 - occ.reshape(-1, rays).mean(axis=1)
 
 
-def _scene(mesh_or_scene, scene, **kw):
-    from .shadows import ShadowScene
-    if scene is not None:
-        return scene
-    kw["ambient"] = 1.0        # compose() then gives the albedo, shaded by AO below
-    return ShadowScene(mesh_or_scene, **kw)
-
-
-def _visible_surface(scene, seed, max_pixels=None):
-    """Covered pixels of the visibility buffer, their surface points and
-    (camera-facing) normals, reusing the shadow renderer's own pass."""
-    from .._kernels.vbuffer import EMPTY_KEY
-    keys = scene.host_keys(scene.rasterize())
-    pixels = np.flatnonzero(keys != EMPTY_KEY)
-    if max_pixels is not None and pixels.size > max_pixels:
-        pixels = pixels[np.linspace(0, pixels.size - 1, int(max_pixels)).astype(np.int64)]
-    rows = scene.shadow_rays(keys, 1, seed, pixels)   # (pixels, points, normals, ...), world
-    return keys, rows[0], rows[1], rows[2]
-
-
-def _max_distance(scene, max_distance):
+def _max_distance(bounds, max_distance):
     if max_distance is None:
-        radius = 0.5 * float(np.linalg.norm(scene.bounds[1] - scene.bounds[0])) or 1.0
+        radius = 0.5 * float(np.linalg.norm(bounds[1] - bounds[0])) or 1.0
         return DEFAULT_RADIUS * radius
     return _check_distance(max_distance, "max_distance")
 
 
+class AOScene(VoxelScene):
+    """Ambient occlusion, resident for a sequence of frames (see
+    :class:`hivox.rendering.shadows.VoxelScene`: ``set_camera``,
+    ``update_mesh``, ``draw``): per covered pixel, ``rays`` cosine-weighted
+    hemisphere segments of ``max_distance`` from the surface point pushed
+    ``bias`` voxels along the camera-facing normal; the pixel is albedo x
+    the fraction that escape.  :func:`ambient_occlusion` is
+    ``AOScene(...).render(rays)``."""
+
+    STATE_ROWS = 17      # vbuffer.AO_STATE
+    PASS = "ao"
+
+    def __init__(self, mesh_or_scene, *, max_distance=None, **kw):
+        super().__init__(mesh_or_scene, **kw)
+        self.max_distance = _max_distance(self.bounds, max_distance)
+        self.params_arr[11] = self.max_distance
+        self._upload_consts()
+
+    def _pass(self, rays, seed, chunks, launch):
+        return self.backend.trace.ao_frame(
+            self.buffers, self._slot, self.pyramid, self.d_cam, self.d_verts, self.d_faces,
+            self.d_uv, self.d_texture, self.d_colours, self.d_params, self.width, self.height,
+            rays, seed, chunks=chunks, **launch)
+
+    def ao_rays(self, keys, rays, seed=0, pixels=None):
+        """The renderer's own AO segments for covered ``pixels`` (flat
+        indices; default all covered): ``(pixels, points, normals, starts,
+        ends)``, ``rays`` rows per pixel; points and normals in world units,
+        starts (biased) and ends in the occluder grid's units, bit for bit
+        what the renderer traces (query them with ``self.unit_grid()``)."""
+        from .._kernels.vbuffer import EMPTY_KEY
+        keys = self.host_keys(keys)
+        if pixels is None:
+            pixels = np.flatnonzero(keys != EMPTY_KEY)
+        pixels = np.ascontiguousarray(pixels, np.int64)
+        o, h = self.pyramid_placement()
+        out = _devices.backend("cpu").trace.ao_rays(
+            self.cam, self.verts, self.faces, self.uv, self.texture, self.colours, keys,
+            self.params(rays), o, h, self.width, self.height, _check_rays(rays), int(seed),
+            pixels)
+        return (pixels,) + out
+
+    def render(self, rays=16, seed=0, progress=False):
+        """(image (H, W, 3) float32, ambient visibility (H, W) float32, -1 off
+        the surfaces) on the host."""
+        return self._frame(_check_rays(rays), seed, progress)
+
+
 def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,
-                      method="conservative", bias=2.0, device="cpu",
+                      method=DEFAULT_METHOD, bias=None, device="cpu",
                       image_size=DEFAULT_IMAGE_SIZE, seed=0, ground=True, camera=None, grid=None,
                       output=None, return_info=False, **shading):
     """Render the ambient occlusion of a mesh through its voxel hierarchy.
@@ -164,7 +186,8 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
         Length of the rays (world units); default half the object's
         bounding radius.
     resolution, method, bias, device, image_size, seed, ground, camera, grid
-        As in :func:`hivox.render_shadows` (``bias`` in voxels).
+        As in :func:`hivox.render_shadows` (``bias`` in voxels; the same
+        defaults: the paper's voxels, 1.25 voxels).
     output : path, optional
         Also write the image as an 8-bit sRGB PNG (atomically).
     return_info : bool
@@ -178,48 +201,32 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
     image : (H, W, 3) float32 ndarray
         Linear RGB: albedo x ambient visibility; the background elsewhere.
     """
-    from .. import trace
     from .shadows import write_png
     rays = _check_rays(rays)
-    device = _devices.normalize(device)
     t0 = time.perf_counter()
-    scene = _scene(mesh_or_scene, None, resolution=resolution, method=method, bias=bias,
-                   device=device, image_size=image_size, ground=ground, camera=camera, grid=grid,
-                   **shading)
-    md = _max_distance(scene, max_distance)
+    scene = AOScene(mesh_or_scene, max_distance=max_distance, resolution=resolution,
+                    method=method, bias=bias, device=device, image_size=image_size,
+                    ground=ground, camera=camera, grid=grid, **shading)
+    image, ao = scene.render(rays, seed)
     seconds = dict(scene.seconds)
-    t1 = time.perf_counter()
-    keys, pixels, points, normals = _visible_surface(scene, seed)
-    seconds["vbuffer"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    starts, ends = ao_segments(points, normals, rays=rays, max_distance=md,
-                               offset=scene.bias_world, seed=seed)
-    occ = trace.occluded(scene.grid, starts, ends, device=device) if len(starts) else np.zeros(0, bool)
-    ao = 1.0 - occ.reshape(-1, rays).mean(axis=1) if len(pixels) else np.zeros(0)
-    seconds["ao"] = time.perf_counter() - t1
-    albedo = scene.compose(keys, np.ones(keys.shape[0], np.float32)).reshape(-1, 3)
-    factor = np.ones(keys.shape[0], np.float32)
-    factor[pixels] = ao
-    image = (albedo * factor[:, None]).reshape(scene.height, scene.width, 3).astype(np.float32)
     seconds["total"] = time.perf_counter() - t0
     if output is not None:
         write_png(output, image)
     if not return_info:
         return image
-    ao_map = np.full(keys.shape[0], -1.0, np.float32)
-    ao_map[pixels] = ao
-    return image, dict(ao=ao_map.reshape(scene.height, scene.width), rays=int(len(starts)),
-                       pixels=int(len(pixels)), max_distance=md, seconds=seconds, scene=scene)
+    covered = int(np.count_nonzero(ao >= 0))
+    return image, dict(ao=ao, rays=covered * rays, pixels=covered,
+                       max_distance=scene.max_distance, seconds=seconds, scene=scene)
 
 
 def compare_with_embree(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,
-                        method="conservative", bias=2.0, device="cpu",
+                        method=DEFAULT_METHOD, bias=None, device="cpu",
                         image_size=DEFAULT_IMAGE_SIZE, seed=0, max_pixels=None, eps=1e-5,
                         scene=None, **kw):
     """Accuracy of the voxel AO against exact triangle ray tracing (Embree)
-    of the SAME rays: same directions and end points, started at the true
-    surface point pushed off by ``eps`` x the scene radius instead of the
-    ``bias`` voxels.
+    of the SAME rays: the renderer's own segments (``AOScene.ao_rays``),
+    started at the true surface point pushed off by ``eps`` x the scene
+    radius instead of the ``bias`` voxels, to the same end points.
 
     Returns a dict: ``agreement`` (fraction of rays whose occluded / free
     answers agree), ``voxel_only`` (occluded by voxels only: fatness),
@@ -228,25 +235,29 @@ def compare_with_embree(mesh_or_scene, *, rays=16, max_distance=None, resolution
     ambient visibility), ``rays``, ``pixels``, ``max_distance``.
     """
     from .. import trace
+    from .._kernels.vbuffer import EMPTY_KEY
     from .shadows import embree_occluded
     rays = _check_rays(rays)
-    scene = _scene(mesh_or_scene, scene, resolution=resolution, method=method, bias=bias,
-                   device=_devices.normalize(device), image_size=image_size, **kw)
-    md = _max_distance(scene, max_distance)
-    keys, pixels, points, normals = _visible_surface(scene, seed, max_pixels)
-    starts, ends = ao_segments(points, normals, rays=rays, max_distance=md,
-                               offset=scene.bias_world, seed=seed)
-    if len(starts) == 0:
+    if scene is None:
+        scene = AOScene(mesh_or_scene, max_distance=max_distance, resolution=resolution,
+                        method=method, bias=bias, device=device, image_size=image_size, **kw)
+    keys = scene.host_keys(scene.rasterize())
+    pixels = np.flatnonzero(keys != EMPTY_KEY)
+    if max_pixels is not None and pixels.size > max_pixels:
+        pixels = pixels[np.linspace(0, pixels.size - 1, int(max_pixels)).astype(np.int64)]
+    md = scene.max_distance
+    if pixels.size == 0:
         return dict(agreement=1.0, voxel_only=0.0, exact_only=0.0, ao_mae=0.0, rays=0, pixels=0,
                     max_distance=md)
-    vox = trace.occluded(scene.grid, starts, ends, device=scene.device)
+    pixels, points, normals, starts, ends = scene.ao_rays(keys, rays, seed, pixels)
+    vox = trace.occluded(scene.unit_grid(), starts, ends, device=scene.device,
+                         traversal=scene.traversal)
+    o, h = scene.pyramid_placement()
     radius = 0.5 * float(np.linalg.norm(scene.bounds[1] - scene.bounds[0]))
-    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    exact_starts = np.repeat(points + eps * radius * n, rays, axis=0)
     n_obj = scene.n_object
     textured = scene.n_alpha > 0
-    ex = embree_occluded(scene.verts, scene.faces[:n_obj], exact_starts, ends,
-                         uv=scene.uv[:n_obj] if textured else None,
+    ex = embree_occluded(scene.verts, scene.faces[:n_obj], points + eps * radius * normals,
+                         o + ends * h, uv=scene.uv[:n_obj] if textured else None,
                          alpha=scene.alpha if textured else None, threshold=scene.alpha_threshold)
     ao_v = 1.0 - vox.reshape(-1, rays).mean(axis=1)
     ao_e = 1.0 - ex.reshape(-1, rays).mean(axis=1)
@@ -294,5 +305,5 @@ def render_grid_ao(grid, *, rays=16, max_distance=None, bias=1e-3, strength=0.85
     return img
 
 
-__all__ = ["ambient_occlusion", "occlusion", "compare_with_embree", "render_grid_ao",
+__all__ = ["ambient_occlusion", "AOScene", "occlusion", "compare_with_embree", "render_grid_ao",
            "hemisphere_directions", "ao_segments"]

@@ -2,7 +2,8 @@
 
 A frame is three passes, all on ``device``:
 
-1. voxelize the occluders (``hivox.voxelize``) and pack the xy-mip pyramid;
+1. voxelize the occluders (``hivox.voxelize``) and build the xy-mip pyramid
+   (once, or after :meth:`VoxelScene.update_mesh`);
 2. primary visibility: rasterize every triangle into a VISIBILITY BUFFER,
    one key per pixel holding the nearest triangle (and its depth), by a
    closed ray-triangle test at each pixel centre of the triangle's screen
@@ -15,21 +16,38 @@ A frame is three passes, all on ``device``:
    with ``l`` towards the light's centre and ``V`` the fraction of samples
    that are above the surface's horizon and not occluded.
 
+:class:`ShadowScene` keeps all of it resident for a sequence of frames (a
+moving light, a moving camera, a re-voxelized mesh: see
+:class:`VoxelScene`); :func:`render_shadows` renders one frame.
+
 Self-shadowing
 --------------
 A shadow ray starts ON its surface, hence inside that surface's own voxels:
 traced as is, every surface would shadow itself everywhere (shadow acne).
 The start is therefore pushed along the surface normal (turned towards the
-camera) by ``bias`` voxels.  A conservative voxelization sets every voxel
-the surface touches, and such a voxel reaches at most ``sqrt(3)`` voxels
-from the surface's plane, so ``bias > sqrt(3)`` (default 2) clears a flat
-surface's own voxels whatever the light direction.  The price is LIGHT
+camera) by ``bias`` voxels, past the reach of a flat surface's own voxels:
+a conservative voxel touches the surface, so it reaches ``sqrt(3)`` voxels
+from the surface's plane (bias 2); a voxel of the paper's sampling method
+holds a surface point on its centre line along one axis, so it reaches
+``sqrt(1 + 1/4 + 1/4) = 1.22`` voxels (bias 1.25).  The price is LIGHT
 LEAKING: an occluder closer than ``bias`` voxels to the receiving point (a
 contact, a crease, the inside of a bend tighter than the bias) is skipped.
 Smaller biases darken curved and grazing-lit surfaces with acne; larger
-ones lose contact shadows.  Both effects shrink with the voxel size, so the
-agreement with exact triangle ray tracing rises with the resolution (see
-:func:`compare_with_embree` and ``bench/bench_shadows.py``).
+ones lose contact shadows.  Both effects shrink with the voxel size.
+
+Accuracy (the defaults)
+-----------------------
+Against exact triangle rays of the same segments (Embree,
+:func:`compare_with_embree`, ``bench/bench_shadows.py --tables accuracy``)
+the misses of conservative voxels are false blockers: the voxel blocker is
+up to a voxel diagonal fatter than the triangles, so rays grazing a
+silhouette (penumbrae) are blocked where the exact ones pass.  The paper's
+sampled voxels are thinner; with the bias their own voxels need (1.25
+instead of 2) they also leak less.  At 128^3 (16 spp, 1024 x 768) they
+agree with Embree on 97.4 % (spheres), 99.2 % (knot) and 98.2 % (tree) of
+the shadow rays, with 0.01-0.33 % leaking, against 96.2 / 99.0 / 96.4 % for
+conservative voxels with bias 2: so ``method="paper"`` with ``bias=1.25``
+is the default, for the ambient occlusion too (bench/RESULTS.md).
 
 Scenes and defaults
 -------------------
@@ -37,13 +55,14 @@ Scenes and defaults
 ``"tree"``), a mesh file, a trimesh object, ``(vertices, faces)`` or
 ``(vertices, faces, uv, texture)``.  The tree's alpha-textured leaves are
 alpha-tested for primary visibility and coloured by the texture; its voxels
-are alpha-killed only with a sampling ``method`` ("paper", "single-axis"):
-the conservative method keeps whole leaf quads (more occlusion).  With
-``ground=True`` (default) a receiver quad under the object catches its
-shadow; it is rasterized but not voxelized (every shadow segment runs from
-a point on or above it to a light above it, so it can never occlude one).
-The default camera looks at the object from above and to the side, and the
-default light is a square above the other side, sized to give clearly soft
+are alpha-killed with a sampling ``method`` ("paper", the default, or
+"single-axis"): the conservative method keeps whole leaf quads (more
+occlusion).  With ``ground=True`` (default) a receiver quad under the object
+catches its shadow (``ground=(vertices, faces)`` gives other receivers); it
+is rasterized but not voxelized (every shadow segment runs from a point on
+or above it to a light above it, so it can never occlude one).  The default
+camera looks at the object from above and to the side, and the default
+light is a square above the other side, sized to give clearly soft
 penumbrae: see :meth:`Camera.auto` and :meth:`AreaLight.auto`.
 """
 
@@ -54,7 +73,8 @@ import time
 import numpy as np
 
 from .. import _devices
-from .._inputs import SAMPLING_METHODS, as_faces, as_points
+from .._inputs import (SAMPLING_METHODS, as_faces, as_points, levels_shapes, place,
+                       words_shape)
 from ..io.mesh import load_mesh
 from .camera import Camera, orbit_direction, vec3 as _vec
 
@@ -161,64 +181,112 @@ def _check_size(image_size):
     return w, h
 
 
-class ShadowScene:
-    """Everything a frame needs, prepared once: occluder voxels and packed
-    pyramid, triangles (object then ground), camera, light and shading
-    constants, on ``device``.  :func:`render_shadows` is
-    ``ShadowScene(...).render(spp)``; the benchmark times the passes."""
+# a flat surface's own voxels reach at most this far from its plane (voxels):
+# a conservative voxel touches the plane, so its far corner is within the
+# diagonal sqrt(3); a sampled ("paper", "single-axis") voxel holds a point of
+# the plane on its centre line along one axis, so its corners are within
+# sqrt(1 + 1/4 + 1/4) = sqrt(1.5) = 1.22
+DEFAULT_BIAS = {"conservative": 2.0, "paper": 1.25, "single-axis": 1.25}
+DEFAULT_METHOD = "paper"
 
-    def __init__(self, mesh_or_scene, *, camera=None, light=None, resolution=128,
-                 method="conservative", bias=2.0, device="cpu", image_size=DEFAULT_IMAGE_SIZE,
-                 ground=True, traversal="hierarchical", grid=None, colour=(0.78, 0.78, 0.8),
+
+def default_bias(method, bias=None):
+    """The shadow-ray start offset in voxels: ``bias``, or the smallest round
+    number above the reach of a flat surface's own voxels for ``method``
+    (2 for conservative voxels, 1.25 for the sampling methods)."""
+    if bias is None:
+        if method not in DEFAULT_BIAS:
+            raise ValueError(f"`method` must be one of {', '.join(map(repr, DEFAULT_BIAS))}, "
+                             f"got {method!r}")
+        return DEFAULT_BIAS[method]
+    try:
+        b = float(bias)
+    except (TypeError, ValueError):
+        raise ValueError(f"`bias` must be a finite number of voxels >= 0, got {bias!r}") from None
+    if not (math.isfinite(b) and b >= 0):
+        raise ValueError(f"`bias` must be a finite number of voxels >= 0, got {bias!r}")
+    return b
+
+
+def _ground_arrays(ground, bounds):
+    """The receiver triangles: the automatic quad, none, or given (V, F)."""
+    if ground is True:
+        return _ground_quad(bounds)
+    if ground is False or ground is None:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    try:
+        gv, gf = ground
+    except (TypeError, ValueError):
+        raise ValueError("`ground` must be True, False or (vertices, faces) of receiver "
+                         f"triangles, got {type(ground).__name__}") from None
+    gv = as_points(gv, "ground vertices")
+    return gv, as_faces(gf, gv.shape[0])
+
+
+# the layout of a scene's constants (one resident float64 array per scene):
+# camera, light, light in grid units, shading parameters
+CONSTS = {"cam": (0, 16), "light": (16, 28), "light_g": (28, 37), "params": (37, 49)}
+N_CONSTS = 49
+
+
+class VoxelScene:
+    """What every frame of a voxel-traced renderer needs, kept resident on
+    ``device`` for a sequence of frames: the occluders' xy-mip pyramid (its
+    level 0 is ``grid``), the triangles (object then receivers), the camera,
+    the shading constants, two visibility buffers and the output images.
+
+    A frame (:meth:`draw`) is three launches on CUDA and no host round trip:
+    the visibility raster (one thread per face; large faces queued as tiles
+    for a second launch) into the visibility buffer the previous frame
+    cleared, then one frame kernel (per-pixel setup, rays and colours fused)
+    that also clears the other buffer for the next frame.  Between frames,
+    :meth:`set_camera` and the subclasses' setters upload the changed
+    constants into the resident arrays, and :meth:`update_mesh` re-voxelizes
+    moved vertices into the same words and rebuilds the pyramid in place:
+    nothing is allocated after the first frame.  Subclasses give the pass
+    (``_pass``), its per-pixel state rows and its constants.
+    """
+
+    STATE_ROWS = 0
+
+    def __init__(self, mesh_or_scene, *, camera=None, resolution=128, method=DEFAULT_METHOD,
+                 bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE, ground=True,
+                 traversal="hierarchical", grid=None, colour=(0.78, 0.78, 0.8),
                  ground_colour=(0.92, 0.9, 0.85), background=(0.62, 0.7, 0.82), ambient=0.12,
                  alpha_threshold=0.5):
         from .. import trace
-        from ..voxelize import voxelize
-        self.backend = _devices.backend(device).require("render", "soft-shadow renderer")
+        self.backend = _devices.backend(device).require("render", "voxel-traced renderer")
         self.device = self.backend.name
         self.width, self.height = _check_size(image_size)
-        bias = float(bias)
-        if not (math.isfinite(bias) and bias >= 0):
-            raise ValueError(f"`bias` must be a finite number of voxels >= 0, got {bias!r}")
+        self.method = method
+        bias = default_bias(method, bias)
         if camera is not None and not isinstance(camera, Camera):
             raise TypeError(f"`camera` must be a hivox.rendering.camera.Camera, got {type(camera).__name__}")
-        if light is not None and not isinstance(light, AreaLight):
-            raise TypeError(f"`light` must be a hivox.rendering.shadows.AreaLight, "
-                            f"got {type(light).__name__}")
         if traversal not in trace.TRAVERSALS:
             raise ValueError(f"`traversal` must be one of "
                              f"{', '.join(map(repr, trace.TRAVERSALS))}, got {traversal!r}")
+        self.traversal = traversal
         self.seconds = {}
-        self._device_params = {}
-        self._state = None
         v, f, uv, tex, self.name = load_scene(mesh_or_scene)
         v = as_points(v, "vertices")
         f = as_faces(f, v.shape[0])
         if f.shape[0] == 0:
             raise ValueError("the scene has no triangles")
+        self.object_faces = f
         self.n_object = f.shape[0]
-        self.bounds = np.stack([v[np.unique(f)].min(axis=0), v[np.unique(f)].max(axis=0)])
+        self.bounds = self._bounds(v)
         textured = tex is not None and uv is not None
-        t0 = time.perf_counter()
-        if grid is None:
-            kw = {}
-            if textured and method in SAMPLING_METHODS:
-                kw = dict(uv=uv, texture=tex, alpha_threshold=alpha_threshold)
-            grid = voxelize(v, f, resolution=resolution, method=method, device=self.device, **kw)
-        self.grid = grid
-        self.seconds["voxelize"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        self.pyramid = trace.pack(grid, traversal, self.device)
-        self.seconds["pack"] = time.perf_counter() - t0
-        voxel = float(np.max(np.asarray(trace.as_hierarchy(grid).grid.pitch)))
+        self._vox_kw = {}
+        if textured and method in SAMPLING_METHODS:
+            self._vox_kw = dict(uv=uv, texture=tex, alpha_threshold=alpha_threshold)
+        self._pyramid(v, f, resolution, grid)
+        voxel = float(np.max(self.grid.pitch))
         self.bias_world = bias * voxel
         # triangles: object then ground (receiver only)
-        if ground:
-            gv, gf = _ground_quad(self.bounds)
-            self.verts = np.ascontiguousarray(np.concatenate([v, gv]))
-            self.faces = np.ascontiguousarray(np.concatenate([f, gf + v.shape[0]]))
-        else:
-            self.verts, self.faces = v, f
+        self.ground = _ground_arrays(ground, self.bounds)
+        gv, gf = self.ground
+        self.verts = np.ascontiguousarray(np.concatenate([v, gv]))
+        self.faces = np.ascontiguousarray(np.concatenate([f, gf + v.shape[0]]).astype(np.int64))
         nf = self.faces.shape[0]
         self.uv = np.zeros((nf, 3, 2))
         if textured:
@@ -234,39 +302,94 @@ class ShadowScene:
             self.alpha = np.ones((1, 1), np.float32)
             self.n_alpha = 0
         self.alpha_threshold = float(alpha_threshold)
-        self.camera = camera if camera is not None else Camera.auto(self.bounds, ground=ground)
-        self.light = light if light is not None else AreaLight.auto(self.bounds)
-        self.cam = self._camera_array()
-        self.light_arr = np.concatenate([_vec(self.light.corner, "light.corner"),
-                                         _vec(self.light.edge1, "light.edge1"),
-                                         _vec(self.light.edge2, "light.edge2"),
-                                         _vec(self.light.colour, "light.colour")])
-        # the light in the grid units of the occluders: the ray loop's frame
-        o, h = self.pyramid_placement()
-        self.light_g = np.concatenate([(self.light_arr[0:3] - o) / h, self.light_arr[3:6] / h,
-                                       self.light_arr[6:9] / h])
+        self.camera = camera if camera is not None else Camera.auto(self.bounds,
+                                                                    ground=ground is not False)
         self.colours = np.array([_vec(colour, "colour"), _vec(ground_colour, "ground_colour")])
-        self.params_base = np.array([self.bias_world, float(ambient), float(self.n_object), 1, 1,
-                                     *_vec(background, "background"), 1.0 if textured else 0.0,
-                                     1.0, 1.0, 0.0])
-        t0 = time.perf_counter()
-        self.items = self._raster_items()
-        self.seconds["setup"] = time.perf_counter() - t0
-        (self.d_cam, self.d_light, self.d_light_g, self.d_verts, self.d_faces, self.d_uv,
-         self.d_alpha, self.d_texture, self.d_colours) = self.backend.trace.to_device(
-            self.device, self.cam, self.light_arr, self.light_g, self.verts, self.faces,
-            self.uv, self.alpha, self.texture, self.colours)
+        self.consts = np.zeros(N_CONSTS)
+        self.cam = self.consts[slice(*CONSTS["cam"])]
+        self.light_arr = self.consts[slice(*CONSTS["light"])]
+        self.light_g = self.consts[slice(*CONSTS["light_g"])]
+        self.params_arr = self.consts[slice(*CONSTS["params"])]
+        self.params_arr[:] = [self.bias_world, float(ambient), float(self.n_object), 1, 1,
+                              *_vec(background, "background"), 1.0 if textured else 0.0, 1.0,
+                              1.0, 0.0]
+        self.cam[:] = self._camera_array()
+        self._samples = None
+        # the resident device arrays
+        tr = self.backend.trace
+        self.buffers = tr.frame_buffers(self.device, self.width, self.height, nf,
+                                        self.STATE_ROWS, N_CONSTS)
+        d = self.buffers.consts
+        (self.d_cam, self.d_light, self.d_light_g, self.d_params) = (
+            d[a:b] for a, b in CONSTS.values())
+        (self.d_verts, self.d_faces, self.d_uv, self.d_alpha, self.d_texture,
+         self.d_colours) = tr.to_device(self.device, self.verts, self.faces, self.uv, self.alpha,
+                                        self.texture, self.colours)
+        self._slot = 1              # the visibility buffer of the last raster
+        self._clean = [True, True]  # which buffers hold no fragment
+        self._queue_dirty = False   # a raster not followed by a frame kernel
+        self._marks = None
+        self.keys = None
 
-    # ------------------------------------------------------------ setup
+    # ------------------------------------------------------------ occluders
+    @staticmethod
+    def _bounds(v):
+        used = v if v.shape[0] else np.zeros((1, 3))
+        return np.stack([used.min(axis=0), used.max(axis=0)])
+
+    def _pyramid(self, v, f, resolution, grid):
+        """The resident pyramid: levels back to back in one word buffer
+        (``self.levels`` are views of it, ``self.grid`` is level 0), filled
+        from ``grid`` or by voxelizing the mesh into level 0 in place."""
+        from .. import trace
+        from ..grid import BitGrid
+        if grid is not None:
+            src = trace.as_hierarchy(grid, "grid").grid
+            shape, origin, pitch = src.shape, src.origin, src.pitch
+        else:
+            shape, origin, pitch = place(v, resolution=resolution)
+        shapes = levels_shapes(shape) if self.traversal == "hierarchical" else [tuple(shape)]
+        flat, self.levels = self.backend.zeros_levels([words_shape(s) for s in shapes])
+        self.grid = BitGrid(self.levels[0], shape, origin, pitch, device=self.device)
+        t0 = time.perf_counter()
+        if grid is not None:
+            self.backend.trace.copy_words(self.levels[0], src.to(self.device).words)
+        else:
+            self._voxelize(v, f)
+        self.seconds["voxelize"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.backend.trace.rebuild_levels(self.levels)
+        meta = np.zeros((len(shapes), 3), np.int64)
+        off = 0
+        for k, s in enumerate(shapes):
+            meta[k] = off, s[0], s[1]
+            off += int(np.prod(words_shape(s)))
+        pyr, meta, origin, pitch = self.backend.trace.level_arrays(
+            flat, meta, self.grid.origin, self.grid.pitch, self.device)
+        self.pyramid = trace.Pyramid(pyr, meta, len(shapes) - 1, shape, origin, pitch,
+                                     self.device)
+        self.seconds["pack"] = time.perf_counter() - t0
+
+    def _voxelize(self, v, f):
+        from ..voxelize import voxelize
+        voxelize(v, f, method=self.method, device=self.device, out=self.grid, **self._vox_kw)
+
     def pyramid_placement(self):
         """(origin, pitch) of the occluder grid, as host arrays."""
-        g = self.host_grid()
-        return np.asarray(g.origin, np.float64), np.asarray(g.pitch, np.float64)
+        return np.asarray(self.grid.origin, np.float64), np.asarray(self.grid.pitch, np.float64)
 
     def host_grid(self):
-        from ..trace import as_hierarchy
-        return as_hierarchy(self.grid).grid
+        """The occluder voxels on the host."""
+        return self.grid.to("cpu")
 
+    def unit_grid(self):
+        """The occluder grid placed at origin 0 with pitch 1 (grid units), on
+        the host: what ``shadow_rays``' segments are queried against."""
+        from ..grid import BitGrid
+        g = self.host_grid()
+        return BitGrid(g.words, g.shape)
+
+    # ------------------------------------------------------------ changes between frames
     def _camera_array(self):
         c, r, u, f = self.camera.basis()
         if not 0 < float(self.camera.fov) < 179:
@@ -280,67 +403,172 @@ class ShadowScene:
         scale = 2147483646.0 / max(far * 1.0001, 1e-300)
         return np.concatenate([c, r, u, f, [tan_x, tan_y, near, scale]])
 
-    def _raster_items(self):
-        """(face, row, x_lo, x_hi) work items: one per pixel row of each
-        triangle's screen box (padded by a pixel; coverage is decided by the
-        exact test), so a big triangle is shared among threads.  Triangles
-        crossing the camera's near plane are not drawn."""
-        c, r, u, f = self.cam[0:3], self.cam[3:6], self.cam[6:9], self.cam[9:12]
-        tan_x, tan_y, near = self.cam[12], self.cam[13], self.cam[14]
-        w, h = self.width, self.height
-        rel = self.verts - c
-        z = rel @ f
-        with np.errstate(divide="ignore", invalid="ignore"):
-            px = ((rel @ r) / z / tan_x + 1.0) * (w / 2.0) - 0.5
-            py = (1.0 - (rel @ u) / z / tan_y) * (h / 2.0) - 0.5
-        ok = np.all(z[self.faces] > near, axis=1)
-        fx, fy = px[self.faces], py[self.faces]
-        x0 = np.clip(np.ceil(fx.min(axis=1) - 1.0), 0, w - 1)
-        x1 = np.clip(np.floor(fx.max(axis=1) + 1.0), -1, w - 1)
-        y0 = np.clip(np.ceil(fy.min(axis=1) - 1.0), 0, h - 1)
-        y1 = np.clip(np.floor(fy.max(axis=1) + 1.0), -1, h - 1)
-        ok &= (x1 >= x0) & (y1 >= y0) & np.isfinite(x0) & np.isfinite(y0)
-        faces = np.flatnonzero(ok)
-        rows = (y1[faces] - y0[faces] + 1).astype(np.int64)
-        item_face = np.repeat(faces, rows).astype(np.int64)
-        starts = np.repeat(np.cumsum(rows) - rows, rows)
-        item_row = (np.repeat(y0[faces].astype(np.int64), rows)
-                    + np.arange(item_face.shape[0], dtype=np.int64) - starts)
-        return (item_face, item_row, np.repeat(x0[faces].astype(np.int64), rows),
-                np.repeat(x1[faces].astype(np.int64), rows))
+    def _upload_consts(self):
+        self.backend.trace.upload(self.buffers.consts, self.consts)
 
-    def params(self, spp):
-        p = self.params_base.copy()
-        p[3], p[4] = strata(spp)
+    def set_camera(self, camera):
+        """Move the camera (the next frame's view; a small upload)."""
+        if not isinstance(camera, Camera):
+            raise TypeError(f"`camera` must be a hivox.rendering.camera.Camera, got {type(camera).__name__}")
+        old = self.camera
+        self.camera = camera
+        try:
+            self.cam[:] = self._camera_array()
+        except ValueError:
+            self.camera = old
+            raise
+        self._upload_consts()
+
+    def update_mesh(self, vertices):
+        """Move the object's vertices (same faces): re-voxelize them into the
+        same words, rebuild the pyramid in place and upload them; the grid's
+        placement, the receivers, the camera and the light stay."""
+        v = as_points(vertices, "vertices")
+        n_obj = self.verts.shape[0] - self.ground[0].shape[0]
+        if v.shape[0] != n_obj:
+            raise ValueError(f"`vertices` must have shape ({n_obj}, 3) (the scene's object), "
+                             f"got {v.shape}")
+        t0 = time.perf_counter()
+        self._voxelize(v, self.object_faces)
+        self.backend.trace.rebuild_levels(self.levels)
+        self.seconds["voxelize"] = time.perf_counter() - t0
+        self.verts[:n_obj] = v
+        self.backend.trace.upload(self.d_verts, self.verts)
+        self.bounds = self._bounds(v)
+        self.cam[:] = self._camera_array()       # the depth quantization follows the mesh
+        self._upload_consts()
+
+    def _set_samples(self, samples):
+        """The sample grid of ``samples`` rays per pixel in the constants."""
+        if self._samples != samples:
+            p = self.params_arr
+            p[3], p[4] = strata(samples)
+            p[9], p[10] = 1.0 / p[3], 1.0 / p[4]
+            self._samples = samples
+            self._upload_consts()
+
+    def params(self, samples):
+        """The shading parameters for ``samples`` rays per pixel (a copy)."""
+        p = self.params_arr.copy()
+        p[3], p[4] = strata(samples)
         p[9], p[10] = 1.0 / p[3], 1.0 / p[4]
         return p
 
     # ------------------------------------------------------------ passes
     def rasterize(self):
-        """The visibility buffer (flat int64 keys, on the scene's device)."""
-        return self.backend.trace.rasterize(
-            self.device, self.d_cam, self.d_verts, self.d_faces, self.d_uv, self.d_alpha,
-            self.alpha_threshold, self.n_alpha, self.items, self.width, self.height)
+        """The visibility buffer of the current camera and mesh (flat int64
+        keys on the scene's device, resident: valid until the next frame's
+        raster): raster into the free buffer (cleared by the last frame
+        kernel, or here when there was none)."""
+        tr = self.backend.trace
+        b = 1 - self._slot
+        if not self._clean[b]:
+            tr.clear_keys(self.buffers, b)
+        if self._queue_dirty:
+            tr.reset_queue(self.buffers)
+        self.keys = tr.raster(self.buffers, b, self.d_cam, self.d_verts, self.d_faces, self.d_uv,
+                              self.d_alpha, self.alpha_threshold, self.n_alpha, self.width,
+                              self.height)
+        self._slot = b
+        self._clean[b] = False
+        self._queue_dirty = True
+        return self.keys
 
-    def shade(self, keys, spp, seed=0, chunks=None, **kw):
-        """(image (H*W, 3), visible (H*W,)) on the scene's device: NumPy arrays
-        for the CPU, device arrays for CUDA (``image=``, ``visible=`` reuse
-        buffers there, ``mapping=`` picks the thread mapping; the scratch
-        state is kept between frames)."""
-        spp = _check_spp(spp)
-        params = self._device_params.get(spp)
-        if params is None:
-            (params,) = self.backend.trace.to_device(self.device, self.params(spp))
-            self._device_params[spp] = params
-        kw.setdefault("scratch", self._state)
-        image, visible, self._state = self.backend.trace.shade(
-            self.pyramid, self.d_cam, self.d_light, self.d_light_g, self.d_verts, self.d_faces,
-            self.d_uv, self.d_texture, self.d_colours, keys, params, self.width, self.height, spp,
-            int(seed), chunks=chunks, **kw)
-        return image, visible
+    def shade(self, samples, seed=0, chunks=None, **launch):
+        """The scene's pass over the last raster's visibility buffer:
+        (image (H*W, 3), visible (H*W,)), the resident outputs (NumPy on the
+        CPU, device arrays on CUDA).  ``launch``: the CUDA schedule
+        (``mapping=``, ``chunk=``, see ``backends/cuda/trace.schedule``)."""
+        if self.keys is None:
+            raise RuntimeError("shade() needs a visibility buffer: call rasterize() first")
+        self._set_samples(samples)
+        out = self._pass(samples, int(seed), chunks, launch)
+        self._clean[1 - self._slot] = True
+        self._queue_dirty = False
+        return out
 
-    def host_keys(self, keys):
+    def draw(self, samples, seed=0, chunks=None, **launch):
+        """One frame on the device, nothing waited for: the raster and the
+        pass; returns the resident outputs (see :meth:`shade`), overwritten
+        by the next frame."""
+        self.rasterize()
+        return self.shade(samples, seed, chunks, **launch)
+
+    def _frame(self, samples, seed, progress):
+        """(image (H, W, 3), visible (H, W)) on the host, the passes timed
+        on the device (events on CUDA: no wait inside the frame)."""
+        tr = self.backend.trace
+        if self._marks is None:
+            self._marks = tr.events(self.device, 3)
+        m = self._marks
+        tr.record(m[0])
+        self.rasterize()
+        tr.record(m[1])
+        image, visible = self.shade(samples, seed, chunks=_progress(progress, self.name))
+        tr.record(m[2])
+        tr.synchronize(self.device)
+        self.seconds["vbuffer"] = tr.elapsed(m[0], m[1])
+        self.seconds[self.PASS] = tr.elapsed(m[1], m[2])
+        image, visible = tr.host(image).copy(), tr.host(visible).copy()
+        return image.reshape(self.height, self.width, 3), visible.reshape(self.height, self.width)
+
+    def host_keys(self, keys=None):
+        keys = self.keys if keys is None else keys
         return keys if isinstance(keys, np.ndarray) else keys.copy_to_host()
+
+    def compose(self, keys, visible):
+        """(H, W, 3) image for a given (H*W,) visible fraction (CPU), shaded
+        as the shadow renderer does."""
+        light = self.light_arr
+        img = _devices.backend("cpu").trace.compose(self.cam, light, self.verts, self.faces,
+                                                    self.uv, self.texture, self.colours,
+                                                    self.host_keys(keys), self.params(1),
+                                                    self.width, self.height, visible)
+        return img.reshape(self.height, self.width, 3)
+
+
+class ShadowScene(VoxelScene):
+    """Soft shadows of an area light, resident for a sequence of frames (see
+    :class:`VoxelScene`; :meth:`set_light` moves the light).
+    :func:`render_shadows` is ``ShadowScene(...).render(spp)``; the benchmark
+    times :meth:`draw` and its passes."""
+
+    STATE_ROWS = 15      # vbuffer.PIXEL_STATE
+    PASS = "shadows"
+
+    def __init__(self, mesh_or_scene, *, light=None, **kw):
+        if light is not None and not isinstance(light, AreaLight):
+            raise TypeError(f"`light` must be a hivox.rendering.shadows.AreaLight, "
+                            f"got {type(light).__name__}")
+        super().__init__(mesh_or_scene, **kw)
+        self.light = None
+        self._light_arrays(light if light is not None else AreaLight.auto(self.bounds))
+        self._upload_consts()
+
+    def _light_arrays(self, light):
+        arr = np.concatenate([_vec(light.corner, "light.corner"),
+                              _vec(light.edge1, "light.edge1"),
+                              _vec(light.edge2, "light.edge2"),
+                              _vec(light.colour, "light.colour")])
+        self.light = light
+        self.light_arr[:] = arr
+        # the light in the grid units of the occluders: the ray loop's frame
+        o, h = self.pyramid_placement()
+        self.light_g[:] = np.concatenate([(arr[0:3] - o) / h, arr[3:6] / h, arr[6:9] / h])
+
+    def set_light(self, light):
+        """Move the light (the next frame's; a small upload)."""
+        if not isinstance(light, AreaLight):
+            raise TypeError(f"`light` must be a hivox.rendering.shadows.AreaLight, "
+                            f"got {type(light).__name__}")
+        self._light_arrays(light)
+        self._upload_consts()
+
+    def _pass(self, spp, seed, chunks, launch):
+        return self.backend.trace.shadow_frame(
+            self.buffers, self._slot, self.pyramid, self.d_cam, self.d_light, self.d_light_g,
+            self.d_verts, self.d_faces, self.d_uv, self.d_texture, self.d_colours, self.d_params,
+            self.width, self.height, spp, seed, chunks=chunks, **launch)
 
     def shadow_rays(self, keys, spp, seed=0, pixels=None):
         """The renderer's own shadow segments for covered ``pixels`` (flat
@@ -354,42 +582,14 @@ class ShadowScene:
             pixels = np.flatnonzero(keys != EMPTY_KEY)
         pixels = np.ascontiguousarray(pixels, np.int64)
         o, h = self.pyramid_placement()
-        out = _devices.backend("cpu").trace.shadow_rays(self.cam, self.light_arr, self.light_g, self.verts, self.faces,
-                                    keys, self.params(spp), o, h, self.width, self.height,
-                                    _check_spp(spp), int(seed), pixels)
+        out = _devices.backend("cpu").trace.shadow_rays(
+            self.cam, self.light_arr, self.light_g, self.verts, self.faces, keys,
+            self.params(spp), o, h, self.width, self.height, _check_spp(spp), int(seed), pixels)
         return (pixels,) + out
-
-    def unit_grid(self):
-        """The occluder grid placed at origin 0 with pitch 1 (grid units), on
-        the host: what ``shadow_rays``' segments are queried against."""
-        from ..grid import BitGrid
-        g = self.host_grid().to("cpu")
-        return BitGrid(g.words, g.shape)
-
-    def compose(self, keys, visible):
-        """(H, W, 3) image for a given (H*W,) visible fraction (CPU)."""
-        img = _devices.backend("cpu").trace.compose(self.cam, self.light_arr, self.verts, self.faces, self.uv,
-                                self.texture, self.colours, self.host_keys(keys),
-                                self.params(1), self.width, self.height, visible)
-        return img.reshape(self.height, self.width, 3)
 
     def render(self, spp=16, seed=0, progress=False):
         """(image (H, W, 3) float32, visible (H, W) float32) on the host."""
-        t0 = time.perf_counter()
-        keys = self.rasterize()
-        self._sync()
-        self.seconds["vbuffer"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        image, visible = self.shade(keys, spp, seed, chunks=_progress(progress, self.name))
-        self._sync()
-        if not isinstance(image, np.ndarray):
-            image, visible = image.copy_to_host(), visible.copy_to_host()
-        self.seconds["shadows"] = time.perf_counter() - t0
-        self.keys = keys
-        return image.reshape(self.height, self.width, 3), visible.reshape(self.height, self.width)
-
-    def _sync(self):
-        self.backend.trace.synchronize(self.device)
+        return self._frame(_check_spp(spp), seed, progress)
 
 
 def _progress(progress, name):
@@ -406,7 +606,7 @@ def _progress(progress, name):
 
 
 def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution=128,
-                   method="conservative", bias=2.0, device="cpu", image_size=DEFAULT_IMAGE_SIZE,
+                   method=DEFAULT_METHOD, bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE,
                    seed=0, ground=True, traversal="hierarchical", grid=None, output=None,
                    progress=False, return_info=False, **shading):
     """Render ray-traced soft shadows of a mesh through its voxel hierarchy.
@@ -426,19 +626,21 @@ def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution
     resolution : int
         Voxel grid resolution N (N^3 cubic voxels over the object's
         bounding cube); ignored when ``grid`` is given.
-    method : {"conservative", "paper", "single-axis"}
-        Voxelization method (see :func:`hivox.voxelize`).
-    bias : float
-        Shadow-ray start offset along the normal, in voxels (default 2:
-        clears a flat surface's own voxels; see "Self-shadowing").
+    method : {"paper", "conservative", "single-axis"}
+        Voxelization method of the occluders (see :func:`hivox.voxelize`);
+        default the paper's sampled voxels (see "Accuracy").
+    bias : float, optional
+        Shadow-ray start offset along the normal, in voxels; default 1.25
+        for the sampling methods, 2 for conservative voxels (see
+        "Self-shadowing").
     device : {"cpu", "cuda", "cuda:N"}
         Every pass runs there.
     image_size : (width, height)
         Default (1024, 768), the paper's.
     seed : int
         Fixes the jitter of the light samples: same seed, same image.
-    ground : bool
-        Add a receiver quad under the object.
+    ground : bool or (vertices, faces)
+        Add a receiver quad under the object (or these receiver triangles).
     traversal : {"hierarchical", "flat"}
         As in :func:`hivox.occluded` (same image; "flat" is the baseline).
     grid : BitGrid or Hierarchy, optional
@@ -527,8 +729,8 @@ def embree_occluded(vertices, faces, starts, ends, uv=None, alpha=None, threshol
     return occ
 
 
-def compare_with_embree(mesh_or_scene, *, spp=16, resolution=128, method="conservative",
-                        bias=2.0, device="cpu", image_size=DEFAULT_IMAGE_SIZE, seed=0,
+def compare_with_embree(mesh_or_scene, *, spp=16, resolution=128, method=DEFAULT_METHOD,
+                        bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE, seed=0,
                         max_pixels=None, eps=1e-5, scene=None, **kw):
     """Accuracy of the voxel shadows against exact triangle ray tracing of
     the SAME shadow rays (Embree, from the true surface point pushed off by
@@ -554,8 +756,7 @@ def compare_with_embree(mesh_or_scene, *, spp=16, resolution=128, method="conser
     pixels, points, normals, starts, ends, ends_w, lit = scene.shadow_rays(keys, spp, seed, pixels)
     vox = np.zeros(lit.shape[0], np.bool_)
     vox[lit] = trace.occluded(scene.unit_grid(), starts[lit], ends[lit],
-                              device=scene.pyramid.device,
-                              traversal="hierarchical" if scene.pyramid.top else "flat")
+                              device=scene.device, traversal=scene.traversal)
     radius = 0.5 * float(np.linalg.norm(scene.bounds[1] - scene.bounds[0]))
     n_obj = scene.n_object
     ex = np.zeros(lit.shape[0], np.bool_)
@@ -603,5 +804,5 @@ def write_png(path, image):
     return path
 
 
-__all__ = ["render_shadows", "Camera", "AreaLight", "ShadowScene", "compare_with_embree",
-           "embree_occluded", "write_png", "strata"]
+__all__ = ["render_shadows", "Camera", "AreaLight", "ShadowScene", "VoxelScene",
+           "compare_with_embree", "embree_occluded", "write_png", "strata", "default_bias"]

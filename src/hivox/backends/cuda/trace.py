@@ -27,13 +27,14 @@ Performance notes (the design the H100 targets rest on):
 """
 
 import numpy as np
-from numba import cuda
+from numba import cuda, float64, int32, int64
 
 from ..._config import config
+from ..._jit import jit
 from ..._kernels import traverse as T
 from ..._kernels import vbuffer as V
 from .compile import blocks, kernel_jit
-from .runtime import get_device, launch, raw, words_index
+from .runtime import get_device, launch, mip_xy, raw, words_index
 
 TILE_W, TILE_H = 8, 4  # pixel tile of one warp
 MAPPINGS = ("ray", "pixel")
@@ -56,49 +57,141 @@ def _first_hit_k(pyr, meta, top, nz, nw, origin, pitch, origins, directions, t_m
         vox[r, 2] = k
 
 
-def _raster_k(cam, verts, faces, uv, alpha, threshold, n_alpha, item_face, item_row, x_lo, x_hi,
-              keys, width, height):
-    it = cuda.grid(1)
-    if it < item_face.shape[0]:
-        V.raster_item(cam, verts, faces, uv, alpha, threshold, n_alpha, item_face, item_row,
-                      x_lo, x_hi, keys, width, height, it)
+def _fill_k(a, value):
+    i = cuda.grid(1)
+    if i < a.shape[0]:
+        a[i] = value
 
 
-def _setup_k(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch, width,
-             height, seed, state, image, visible, counts):
-    q = cuda.grid(1)
-    if q < width * height:
-        V.shade_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
-                      width, height, seed, q, state, image, visible)
-        counts[q] = 0
+def _raster_faces_k(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width, height, split,
+                    entries, queue):
+    """One thread per face: the pixels of a small box tested here, a large
+    box queued as tiles (one atomic add reserves its entry and tiles)."""
+    f = cuda.grid(1)
+    if f < faces.shape[0]:
+        x0, x1, y0, y1 = V.face_box(cam, verts, faces, f, width, height)
+        if x1 >= x0:
+            if split == 0 or (x1 - x0 + 1) * (y1 - y0 + 1) <= V.BIG_BOX:
+                V.raster_box(cam, verts, faces, uv, alpha, threshold, n_alpha, f, x0, x1, y0, y1,
+                             keys, width, height)
+            else:
+                tx, nt = V.box_tiles(x0, x1, y0, y1)
+                old = cuda.atomic.add(queue, 0, (1 << V.QUEUE_SHIFT) + nt)
+                V.write_entry(entries, old >> V.QUEUE_SHIFT, f, old & V.QUEUE_TILES, x0, x1, y0,
+                              y1, tx)
 
 
-def _rays_k(pyr, meta, top, nz, nw, light_g, params, spp, state, visible, counts, width, height):
-    """One thread per shadow ray (pixel x, pixel y, sample k): blocks are
-    8 x 4 pixels x a few samples, so a warp traces one sample of an 8 x 4
-    pixel tile, and no thread does an integer division."""
-    px, py, k = cuda.grid(3)
-    if px < width and py < height and k < spp:
+def _raster_tiles_k(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, queue, keys, width,
+                    height):
+    """The queued tiles, block by block over a fixed grid (the host never
+    reads how many there are): a block's threads share a tile's pixels."""
+    total = queue[0]
+    n_entries = total >> V.QUEUE_SHIFT
+    tiles = total & V.QUEUE_TILES
+    tile = cuda.blockIdx.x
+    while tile < tiles:
+        lane = cuda.threadIdx.x
+        while lane < V.TILE_PIXELS:
+            V.raster_tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_entries,
+                          tile, lane, keys, width, height)
+            lane += cuda.blockDim.x
+        tile += cuda.gridDim.x
+
+
+FRAME_PIXELS = 128      # pixels of one frame block at most: 8 x 4 R, R <= 4
+
+
+def _frame_kernel(setup, sample, finish, rows, loop):
+    """The one kernel of a renderer's frame after the raster: setup, rays
+    and colours fused.  Blocks of 8 x 4 R pixels x D sample lanes (a warp
+    is one lane of an 8 x 4 tile: coherent rays); block z picks the chunk of
+    ``chunk`` samples the block traces.  Lane 0 computes its pixel's
+    constant part into shared memory (no per-pixel state in global memory),
+    every lane traces its samples of the chunk (one, or with ``loop`` every
+    D-th), the counts are summed in shared memory; with several chunks per
+    pixel each block adds its count and a completion tally to the pixel's
+    ``acc`` (one 64-bit atomic: (blocks done << 32) | count) and the block
+    that completes the pixel writes its colour and resets ``acc``.  The
+    kernel also clears the other visibility buffer (the next frame's) and
+    the raster queue, so a steady frame is three launches.
+
+    Registers (nvJitLink, sm_90): the walk needs about 95; a loop over
+    samples lets the compiler hoist each sample's loop-invariant loads (the
+    light, the pixel's frame: some 20 doubles) out of the loop and keep them
+    live across the walk (145); a block-scope fence per sample
+    (``threadfence_block``: no wait, only ordering) forbids that and leaves
+    about 112, against 100 for the one-sample kernel."""
+    def frame(pyr, meta, top, nz, nw, cam, light, light_g, verts, faces, uv, texture, colours,
+              keys, params, origin, pitch, width, height, samples, seed, chunk, n_chunks, acc,
+              queue, next_keys, image, visible):
+        state = cuda.shared.array((rows, FRAME_PIXELS), float64)
+        flags = cuda.shared.array(FRAME_PIXELS, int32)
+        counts = cuda.shared.array(FRAME_PIXELS, int64)
+        c = cuda.threadIdx.y * TILE_W + cuda.threadIdx.x
+        px = cuda.blockIdx.x * TILE_W + cuda.threadIdx.x
+        py = cuda.blockIdx.y * cuda.blockDim.y + cuda.threadIdx.y
+        lane = cuda.threadIdx.z
+        inside = px < width and py < height
         q = py * width + px
-        if visible[q] >= 0.0 and V.sample_visible(pyr, meta, top, nz, nw, light_g, params, state,
-                                                  q, k):
-            cuda.atomic.add(counts, q, 1)
+        if lane == 0:
+            ok = False
+            if inside:
+                ok = setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin,
+                           pitch, width, height, seed, q, state, c)
+                if cuda.blockIdx.z == 0:
+                    next_keys[q] = V.EMPTY_KEY
+            flags[c] = 1 if ok else 0
+            counts[c] = 0
+            if q == 0 and cuda.blockIdx.z == 0:
+                queue[0] = 0                  # the raster queue, consumed by now
+        cuda.syncthreads()
+        if flags[c] != 0:
+            k0 = cuda.blockIdx.z * chunk
+            k1 = min(k0 + chunk, samples)
+            n = 0
+            if loop:
+                for k in range(k0 + lane, k1, cuda.blockDim.z):
+                    cuda.threadfence_block()
+                    if sample(pyr, meta, top, nz, nw, light_g, params, state, c, k):
+                        n += 1
+            elif k0 + lane < k1:
+                if sample(pyr, meta, top, nz, nw, light_g, params, state, c, k0 + lane):
+                    n = 1
+            if n > 0:
+                cuda.atomic.add(counts, c, n)
+        cuda.syncthreads()
+        if lane == 0 and inside:
+            total = counts[c]
+            last = True
+            if n_chunks > 1:
+                old = cuda.atomic.add(acc, q, (1 << 32) + total)
+                last = (old >> 32) == n_chunks - 1
+                total += old & 0xFFFFFFFF
+                if last:
+                    acc[q] = 0
+            if last:
+                finish(q, flags[c] != 0, total, samples, state, c, params, image, visible)
+    return frame
 
 
-def _finish_k(spp, state, image, visible, counts):
-    q = cuda.grid(1)
-    if q < visible.shape[0]:
-        V.shade_finish(q, counts[q], spp, state, image, visible)
+@jit
+def _ao_setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch, width,
+              height, seed, q, state, c):
+    return V.ao_setup(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch, width,
+                      height, seed, q, state, c)
 
 
-def _rays_pixel_k(pyr, meta, top, nz, nw, light_g, params, spp, state, image, visible, width,
-                  height):
-    """One thread per pixel looping over its samples (the CPU's schedule);
-    blocks of 8 x (4 n) pixels, a warp per 8 x 4 tile."""
-    px, py = cuda.grid(2)
-    if px < width and py < height:
-        V.shade_rays(pyr, meta, top, nz, nw, light_g, params, spp, py * width + px, state, image,
-                     visible)
+@jit
+def _ao_free(pyr, meta, top, nz, nw, light_g, params, state, c, k):
+    return V.ao_free(pyr, meta, top, nz, nw, params, state, c, k)
+
+
+# the renderers' frame kernels: (name, one sample per lane, a loop per lane)
+_FRAMES = {
+    "shadow": [_frame_kernel(V.pixel_setup, V.sample_visible, V.pixel_finish, V.PIXEL_STATE, lp)
+               for lp in (False, True)],
+    "ao": [_frame_kernel(_ao_setup, _ao_free, V.ao_finish, V.AO_STATE, lp) for lp in (False, True)],
+}
 
 
 _KERNELS = {}
@@ -113,8 +206,11 @@ def kernels():
         capped = kernel_jit(max_registers=cap) if cap else kernel_jit
         k = _KERNELS[cap] = dict(
             occluded=capped(_occluded_k), first_hit=capped(_first_hit_k),
-            raster=kernel_jit(_raster_k), setup=kernel_jit(_setup_k), rays=capped(_rays_k),
-            finish=kernel_jit(_finish_k), rays_pixel=capped(_rays_pixel_k))
+            fill=kernel_jit(_fill_k), raster_faces=kernel_jit(_raster_faces_k),
+            raster_tiles=kernel_jit(_raster_tiles_k))
+        for name, (one, loop) in _FRAMES.items():
+            k[name + "_ray"] = capped(one)
+            k[name + "_pixel"] = capped(loop)
     return k
 
 
@@ -182,6 +278,37 @@ def first_hit(p, origins, directions, t_max):
 
 # ----------------------------------------------------------------- renderer
 
+class FrameBuffers:
+    """The device arrays a renderer keeps for a sequence of frames (see
+    ``backends/cpu/trace.py``): two visibility buffers, the raster queue
+    (``entries`` and its packed counter ``queue``), the per-pixel chunk
+    tally ``acc``, the outputs and the constants.  No per-pixel state: the
+    frame kernel keeps it in shared memory."""
+
+    def __init__(self, device, width, height, n_faces, state_rows, n_consts):
+        self.dev = get_device(_index(device))
+        n = width * height
+        with self.dev.gpu:
+            self.keys = cuda.to_device(np.full((2, n), V.EMPTY_KEY, np.int64))
+            self.key_views = (self.keys[0], self.keys[1])
+            self.entries = cuda.device_array((max(n_faces, 1), V.ENTRY), np.int64)
+            self.queue = cuda.to_device(np.zeros(1, np.int64))
+            self.acc = cuda.to_device(np.zeros(n, np.int64))
+            self.image = cuda.device_array((n, 3), np.float32)
+            self.visible = cuda.device_array(n, np.float32)
+            self.consts = cuda.to_device(np.zeros(n_consts))
+        self.split = 1 if n_faces < V.QUEUE_MAX_FACES else 0
+
+    def arrays(self):
+        """Every array, to check that none is reallocated."""
+        return (self.keys, self.entries, self.queue, self.acc, self.image, self.visible,
+                self.consts)
+
+
+def frame_buffers(device, width, height, n_faces, state_rows, n_consts):
+    return FrameBuffers(device, width, height, n_faces, state_rows, n_consts)
+
+
 def to_device(device, *arrays):
     """Fresh device copies of a scene's constant arrays (kept by the scene)."""
     dev = get_device(_index(device))
@@ -189,63 +316,137 @@ def to_device(device, *arrays):
         return tuple(cuda.to_device(np.ascontiguousarray(a)) for a in arrays)
 
 
-def rasterize(device, cam, verts, faces, uv, alpha, threshold, n_alpha, items, width, height):
-    """Device (H*W,) int64 visibility keys (see ``backends/cpu/trace.py``)."""
+def upload(dst, host):
+    """Copy host values into a resident device array, in place (on the
+    device's stream: ordered with the launches)."""
+    dst.copy_to_device(np.ascontiguousarray(host, dst.dtype))
+
+
+def host(a):
+    return a.copy_to_host()
+
+
+def copy_words(dst, src):
+    """Copy grid words (same shape, on this device) into resident words."""
+    d, s = raw(dst), raw(src)
+    if s.size:
+        d.copy_to_device(s)
+
+
+def events(device, n):
+    """n reusable CUDA events (a frame's passes are timed between them on
+    the stream: no wait inside the frame)."""
+    with get_device(_index(device)).gpu:
+        return [cuda.event() for _ in range(n)]
+
+
+def record(ev):
+    ev.record()
+
+
+def elapsed(a, b):
+    """Seconds from event a to event b (both complete)."""
+    return a.elapsed_time(b) / 1e3
+
+
+def level_arrays(flat, meta, origin, pitch, device):
+    """``(pyr, meta, origin, pitch)`` of a resident pyramid whose levels are
+    the back-to-back words of ``flat`` (grid words on this device)."""
     dev = get_device(_index(device))
-    t = config.trace_threads
     with dev.gpu:
-        keys = cuda.to_device(np.full(width * height, V.EMPTY_KEY, np.int64))
-        n = int(items[0].shape[0])
-        if n:
-            d_items = [cuda.to_device(a) for a in items]
-            launch(dev, kernels()["raster"], blocks(n, t), t,
-                   cam, verts, faces, uv, alpha, np.float32(threshold), n_alpha, *d_items, keys,
-                   width, height)
-        return keys
+        return raw(flat), cuda.to_device(meta), cuda.to_device(origin), cuda.to_device(pitch)
 
 
-def shade(p, cam, light, light_g, verts, faces, uv, texture, colours, keys, params, width,
-          height, spp, seed, chunks=None, image=None, visible=None, scratch=None, mapping=None):
-    """Launch the shadow pass: a per-pixel setup, the rays, the colours.
-    ``mapping="ray"``: one thread per shadow ray (pixel x sample, a 2D grid;
-    counts gathered with an atomic add), ``"pixel"``: one thread per pixel
-    looping over its samples (default ``config.trace_mapping``).  Returns the
-    device (H*W, 3) image, (H*W,) visible fraction and the scratch buffers
-    (pass them back to reuse).  ``chunks`` (a CPU progress bar) is ignored:
-    the pass is three launches."""
-    threads = config.trace_threads
+def rebuild_levels(levels):
+    """Levels 1.. of the xy-mip pyramid from level 0, in place: one launch
+    per level."""
+    for k in range(1, len(levels)):
+        mip_xy(levels[k - 1], levels[k])
+
+
+def clear_keys(buf, slot):
+    keys = buf.key_views[slot]
+    t = config.trace_threads
+    with buf.dev.gpu:
+        launch(buf.dev, kernels()["fill"], blocks(keys.shape[0], t), t, keys, V.EMPTY_KEY)
+
+
+def reset_queue(buf):
+    with buf.dev.gpu:
+        launch(buf.dev, kernels()["fill"], 1, 1, buf.queue, 0)
+
+
+def raster(buf, slot, cam, verts, faces, uv, alpha, threshold, n_alpha, width, height):
+    """Device (H*W,) int64 visibility keys into the (cleared) ``buf.keys[slot]``
+    (see ``backends/cpu/trace.py``): two launches, one thread per face, then
+    the queued tiles of the large faces over a fixed grid of blocks."""
+    keys = buf.key_views[slot]
+    nf = faces.shape[0]
+    t = config.trace_threads
+    dev = buf.dev
+    k = kernels()
+    th = np.float32(threshold)
+    with dev.gpu:
+        launch(dev, k["raster_faces"], blocks(nf, t), t, cam, verts, faces, uv, alpha, th,
+               n_alpha, keys, width, height, buf.split, buf.entries, buf.queue)
+        launch(dev, k["raster_tiles"], 2 * dev.grid_blocks, t, cam, verts, faces, uv, alpha, th,
+               n_alpha, buf.entries, buf.queue, keys, width, height)
+    return keys
+
+
+def schedule(samples, mapping=None, chunk=None):
+    """The frame kernel's block ``(8, 4 R, D)`` and ``(chunk, chunks)``:
+    D = the largest power of two <= min(warps, samples) sample lanes (warps
+    = ``config.trace_threads`` / 32), R = warps / D tiles of 8 x 4 pixels
+    (at most 4).  ``mapping="ray"`` (default ``config.trace_mapping``): one
+    shadow ray per thread, a block per D samples of its pixels (``chunk`` =
+    D; the pixel's setup is recomputed by every block); ``"pixel"``: each
+    lane loops over its pixel's samples, ``chunk`` per block (default all of
+    them: one setup per pixel)."""
     mapping = mapping or config.trace_mapping
     if mapping not in MAPPINGS:
         raise ValueError(f"`mapping` must be one of {MAPPINGS}, got {mapping!r}")
-    n = width * height
-    dev = get_device(_index(p.device))
-    with dev.gpu:
-        if image is None:
-            image = cuda.device_array((n, 3), np.float32)
-        if visible is None:
-            visible = cuda.device_array(n, np.float32)
-        if scratch is None:
-            scratch = (cuda.device_array((V.PIXEL_STATE, n), np.float64),
-                       cuda.device_array(n, np.int32))
-        state, counts = scratch
-        k = kernels()
-        launch(dev, k["setup"], blocks(n, threads), threads,
-               cam, light, verts, faces, uv, texture, colours, keys, params, p.origin, p.pitch,
-               width, height, seed, state, image, visible, counts)
-        deep = max(1, threads // (TILE_W * TILE_H))        # samples (or tile rows) per block
-        tiles = (blocks(width, TILE_W), blocks(height, TILE_H))
-        if mapping == "ray":
-            launch(dev, k["rays"], (tiles[0], tiles[1], blocks(spp, deep)), (TILE_W, TILE_H, deep),
-                   p.pyr, p.meta, p.top, p.nz, p.nw, light_g, params, spp, state, visible, counts,
-                   width, height)
-            launch(dev, k["finish"], blocks(n, threads), threads, spp, state, image, visible,
-                   counts)
-        else:
-            launch(dev, k["rays_pixel"], (tiles[0], blocks(height, TILE_H * deep)),
-                   (TILE_W, TILE_H * deep),
-                   p.pyr, p.meta, p.top, p.nz, p.nw, light_g, params, spp, state, image, visible,
-                   width, height)
-        return image, visible, scratch
+    warps = max(1, config.trace_threads // 32)
+    lanes = 1
+    while lanes * 2 <= min(warps, samples):
+        lanes *= 2
+    rows = max(1, min(warps // lanes, FRAME_PIXELS // (TILE_W * TILE_H)))
+    if mapping == "ray":
+        chunk = lanes
+    else:
+        chunk = samples if chunk is None else max(1, min(int(chunk), samples))
+    return (TILE_W, TILE_H * rows, lanes), chunk, -(-samples // chunk)
+
+
+def _frame(name, buf, slot, p, cam, light, light_g, verts, faces, uv, texture, colours, params,
+           width, height, samples, seed, mapping=None, chunk=None):
+    mapping = mapping or config.trace_mapping
+    block, chunk, n_chunks = schedule(samples, mapping, chunk)
+    grid = (blocks(width, block[0]), blocks(height, block[1]), n_chunks)
+    with buf.dev.gpu:
+        launch(buf.dev, kernels()[f"{name}_{mapping}"], grid, block, p.pyr, p.meta, p.top, p.nz,
+               p.nw, cam, light, light_g, verts, faces, uv, texture, colours,
+               buf.key_views[slot], params, p.origin, p.pitch, width, height, samples, seed,
+               chunk, n_chunks, buf.acc, buf.queue, buf.key_views[1 - slot], buf.image,
+               buf.visible)
+    return buf.image, buf.visible
+
+
+def shadow_frame(buf, slot, p, cam, light, light_g, verts, faces, uv, texture, colours, params,
+                 width, height, spp, seed, chunks=None, mapping=None, chunk=None):
+    """The shadow pass over ``buf.keys[slot]``: one launch (setup, rays and
+    colours fused, see ``_frame_kernel``) into ``buf.image`` /
+    ``buf.visible`` (device arrays).  ``chunks`` (a CPU progress bar) is
+    ignored; ``mapping`` and ``chunk`` pick the schedule (``schedule``)."""
+    return _frame("shadow", buf, slot, p, cam, light, light_g, verts, faces, uv,
+                  texture, colours, params, width, height, spp, seed, mapping, chunk)
+
+
+def ao_frame(buf, slot, p, cam, verts, faces, uv, texture, colours, params, width, height, rays,
+             seed, chunks=None, mapping=None, chunk=None):
+    """The ambient-occlusion pass (as ``shadow_frame``)."""
+    return _frame("ao", buf, slot, p, cam, cam, cam, verts, faces, uv, texture,
+                  colours, params, width, height, rays, seed, mapping, chunk)
 
 
 def synchronize(device):
@@ -254,32 +455,34 @@ def synchronize(device):
         cuda.synchronize()
 
 
-__all__ = ["pack", "occluded", "first_hit", "rasterize", "shade", "to_device", "kernels",
-           "MAPPINGS", "synchronize", "words_index"]
+__all__ = ["pack", "occluded", "first_hit", "frame_buffers", "raster", "shadow_frame",
+           "ao_frame", "schedule", "to_device", "upload", "kernels", "MAPPINGS", "synchronize",
+           "words_index"]
 
 
 def ptx_signatures(everything=False):
     """The ray and renderer kernels for the PTX lint (``lint.py``): no local
-    memory (the walk's state is a dozen scalars)."""
+    memory (the walk's state is a dozen scalars, a frame's pixel state is in
+    shared memory)."""
     from numba import types as t
 
     def A(dt, nd):
         return t.Array(dt, nd, "C")
     P, M, F1, F2, I = A(t.uint32, 1), A(t.int64, 2), A(t.float64, 1), A(t.float64, 2), t.int64
+    I1, I2 = A(t.int64, 1), A(t.int64, 2)
+    mesh = (F1, F2, I2, A(t.float64, 3), A(t.float32, 2), t.float32, I)   # cam .. n_alpha
+    frame = (P, M, I, I, I, F1, F1, F1, F2, I2, A(t.float64, 3), A(t.uint8, 3), F2, I1, F1, F1,
+             F1, I, I, I, I, I, I, I1, I1, I1, A(t.float32, 2), A(t.float32, 1))
     k = kernels()
     return [
         ("occluded", k["occluded"], (P, M, I, I, I, F1, F1, F2, F2, A(t.boolean, 1)), None),
         ("first_hit", k["first_hit"], (P, M, I, I, I, F1, F1, F2, F2, F1, F1, A(t.int64, 2)),
          None),
-        ("raster", k["raster"], (F1, F2, A(t.int64, 2), A(t.float64, 3), A(t.float32, 2),
-                                 t.float32, I, A(I, 1), A(I, 1), A(I, 1), A(I, 1), A(I, 1), I, I),
-         None),
-        ("setup", k["setup"], (F1, F1, F2, A(I, 2), A(t.float64, 3), A(t.uint8, 3), F2, A(I, 1),
-                               F1, F1, F1, I, I, I, F2, A(t.float32, 2), A(t.float32, 1),
-                               A(t.int32, 1)), None),
-        ("rays", k["rays"], (P, M, I, I, I, F1, F1, I, F2, A(t.float32, 1), A(t.int32, 1), I, I),
-         None),
-        ("finish", k["finish"], (I, F2, A(t.float32, 2), A(t.float32, 1), A(t.int32, 1)), None),
-        ("rays_pixel", k["rays_pixel"], (P, M, I, I, I, F1, F1, I, F2, A(t.float32, 2),
-                                         A(t.float32, 1), I, I), None),
+        ("fill", k["fill"], (I1, I), None),
+        ("raster_faces", k["raster_faces"], mesh + (I1, I, I, I, I2, I1), None),
+        ("raster_tiles", k["raster_tiles"], mesh + (I2, I1, I1, I, I), None),
+        ("shadow_frame_ray", k["shadow_ray"], frame, None),
+        ("shadow_frame_pixel", k["shadow_pixel"], frame, None),
+        ("ao_frame_ray", k["ao_ray"], frame, None),
+        ("ao_frame_pixel", k["ao_pixel"], frame, None),
     ]
