@@ -1,26 +1,34 @@
-"""Ray-traced soft shadows (paper section 3.1.2): Tables 2 and 3, and the
-accuracy against exact triangle ray tracing.
+"""Ray-traced soft shadows (paper section 3.1.2): Tables 2 and 3, the frame's
+fixed cost, the large grid, the CUDA schedules, and the accuracy against
+exact triangle ray tracing.
 
-Table 2  spp = 1, 4, 8, 16, 32, 128, 512 at 128^3, 1024 x 768.
-Table 3  1 spp, voxel resolution 8^3 ... 512^3 (the paper's) and 1024^3.
-Accuracy per scene: fraction of shadow rays whose answers agree with Embree
-         and the image RMSE, for both voxelization methods, at 128^3 .. 512^3.
+Table 2    spp = 1, 4, 8, 16, 32, 128, 512 at 128^3, 1024 x 768.
+Table 3    1 spp, voxel resolution 8^3 ... 512^3 (the paper's) and 1024^3.
+fixed      the frame's fixed cost at 1 spp, split per pass (raster, frame
+           kernel) and against the launch floor (an empty kernel).
+big        1024^3 at 16 spp, hierarchical against the flat column DDA.
+schedule   CUDA: the frame kernel's schedules (one ray per thread, a loop
+           per lane with chunks of samples) at 1, 16 and 128 spp.
+accuracy   per scene at 128^3: agreement of the shadow rays (and of the AO
+           rays) with Embree, for the old default (conservative voxels,
+           bias 2) and the new one (the paper's voxels, bias 1.25).
 
-For each setting and scene: the shadow pass of hivox.render_shadows (the
-kernel that generates the spp light samples of every covered pixel and
-traces them through the hierarchy) on CUDA, timed with CUDA events (warm-up,
-median of --repeats); the same pass with the flat finest-level column DDA
-(the baseline); the CPU shadow pass for the small settings; Embree
-(embreex, CPU) on the very same shadow segments (timed on at most
---embree-rays of them, the rate extrapolated to the full count); and the
-paper's seconds (GeForce 8800 GTX).  Shadow rays = covered pixels x spp
-(the paper's count: rays per fragment x fragments); the fraction of them
-above their surface's horizon (the ones actually traced) is printed too.
-The visibility buffer and the voxelization are not in the shadow time.
+For each setting and scene, a resident ShadowScene per device and traversal
+(the occluders voxelized on the main device, the other scenes copy its
+voxels) renders frames with ``draw`` (nothing allocated, no host round
+trip); on CUDA each frame is timed with CUDA events around the raster and
+around the frame kernel (warm-up, median of --repeats), on the CPU with the
+host clock.  "frame" = raster + frame kernel, "pass" = the frame kernel
+alone (what the earlier tables called the shadow pass).  Shadow rays =
+covered pixels x spp (the paper's count: rays per fragment x fragments);
+the fraction of them above their surface's horizon (the ones actually
+traced) is printed too.  Embree (embreex, CPU) runs the very same shadow
+segments (timed on at most --embree-rays of them, the rate extrapolated).
+Paper = the 8800 GTX seconds.  Voxelization is not in the frame time.
 
-    python bench/bench_shadows.py                 # everything, CUDA if present
-    python bench/bench_shadows.py --quick         # a smoke run (small sizes)
-    python bench/bench_shadows.py --tables 2 --scenes knot --json out.json
+    python bench/bench_shadows.py                       # everything, CUDA if present
+    python bench/bench_shadows.py --quick               # a smoke run (small sizes)
+    python bench/bench_shadows.py --tables 2 fixed big --scenes knot --json out.json
 """
 
 import argparse
@@ -34,8 +42,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from _common import write_json  # noqa: E402
-import hivox  # noqa: E402
-from hivox.rendering import shadows  # noqa: E402
+from hivox.rendering import ao, shadows  # noqa: E402
 
 SCENES = ("knot", "tree", "spheres")
 TABLE2_SPP = (1, 4, 8, 16, 32, 128, 512)
@@ -47,6 +54,8 @@ PAPER_T2 = {"knot": (0.029, 0.104, 0.201, 0.390, 0.771, 3.053, 12.104),
 PAPER_T3 = {"knot": (0.008, 0.012, 0.016, 0.022, 0.029, 0.056, 0.067),
             "tree": (0.024, 0.029, 0.034, 0.039, 0.046, 0.085, 0.103),
             "spheres": (0.004, 0.006, 0.009, 0.013, 0.017, 0.030, 0.041)}
+# the accuracy table's settings: (label, method, bias)
+ACCURACY = (("old default", "conservative", 2.0), ("new default", shadows.DEFAULT_METHOD, None))
 
 
 def log(*a):
@@ -70,26 +79,22 @@ def device_name(device):
 
 
 class Frame:
-    """One scene at one resolution: voxels (on the CPU, copied to each
-    device), a ShadowScene per device and traversal, the visibility buffer."""
+    """One scene at one resolution: a resident ShadowScene per device and
+    traversal, the occluders voxelized once on the first device."""
 
     def __init__(self, name, resolution, method, size, devices, traversals):
         t0 = time.perf_counter()
-        v, f, uv, tex, _ = shadows.load_scene(name)
-        kw = {}
-        if method != "conservative" and tex is not None:
-            kw = dict(uv=uv, texture=tex)
-        self.grid = hivox.voxelize(v, f, resolution=resolution, method=method, **kw)
+        main = shadows.ShadowScene(name, resolution=resolution, method=method, device=devices[0],
+                                   image_size=size, traversal=traversals[0])
         self.voxelize_s = time.perf_counter() - t0
-        self.scenes = {}
+        self.scenes = {(devices[0], traversals[0]): main}
         for dev in devices:
             for tv in traversals:
-                self.scenes[dev, tv] = shadows.ShadowScene(name, grid=self.grid, device=dev,
-                                                           image_size=size, traversal=tv,
-                                                           method=method)
-        any_scene = next(iter(self.scenes.values()))
-        self.keys = {dev: self.scenes[dev, traversals[0]].rasterize() for dev in devices}
-        self.host_keys = any_scene.host_keys(self.keys[devices[0]])
+                if (dev, tv) not in self.scenes:
+                    self.scenes[dev, tv] = shadows.ShadowScene(
+                        name, grid=main.grid, method=method, device=dev, image_size=size,
+                        traversal=tv)
+        self.host_keys = main.host_keys(main.rasterize())
         self.covered = int(np.count_nonzero(self.host_keys != shadows_empty()))
 
 
@@ -98,32 +103,26 @@ def shadows_empty():
     return EMPTY_KEY
 
 
-def time_cuda(scene, keys, spp, repeats, warmup=2):
-    from numba import cuda
-    with cuda.gpus[int(scene.device.split(":")[1])]:
-        image, visible = scene.shade(keys, spp, 0)          # compile + warm-up
-        for _ in range(warmup - 1):
-            scene.shade(keys, spp, 0, image=image, visible=visible)
-        cuda.synchronize()
-        ms = []
-        for _ in range(repeats):
-            a, b = cuda.event(), cuda.event()
-            a.record()
-            scene.shade(keys, spp, 0, image=image, visible=visible)
-            b.record()
-            b.synchronize()
-            ms.append(a.elapsed_time(b))
-        return float(np.median(ms)) / 1e3, visible.copy_to_host()
-
-
-def time_cpu(scene, keys, spp, repeats):
-    scene.shade(keys, spp, 0)                                # compile + warm-up
-    s = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        _, visible = scene.shade(keys, spp, 0)
-        s.append(time.perf_counter() - t0)
-    return float(np.median(s)), visible
+def time_frames(scene, spp, repeats, warmup=2, **launch):
+    """(median frame s, median raster s, median pass s, visible) of
+    ``scene.draw`` (CUDA events on the stream / the host clock)."""
+    tr = scene.backend.trace
+    for _ in range(warmup):                       # compile + warm-up
+        scene.draw(spp, 0, **launch)
+    tr.synchronize(scene.device)
+    marks = tr.events(scene.device, 3 * repeats)
+    for r in range(repeats):
+        tr.record(marks[3 * r])
+        scene.rasterize()
+        tr.record(marks[3 * r + 1])
+        scene.shade(spp, 0, **launch)
+        tr.record(marks[3 * r + 2])
+    tr.synchronize(scene.device)
+    raster = [tr.elapsed(marks[3 * r], marks[3 * r + 1]) for r in range(repeats)]
+    pas = [tr.elapsed(marks[3 * r + 1], marks[3 * r + 2]) for r in range(repeats)]
+    frame = [a + b for a, b in zip(raster, pas)]
+    return (float(np.median(frame)), float(np.median(raster)), float(np.median(pas)),
+            tr.host(scene.buffers.visible).copy())
 
 
 def embree_rate(frame, spp, max_rays, scene):
@@ -152,7 +151,7 @@ def embree_rate(frame, spp, max_rays, scene):
     return o.shape[0] / dt, float(lit.mean())
 
 
-def measure(frame, name, spp, args, devices, cpu_here, paper_s):
+def measure(frame, name, spp, args, devices, cpu_here, paper_s, embree=True):
     row = dict(scene=name, spp=spp, rays=frame.covered * spp, covered_pixels=frame.covered,
                paper_s=paper_s)
     rays = row["rays"]
@@ -163,17 +162,20 @@ def measure(frame, name, spp, args, devices, cpu_here, paper_s):
             if dev == "cpu":
                 if not cpu_here:
                     continue
-                s, vis = time_cpu(sc, frame.keys[dev], spp, max(1, args.repeats // 5))
+                s, r, p, vis = time_frames(sc, spp, max(1, args.repeats // 5), warmup=1)
             else:
-                s, vis = time_cuda(sc, frame.keys[dev], spp, args.repeats)
+                s, r, p, vis = time_frames(sc, spp, args.repeats, **args.launch)
             key = f"{'cuda' if dev != 'cpu' else 'cpu'}_{tv}"
             row[key + "_s"] = s
+            row[key + "_raster_s"] = r
+            row[key + "_pass_s"] = p
             row[key + "_rays_per_s"] = rays / s if s > 0 else None
+            row[key + "_pass_rays_per_s"] = rays / p if p > 0 else None
             if ref_vis is None:
                 ref_vis = vis.reshape(-1)
             else:   # fraction of pixels whose visibility differs from the first run's
                 row[key + "_pixels_differ"] = float(np.mean(vis.reshape(-1) != ref_vis))
-    if not args.no_embree:
+    if embree and not args.no_embree:
         sc = next(iter(frame.scenes.values()))
         rate, lit = embree_rate(frame, spp, args.embree_rays, sc)
         row["lit_fraction"] = lit
@@ -188,15 +190,18 @@ def rate(r):
 
 
 def fmt(row, by):
-    parts = [f"{row['scene']:8s}", f"spp {row['spp']:3d}" if by == "spp" else f"{row['res']:5d}^3",
-             f"rays {row['rays'] / 1e6:8.2f} M"]
+    head = {"spp": f"spp {row['spp']:3d}", "res": f"{row['res']:5d}^3"}.get(
+        by, f"{row['res']:5d}^3 spp {row['spp']:3d}")
+    parts = [f"{row['scene']:8s}", head, f"rays {row['rays'] / 1e6:8.2f} M"]
     for key, label in (("cuda_hierarchical", "cuda"), ("cuda_flat", "cuda flat"),
                        ("cpu_hierarchical", "cpu"), ("cpu_flat", "cpu flat")):
         if key + "_s" in row:
             parts.append(f"{label} {row[key + '_s'] * 1e3:9.3f} ms "
-                         f"({rate(row[key + '_rays_per_s'])})")
+                         f"({rate(row[key + '_rays_per_s'])}; raster "
+                         f"{row[key + '_raster_s'] * 1e3:.3f} + pass "
+                         f"{row[key + '_pass_s'] * 1e3:.3f} ms)")
     if "cuda_hierarchical_s" in row and "cuda_flat_s" in row:
-        parts.append(f"hier/flat x{row['cuda_flat_s'] / row['cuda_hierarchical_s']:.2f}")
+        parts.append(f"flat/hier x{row['cuda_flat_s'] / row['cuda_hierarchical_s']:.2f}")
     if "embree_rays_per_s" in row:
         parts.append(f"embree {row['embree_s_extrapolated'] * 1e3:9.1f} ms "
                      f"({rate(row['embree_rays_per_s'])})")
@@ -235,30 +240,126 @@ def table3(args, devices, out):
             paper = PAPER_T3[name][TABLE3_RES.index(res)] if res in TABLE3_RES[:7] else None
             row = measure(frame, name, 1, args, devs, cpu_here, paper)
             row["res"] = res
-            row["voxelize_cpu_s"] = frame.voxelize_s
+            row["voxelize_s"] = frame.voxelize_s
             rows.append(row)
             log(fmt(row, "res"))
     out["table3"] = rows
 
 
+def big(args, devices, out):
+    """The large grid: --big-res at --big-spp, hierarchical and flat (the
+    target: >= 2 G rays/s and >= 10x the flat DDA at 1024^3, 16 spp)."""
+    log(f"\n== Large grid: {args.big_res}^3 at {args.big_spp} spp, {args.size[0]}x{args.size[1]} ==")
+    rows = []
+    devs = [d for d in devices if d != "cpu" or args.big_res <= args.cpu_max_res]
+    for name in args.scenes:
+        frame = Frame(name, args.big_res, args.method, args.size, devs, ["hierarchical", "flat"])
+        saved = args.traversals
+        args.traversals = ["hierarchical", "flat"]
+        row = measure(frame, name, args.big_spp, args, devs, "cpu" in devs, None, embree=False)
+        args.traversals = saved
+        row["res"] = args.big_res
+        row["voxelize_s"] = frame.voxelize_s
+        rows.append(row)
+        log(fmt(row, "both"))
+        del frame
+    out["big"] = rows
+
+
+def fixed(args, devices, out):
+    """The frame's fixed cost at 1 spp: the raster and the frame kernel per
+    scene, and the launch floor (an empty kernel through hivox's prepared
+    launches, back to back)."""
+    dev = devices[0]
+    log(f"\n== Fixed cost per frame: 1 spp, {args.t2_res}^3, {args.size[0]}x{args.size[1]} on "
+        f"{dev} ==")
+    res = {}
+    if dev != "cpu":
+        from numba import cuda
+        from hivox.backends.cuda import runtime as RT
+        for _ in range(20):
+            RT.empty_launch(0)
+        cuda.synchronize()
+        a, b = cuda.event(), cuda.event()
+        a.record()
+        for _ in range(200):
+            RT.empty_launch(0)
+        b.record()
+        b.synchronize()
+        res["empty_launch_s"] = a.elapsed_time(b) / 1e3 / 200
+        log(f"empty launch (back to back): {res['empty_launch_s'] * 1e6:.2f} us; a frame is "
+            f"3 launches (raster faces, raster tiles, frame kernel)")
+    rows = []
+    for name in args.scenes:
+        frame = Frame(name, args.t2_res, args.method, args.size, [dev], ["hierarchical"])
+        sc = frame.scenes[dev, "hierarchical"]
+        launch = args.launch if dev != "cpu" else {}
+        s, r, p, _ = time_frames(sc, 1, args.repeats, **launch)
+        row = dict(scene=name, rays=frame.covered, frame_s=s, raster_s=r, pass_s=p,
+                   rays_per_s=frame.covered / s)
+        rows.append(row)
+        log(f"{name:8s} | frame {s * 1e3:.3f} ms = raster {r * 1e3:.3f} + frame kernel "
+            f"{p * 1e3:.3f} | {frame.covered / 1e6:.2f} M rays: {rate(row['rays_per_s'])}")
+    res["rows"] = rows
+    out["fixed"] = res
+
+
+def schedule(args, devices, out):
+    """The frame kernel's schedules on CUDA (same images, checked)."""
+    dev = devices[0]
+    if dev == "cpu":
+        return
+    from hivox._config import config
+    log(f"\n== CUDA schedules at {args.t2_res}^3 ==")
+    rows = []
+    configs = [("ray", None, t) for t in args.sched_threads] + [
+        ("pixel", c, t) for t in args.sched_threads for c in args.sched_chunks]
+    for name in args.scenes:
+        frame = Frame(name, args.t2_res, args.method, args.size, [dev], ["hierarchical"])
+        sc = frame.scenes[dev, "hierarchical"]
+        for spp in args.sched_spp:
+            ref = None
+            for mapping, chunk, threads in configs:
+                old = config.trace_threads
+                config.trace_threads = threads
+                try:
+                    s, r, p, vis = time_frames(sc, spp, args.repeats, mapping=mapping,
+                                               chunk=chunk)
+                finally:
+                    config.trace_threads = old
+                same = None if ref is None else bool(np.array_equal(vis, ref))
+                ref = vis if ref is None else ref
+                row = dict(scene=name, spp=spp, mapping=mapping, chunk=chunk, threads=threads,
+                           frame_s=s, pass_s=p, rays_per_s=frame.covered * spp / s,
+                           same_image=same)
+                rows.append(row)
+                log(f"{name:8s} spp {spp:3d} | {mapping:5s} chunk {str(chunk):5s} threads "
+                    f"{threads:3d} | pass {p * 1e3:8.3f} ms | frame {rate(row['rays_per_s'])}"
+                    f"{'' if same is not False else ' | IMAGE DIFFERS'}")
+    out["schedule"] = rows
+
+
 def accuracy(args, devices, out):
-    log(f"\n== Accuracy vs Embree: {args.acc_spp} spp, {args.size[0]}x{args.size[1]} ==")
+    log(f"\n== Accuracy vs Embree at {args.acc_res}^3: {args.acc_spp} shadow rays / AO rays per "
+        f"pixel, {args.size[0]}x{args.size[1]}, at most {args.acc_pixels} pixels ==")
     rows = []
     dev = devices[0]
     for name in args.scenes:
-        for method in ("conservative", "paper"):
-            for res in args.acc_res:
-                r = shadows.compare_with_embree(name, spp=args.acc_spp, resolution=res,
-                                                method=method, device=dev, image_size=args.size,
-                                                max_pixels=args.acc_pixels)
-                row = dict(scene=name, method=method, res=res, spp=args.acc_spp,
-                           **{k: r[k] for k in ("agreement", "voxel_only", "exact_only", "rmse",
-                                                "rays", "pixels")})
+        for label, method, bias in ACCURACY:
+            for kind, compare, samples in (("shadows", shadows.compare_with_embree, "spp"),
+                                           ("ao", ao.compare_with_embree, "rays")):
+                r = compare(name, resolution=args.acc_res, method=method, bias=bias, device=dev,
+                            image_size=args.size, max_pixels=args.acc_pixels,
+                            **{samples: args.acc_spp})
+                row = dict(scene=name, renderer=kind, setting=label, method=method,
+                           bias=shadows.default_bias(method, bias), res=args.acc_res,
+                           samples=args.acc_spp,
+                           **{k: r[k] for k in ("agreement", "voxel_only", "exact_only", "rays",
+                                                "pixels")})
                 rows.append(row)
-                log(f"{name:8s} {method:12s} {res:5d}^3 | agree {row['agreement'] * 100:6.2f} % "
-                    f"| voxel-only {row['voxel_only'] * 100:5.2f} % | exact-only "
-                    f"{row['exact_only'] * 100:5.2f} % | rmse {row['rmse']:.4f} | "
-                    f"{row['rays']} rays")
+                log(f"{name:8s} {kind:7s} {label:11s} ({method}, bias {row['bias']:g}) | agree "
+                    f"{row['agreement'] * 100:6.2f} % | voxel-only {row['voxel_only'] * 100:5.2f}"
+                    f" % | exact-only {row['exact_only'] * 100:5.2f} % | {row['rays']} rays")
     out["accuracy"] = rows
 
 
@@ -266,8 +367,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smoke run: small image and settings")
     p.add_argument("--json", help="write the results here")
-    p.add_argument("--tables", nargs="+", default=["2", "3", "accuracy"],
-                   choices=["2", "3", "accuracy"])
+    p.add_argument("--tables", nargs="+", default=["2", "3", "fixed", "big", "accuracy"],
+                   choices=["2", "3", "fixed", "big", "schedule", "accuracy"])
     p.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     p.add_argument("--device", default=None, help="cuda (default when present) or cpu")
     p.add_argument("--no-cpu", action="store_true", help="skip the CPU timings")
@@ -278,33 +379,46 @@ def main(argv=None):
     p.add_argument("--max-registers", type=int, default=None,
                    help="cuda.jit(max_registers=N) for the ray kernels")
     p.add_argument("--mapping", default="ray", choices=["ray", "pixel"],
-                   help="CUDA shadow rays: a thread per ray (default) or per pixel")
-    p.add_argument("--method", default="conservative")
+                   help="CUDA frame kernel: one ray per thread (default) or a loop per lane")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="samples per block with --mapping pixel (default: all of a pixel's)")
+    p.add_argument("--method", default=shadows.DEFAULT_METHOD)
     p.add_argument("--size", type=int, nargs=2, default=list(shadows.DEFAULT_IMAGE_SIZE))
     p.add_argument("--spp", type=int, nargs="+", default=list(TABLE2_SPP))
     p.add_argument("--res", type=int, nargs="+", default=list(TABLE3_RES))
     p.add_argument("--t2-res", type=int, default=128)
+    p.add_argument("--big-res", type=int, default=1024)
+    p.add_argument("--big-spp", type=int, default=16)
+    p.add_argument("--sched-spp", type=int, nargs="+", default=[1, 16, 128])
+    p.add_argument("--sched-threads", type=int, nargs="+", default=[64, 128, 256])
+    p.add_argument("--sched-chunks", type=int, nargs="+", default=[8, 32, 128])
     p.add_argument("--cpu-max-spp", type=int, default=4)
     p.add_argument("--cpu-max-res", type=int, default=256)
     p.add_argument("--embree-rays", type=int, default=4_000_000)
-    p.add_argument("--acc-res", type=int, nargs="+", default=[128, 256, 512])
+    p.add_argument("--acc-res", type=int, default=128)
     p.add_argument("--acc-spp", type=int, default=16)
-    p.add_argument("--acc-pixels", type=int, default=None,
+    p.add_argument("--acc-pixels", type=int, default=200_000,
                    help="compare on at most this many pixels (evenly spread)")
     args = p.parse_args(argv)
     if args.quick:
         args.size = [160, 120]
         args.spp = [1, 4, 16]
         args.res = [16, 64, 128]
-        args.acc_res = [64]
+        args.big_res = 128
+        args.big_spp = 4
+        args.acc_res = 64
         args.acc_spp = 4
+        args.acc_pixels = 5000
         args.repeats = 3
         args.embree_rays = 200_000
+        args.sched_spp = [1, 16]
+        args.sched_threads = [128]
+        args.sched_chunks = [8]
     gpu = cuda_ok()
+    args.launch = dict(mapping=args.mapping, chunk=args.chunk)
     if gpu:
         from hivox._config import config
-        config.trace_mapping = args.mapping          # a benchmark process: set once
-        config.trace_max_registers = args.max_registers or 0
+        config.trace_max_registers = args.max_registers or 0    # a benchmark process: set once
         if args.threads:
             config.trace_threads = args.threads
     main_dev = args.device or ("cuda:0" if gpu else "cpu")
@@ -315,19 +429,18 @@ def main(argv=None):
     out = dict(script="bench/bench_shadows.py", devices={d: device_name(d) for d in devices},
                date=time.strftime("%Y-%m-%d %H:%M:%S"), argv=sys.argv[1:],
                image_size=args.size, method=args.method, repeats=args.repeats,
-               cuda_mapping=args.mapping, cuda_threads=args.threads or 128,
-               cuda_max_registers=args.max_registers,
-               note="times are the shadow pass only (light sampling + traversal), median; "
-                    "rays = covered pixels x spp; paper = GeForce 8800 GTX")
+               cuda_mapping=args.mapping, cuda_chunk=args.chunk,
+               cuda_threads=args.threads or 128, cuda_max_registers=args.max_registers,
+               note="frame = raster + frame kernel (setup, rays, colours), pass = the frame "
+                    "kernel; median; rays = covered pixels x spp; paper = GeForce 8800 GTX")
     log(f"devices: {out['devices']}")
-    if "2" in args.tables:
-        table2(args, devices, out)
-    if "3" in args.tables:
-        table3(args, devices, out)
-    if "accuracy" in args.tables and not args.no_embree:
-        accuracy(args, devices, out)
+    for table, fn in (("fixed", fixed), ("2", table2), ("big", big), ("3", table3),
+                      ("schedule", schedule), ("accuracy", accuracy)):
+        if table in args.tables and not (table == "accuracy" and args.no_embree):
+            fn(args, devices, out)
+            if args.json:               # after every table: a run cut short keeps its results
+                write_json(args.json, out)
     if args.json:
-        write_json(args.json, out)
         log(f"wrote {args.json}")
     return 0
 

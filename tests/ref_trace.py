@@ -167,3 +167,69 @@ def visibility_buffer(cam, width, height, verts, faces):
     depth = t[np.arange(t.shape[0]), face]
     face = np.where(np.isfinite(depth), face, -1)
     return face, depth
+
+
+def adversarial_rays(dense, n, seed):
+    """(o, d) of ``n`` segments ``o + t d``, t in [0, 1], built to hit the
+    walk's special cases at set voxels: lying in a voxel face (grazing),
+    along or across a voxel edge, through a voxel corner, parallel to an
+    axis, and starting inside or on a set voxel.  Every coordinate is a
+    quarter-integer and every direction component is 0, -0 or +-2^k, so all
+    the quotients any walk or oracle forms are exact: the answers are
+    defined without rounding (ties included) and must match exactly."""
+    rng = np.random.default_rng(seed)
+    vox = np.argwhere(dense).astype(np.float64)
+    if vox.shape[0] == 0:
+        vox = np.zeros((1, 3))
+    comp = np.array([0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 4.0, -4.0, 8.0, -8.0])
+    o = np.zeros((n, 3))
+    d = np.zeros((n, 3))
+    for r in range(n):
+        v = vox[rng.integers(len(vox))]
+        kind = r % 5
+        step = rng.choice(comp, 3)
+        if kind == 0:       # in the plane of one of the voxel's faces
+            a = rng.integers(3)
+            p = v + rng.integers(-8, 13, 3) / 4.0
+            p[a] = v[a] + rng.integers(2)
+            step[a] = rng.choice([0.0, -0.0])
+        elif kind == 1:     # on the line of one of its edges, along it or across
+            a, b = rng.permutation(3)[:2]
+            p = v + rng.integers(-8, 13, 3) / 4.0
+            p[a] = v[a] + rng.integers(2)
+            p[b] = v[b] + rng.integers(2)
+            if rng.random() < 0.5:
+                step[a] = step[b] = 0.0
+            else:
+                step[a] = 0.0
+        elif kind == 2:     # through one of its corners
+            c = v + rng.integers(0, 2, 3)
+            p = c - rng.choice([0.25, 0.5, 1.0, 1.5]) * step
+        elif kind == 3:     # parallel to an axis
+            a = rng.integers(3)
+            p = v + rng.integers(-8, 13, 3) / 4.0
+            step[:] = 0.0
+            step[a] = rng.choice([-1.0, 1.0]) * rng.choice([2.0, 4.0, 8.0, 16.0])
+            p[a] -= step[a] / 2.0
+        else:               # starting inside or on the voxel
+            p = v + rng.integers(0, 5, 3) / 4.0
+        o[r] = p
+        d[r] = step
+    return o, d
+
+
+def check_first_hit(dense, o, d, t_max, t, vox):
+    """``first_hit``'s answers are exact for rays whose quotients are exact:
+    the first parameter at which the closed ray meets a set voxel's closed
+    box, and a set voxel entered at that parameter (any one of those tied)."""
+    t_ref, _ = box_hits(dense, o, d, t_max)
+    np.testing.assert_array_equal(t, t_ref)
+    miss = ~np.isfinite(t)
+    assert np.all(vox[miss] == -1)
+    for r in np.flatnonzero(~miss):
+        i, j, k = vox[r]
+        assert dense[i, j, k], r
+        one = np.zeros_like(dense)
+        one[i, j, k] = True
+        tv, _ = box_hits(one, o[r:r + 1], d[r:r + 1], t_max[r:r + 1])
+        assert tv[0] == t[r], r

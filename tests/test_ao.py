@@ -26,6 +26,31 @@ def test_hemisphere_directions_are_cosine_weighted_and_deterministic():
     assert not np.array_equal(d, ao.hemisphere_directions(n, 16, seed=4))
 
 
+def test_ao_pass_is_occluded_on_its_segments(device):
+    """Every pixel's ambient visibility is exactly the escaping fraction of
+    its own segments (the renderer's, bit for bit, in grid units) as
+    hivox.occluded answers them; the segments are cosine-weighted
+    hemisphere rays of ``max_distance``; CUDA renders the CPU's image."""
+    v, f = hivox.scenes.spheres(n=3, slices=6, stacks=5, radius=0.08, spacing=0.2, amplitude=0.2)
+    kw = dict(rays=5, seed=3, resolution=16, image_size=(24, 18), max_distance=0.3)
+    img, info = ao.ambient_occlusion((v, f), device=device, return_info=True, **kw)
+    sc = info["scene"]
+    pixels, points, normals, starts, ends = sc.ao_rays(sc.keys, 5, seed=3)
+    occ = hivox.occluded(sc.unit_grid(), starts, ends)
+    vis = 1.0 - occ.reshape(-1, 5).mean(axis=1)
+    np.testing.assert_allclose(info["ao"].reshape(-1)[pixels], vis, rtol=0, atol=1e-7)
+    assert 0.05 < occ.mean() < 0.95
+    g = info["grid"]
+    seg = (ends - starts) * g.pitch                      # world units
+    np.testing.assert_allclose(np.linalg.norm(seg, axis=1), 0.3, rtol=1e-12)
+    assert np.all(np.sum(seg * normals, axis=1) >= 0)   # the camera-facing hemisphere
+    np.testing.assert_allclose(g.origin + starts * g.pitch,
+                               points + sc.bias_world * normals, rtol=0, atol=1e-12)
+    assert info["rays"] == 5 * len(pixels)
+    if device != "cpu":
+        np.testing.assert_array_equal(img, ao.ambient_occlusion((v, f), **kw))
+
+
 def test_occlusion_in_analytic_configurations():
     # a floor slab (z in [0, 1)) with a wall along x = 10 (x in [10, 11))
     A = np.zeros((20, 20, 12), bool)

@@ -86,6 +86,32 @@ def test_queries_match_cpu_and_reference(small_blocks):
     np.testing.assert_array_equal(_cuda_trace().occluded(p_dev, o, e), occ_cpu)
 
 
+@pytest.mark.parametrize("traversal", trace.TRAVERSALS)
+def test_adversarial_rays_match_cpu_and_reference(small_blocks, traversal):
+    """Rays grazing voxel faces, along and across edges, through corners,
+    parallel to the axes and starting inside set voxels (exact quotients:
+    ties are real ties): ``occluded`` and ``first_hit`` give on CUDA exactly
+    the CPU's answers, and both the closed-box definition's."""
+    rng = np.random.default_rng(11)
+    dense = rng.random((9, 6, 40)) < 0.1           # odd sizes, two words per column
+    dense[4, 3, 31:33] = True                      # a run across the word boundary
+    o, d = R.adversarial_rays(dense, 250, seed=5)
+    e = o + d
+    g = BitGrid.from_dense(dense)
+    p_gpu = trace.pack(g, traversal, device="cuda")
+    p_cpu = trace.pack(g, traversal, device="cpu")
+    occ = trace_cpu.occluded(p_cpu, o, e)
+    np.testing.assert_array_equal(_cuda_trace().occluded(p_gpu, o, e), occ)
+    np.testing.assert_array_equal(occ, R.segment_occluded(dense, o, e))
+    assert 0.2 < occ.mean() < 1.0
+    tm = np.ones(len(o))
+    t_gpu, v_gpu = _cuda_trace().first_hit(p_gpu, o, d, tm)
+    t_cpu, v_cpu = trace_cpu.first_hit(p_cpu, o, d, tm)
+    np.testing.assert_array_equal(t_gpu, t_cpu)
+    np.testing.assert_array_equal(v_gpu, v_cpu)
+    R.check_first_hit(dense, o, d, tm, t_cpu, v_cpu)
+
+
 def test_renderer_passes_match_cpu(small_blocks):
     """The visibility buffer and both renderers' frames, CUDA against the
     CPU, bit for bit, for every schedule of the frame kernel: one ray per

@@ -61,11 +61,14 @@ Algorithm
    finest-level column DDA with the same column mask and no hierarchy.
 
 Cost, counted on the renderer's shadow rays of the knot (rays from the
-surface to an area light): 4.5 column tests per ray at 128^3 and 5.8 at
-512^3 for the hierarchical walk, against 22.5 and 92.5 for the flat one.
-On CUDA the walk is one thread's straight-line code (everything inlined, no
-local memory, about 95 registers in the ray kernel) and is compiled without
-FMA contraction, so it rounds, and answers, exactly as the CPU does.
+surface to an area light): 4.5-5.5 column tests per ray at 128^3 and 5.8
+at 512^3 for the hierarchical walk, against 22.5 and 92.5 for the flat one.
+At 1024^3 (nz = 1024, 32 words per column) the same rays make 8.9 column
+tests and 16 word fetches per ray (counted by the pure-Python walk on the
+knot's rays).  On CUDA the walk is one thread's straight-line code
+(everything inlined, no local memory, about 95 registers of a renderer's
+frame kernel) and is compiled without FMA contraction, so it rounds, and
+answers, exactly as the CPU does.
 
 Negative directions need no mirroring (the paper mirrors texture
 coordinates): the step signs ``sx, sy`` and the exit faces are chosen per

@@ -131,7 +131,7 @@ class AOScene(VoxelScene):
     the fraction that escape.  :func:`ambient_occlusion` is
     ``AOScene(...).render(rays)``."""
 
-    STATE_ROWS = 17      # vbuffer.AO_STATE
+    STATE = "AO_STATE"
     PASS = "ao"
 
     def __init__(self, mesh_or_scene, *, max_distance=None, **kw):
@@ -192,7 +192,7 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
         Also write the image as an 8-bit sRGB PNG (atomically).
     return_info : bool
         Also return a dict: ``ao`` (H, W) ambient visibility (-1 off the
-        surfaces), ``rays`` traced, ``seconds`` per pass, ``scene``.
+        surfaces), ``rays`` traced, ``seconds`` per pass, ``grid``, ``scene``.
     **shading
         ``colour``, ``ground_colour``, ``background`` (as the shadow renderer).
 
@@ -216,7 +216,8 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
         return image
     covered = int(np.count_nonzero(ao >= 0))
     return image, dict(ao=ao, rays=covered * rays, pixels=covered,
-                       max_distance=scene.max_distance, seconds=seconds, scene=scene)
+                       max_distance=scene.max_distance, seconds=seconds, grid=scene.grid,
+                       scene=scene)
 
 
 def compare_with_embree(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,

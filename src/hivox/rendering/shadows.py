@@ -43,11 +43,13 @@ the misses of conservative voxels are false blockers: the voxel blocker is
 up to a voxel diagonal fatter than the triangles, so rays grazing a
 silhouette (penumbrae) are blocked where the exact ones pass.  The paper's
 sampled voxels are thinner; with the bias their own voxels need (1.25
-instead of 2) they also leak less.  At 128^3 (16 spp, 1024 x 768) they
-agree with Embree on 97.4 % (spheres), 99.2 % (knot) and 98.2 % (tree) of
-the shadow rays, with 0.01-0.33 % leaking, against 96.2 / 99.0 / 96.4 % for
-conservative voxels with bias 2: so ``method="paper"`` with ``bias=1.25``
-is the default, for the ambient occlusion too (bench/RESULTS.md).
+instead of 2) they also leak less.  At 128^3 (16 rays per pixel, 1024 x
+768, 200,000 pixels: 3.1 M rays per scene) they agree with Embree on
+97.37 % (spheres), 99.22 % (knot) and 98.23 % (tree) of the shadow rays,
+with 0.01-0.30 % leaking, against 96.21 / 98.97 / 96.38 % for conservative
+voxels with bias 2; for the ambient occlusion 99.12 / 99.34 / 97.78 %
+(leaking at most 0.34 %) against 98.67 / 99.01 / 96.67 %.  So
+``method="paper"`` with ``bias=1.25`` is the default of both renderers.
 
 Scenes and defaults
 -------------------
@@ -247,7 +249,7 @@ class VoxelScene:
     (``_pass``), its per-pixel state rows and its constants.
     """
 
-    STATE_ROWS = 0
+    STATE = None          # the name of the pass's per-pixel state rows in _kernels.vbuffer
 
     def __init__(self, mesh_or_scene, *, camera=None, resolution=128, method=DEFAULT_METHOD,
                  bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE, ground=True,
@@ -316,9 +318,10 @@ class VoxelScene:
         self.cam[:] = self._camera_array()
         self._samples = None
         # the resident device arrays
+        from .._kernels import vbuffer
         tr = self.backend.trace
         self.buffers = tr.frame_buffers(self.device, self.width, self.height, nf,
-                                        self.STATE_ROWS, N_CONSTS)
+                                        getattr(vbuffer, self.STATE), N_CONSTS)
         d = self.buffers.consts
         (self.d_cam, self.d_light, self.d_light_g, self.d_params) = (
             d[a:b] for a, b in CONSTS.values())
@@ -533,7 +536,7 @@ class ShadowScene(VoxelScene):
     :func:`render_shadows` is ``ShadowScene(...).render(spp)``; the benchmark
     times :meth:`draw` and its passes."""
 
-    STATE_ROWS = 15      # vbuffer.PIXEL_STATE
+    STATE = "PIXEL_STATE"
     PASS = "shadows"
 
     def __init__(self, mesh_or_scene, *, light=None, **kw):

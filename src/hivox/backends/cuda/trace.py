@@ -13,17 +13,27 @@ Performance notes (the design the H100 targets rest on):
 
 - one thread per shadow ray, no local arrays (the walk's state is a dozen
   scalars; the PTX lint checks there is no local memory), no integer
-  division in the ray kernel;
-- a frame is three launches: a per-pixel setup (surface point, ray frame
-  in grid units, lighting terms) into a structure-of-arrays scratch, the
-  rays (a 3D grid: pixel x, pixel y, sample; blocks of 8 x 4 pixels x a few
-  samples, so a warp traces one sample of an 8 x 4 pixel tile: coherent
-  rays fetching the same column words; the visible count of each pixel
-  gathered with an atomic add), and the colours.  Splitting the setup off
-  the rays keeps the ray kernel near 100 registers (the loop-per-pixel
-  schedule, ``mapping="pixel"``, needs about 150);
-- the pyramid is one flat word array: a column test is one 32-bit load per
-  32 z cells, and the coarse levels of every ray's walk are the same words.
+  division in the ray code;
+- a frame is three launches and no host round trip: the visibility raster
+  (one thread per face, computing its screen box on the device; faces with
+  more than ``BIG_BOX`` pixels are queued, by one 64-bit atomic add each,
+  as tiles that a second launch spreads over a fixed grid of blocks), then
+  one frame kernel per renderer (``_frame_kernel``: per-pixel setup into
+  shared memory, the rays, the colours by the block that completes a
+  pixel, and the clearing of the next frame's visibility buffer and of the
+  raster queue).  Before: an upload of the cleared keys (6 MB at 1024 x
+  768) and of the raster's work items, the raster, a setup writing 120
+  bytes per pixel of state to global memory, the rays, a finishing pass;
+  four launches and five host-to-device copies per frame;
+- the frame kernel's blocks are 8 x 4 R pixels x D sample lanes, so a warp
+  traces one sample of an 8 x 4 pixel tile: coherent rays fetching the
+  same column words; ``mapping="ray"`` (one ray per thread, about 100
+  registers from nvJitLink for sm_90) recomputes a pixel's setup once per
+  block of D samples, ``"pixel"`` (each lane loops over samples, about
+  112 registers) once per chunk of samples;
+- everything a frame reads is resident: the pyramid, the triangles, one
+  array of constants (camera, light, shading) updated by one small upload
+  when something changes; nothing is allocated after the first frame.
 """
 
 import numpy as np
