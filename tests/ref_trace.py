@@ -141,10 +141,13 @@ def amanatides_woo(dense, o, d, t1):
         t_next[a] = (cell[a] + (1 if step[a] > 0 else 0) - o[a]) / d[a]
 
 
-def visibility_buffer(cam, width, height, verts, faces):
-    """Nearest face and depth per pixel centre by brute force (float64 NumPy
-    Moller-Trumbore of every pixel ray against every triangle, closed), for
-    the camera array layout of hivox._kernels.vbuffer.  (face or -1, t)."""
+def pixel_hits(cam, width, height, verts, faces, uv=None, alpha=None, threshold=0.5):
+    """Every pixel centre's ray against every triangle by brute force
+    (float64 NumPy Moller-Trumbore, closed), for the camera array layout of
+    hivox._kernels.vbuffer: ``(hit (H*W, F) bool, t (H*W, F), inf where no
+    hit)``.  With per-corner ``uv`` (F, 3, 2) and a float32 ``alpha`` image,
+    hits on texels below ``threshold`` (nearest texel, repeat wrap, v up)
+    do not count."""
     c, r, u, f = cam[0:3], cam[3:6], cam[6:9], cam[9:12]
     px, py = np.meshgrid(np.arange(width), np.arange(height))
     a = (2.0 * (px + 0.5) / width - 1.0) * cam[12]
@@ -162,7 +165,22 @@ def visibility_buffer(cam, width, height, verts, faces):
         vv = np.sum(d * q, axis=-1) * inv
         t = np.sum(e2 * q, axis=-1) * inv
     ok = (det != 0) & (uu >= 0) & (uu <= 1) & (vv >= 0) & (uu + vv <= 1) & (t > cam[14])
-    t = np.where(ok, t, np.inf)
+    if alpha is not None:
+        ww = 1.0 - uu - vv
+        tu = ww * uv[None, :, 0, 0] + uu * uv[None, :, 1, 0] + vv * uv[None, :, 2, 0]
+        tv = ww * uv[None, :, 0, 1] + uu * uv[None, :, 1, 1] + vv * uv[None, :, 2, 1]
+        h, w = alpha.shape
+        with np.errstate(invalid="ignore"):
+            x = np.where(ok, np.floor(tu * w), 0).astype(np.int64) % w
+            y = np.where(ok, np.floor((1.0 - tv) * h), 0).astype(np.int64) % h
+        ok &= ~(alpha[y, x] < np.float32(threshold))
+    return ok, np.where(ok, t, np.inf)
+
+
+def visibility_buffer(cam, width, height, verts, faces):
+    """Nearest face and depth per pixel centre by brute force
+    (``pixel_hits``): (face or -1, t)."""
+    _, t = pixel_hits(cam, width, height, verts, faces)
     face = np.argmin(t, axis=1)
     depth = t[np.arange(t.shape[0]), face]
     face = np.where(np.isfinite(depth), face, -1)

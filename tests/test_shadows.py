@@ -8,12 +8,15 @@ a small size, the PNG writer and the CLI."""
 import numpy as np
 import pytest
 
+import conftest
 import hivox
 import ref_trace as R
 from hivox.rendering import ao, shadows
 from hivox._kernels.vbuffer import EMPTY_KEY, FACE_MASK
 
 SMALL = dict(resolution=32, image_size=(48, 36))
+SIM = conftest.SIM
+sim_grid = conftest.sim_grid
 
 
 def small_mesh():
@@ -36,13 +39,82 @@ def test_visibility_buffer_matches_bruteforce():
         assert abs(d[q] - depth_ref[q]) <= 1e-9 * depth_ref[q]
 
 
+def _pixel_lattice(camera, width, height, step, x0, y0, nx, ny, depth, rng):
+    """A height field of triangles whose vertices lie on pixel-centre rays
+    (lattice points every ``step`` pixels from (x0, y0), at random depths
+    around ``depth``), some quads left out: every edge runs through pixel
+    centres, the hardest case for a raster that skips pixels."""
+    c, r, u, f = camera.basis()
+    tan_y = np.tan(np.radians(camera.fov) / 2)
+    tan_x = tan_y * width / height
+    px, py = np.meshgrid(x0 + step * np.arange(nx + 1.0), y0 + step * np.arange(ny + 1.0))
+    a = (2.0 * (px.ravel() + 0.5) / width - 1.0) * tan_x
+    b = (1.0 - 2.0 * (py.ravel() + 0.5) / height) * tan_y
+    d = f + a[:, None] * r + b[:, None] * u
+    v = c + rng.uniform(0.9, 1.1, (d.shape[0], 1)) * depth * d
+    i = np.arange(v.shape[0]).reshape(ny + 1, nx + 1)
+    q00, q10, q01, q11 = (i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(),
+                          i[1:, 1:].ravel())
+    keep = rng.random(q00.size) < 0.8
+    flip = rng.random(q00.size) < 0.5
+    t1 = np.where(flip[:, None], np.stack([q00, q10, q11], 1), np.stack([q00, q10, q01], 1))
+    t2 = np.where(flip[:, None], np.stack([q00, q11, q01], 1), np.stack([q10, q11, q01], 1))
+    return v, np.concatenate([t1[keep], t2[keep]])
+
+
+def test_visibility_buffer_on_pixel_centre_edges(device):
+    """Triangles whose edges and vertices lie on pixel centres, small ones
+    (rastered by their own thread) and large ones (queued as tiles), in
+    overlapping layers, alpha-tested against a random texture, on the CPU
+    and CUDA: every pixel the exact closed test accepts for some face (on an
+    opaque texel) is covered, by a face that test accepts there, at the
+    nearest depth; nothing else is covered; CUDA = CPU bit for bit."""
+    rng = np.random.default_rng(5)
+    w, h = 40, 30
+    cam = shadows.Camera((2.5, -2.0, 1.5), (0.0, 0.0, 0.0), (0.3, 0.1, 1.0), 45.0)
+    parts = [_pixel_lattice(cam, w, h, 1, 2, 3, 12, 9, 3.0, rng),      # 1-pixel faces
+             _pixel_lattice(cam, w, h, 3, 13, 1, 6, 5, 2.5, rng),      # a few pixels
+             _pixel_lattice(cam, w, h, 26, 4, 0, 1, 1, 3.5, rng)]      # queued (box > BIG_BOX)
+    from hivox._kernels import vbuffer
+    assert 27 * 27 > vbuffer.BIG_BOX > 4 * 4
+    verts = np.concatenate([p[0] for p in parts])
+    offsets = np.cumsum([0] + [p[0].shape[0] for p in parts])[:-1]
+    faces = np.concatenate([p[1] + o for p, o in zip(parts, offsets)])
+    uv = rng.uniform(-1.0, 2.0, (faces.shape[0], 3, 2))
+    tex = np.full((5, 7, 4), 255, np.uint8)
+    tex[..., 3] = np.where(rng.random((5, 7)) < 0.3, 0, 255)     # some texels transparent
+    grid = hivox.voxelize(verts, faces, resolution=4)           # the raster ignores it
+    sc = shadows.ShadowScene((verts, faces, uv, tex), camera=cam, image_size=(w, h),
+                             ground=False, grid=grid, device=device)
+    assert sc.n_alpha == faces.shape[0]
+    keys = sc.host_keys(sc.rasterize())
+    hit, t = R.pixel_hits(sc.cam, w, h, sc.verts, sc.faces, sc.uv, sc.alpha, sc.alpha_threshold)
+    solid, t_solid = R.pixel_hits(sc.cam, w, h, sc.verts, sc.faces)       # no alpha test
+    assert (solid.any(axis=1) & ~hit.any(axis=1)).sum() > 20    # holes onto the background
+    covered = keys != EMPTY_KEY
+    assert np.sum(t_solid[covered].min(axis=1) < t[covered].min(axis=1)) > 20   # onto a layer
+    np.testing.assert_array_equal(covered, hit.any(axis=1))
+    assert 0.3 * covered.size < covered.sum() < 0.95 * covered.size
+    q = np.flatnonzero(covered)
+    face = keys[q] & FACE_MASK
+    assert np.all(hit[q, face])
+    assert np.sum(face >= faces.shape[0] - parts[2][1].shape[0]) > 200     # the queued faces
+    nearest = np.minimum((t[q].min(axis=1) * sc.cam[15]).astype(np.int64), 0x7FFFFFFE)
+    np.testing.assert_array_equal(keys[q] >> 32, nearest)
+    if device != "cpu":
+        cpu = shadows.ShadowScene((verts, faces, uv, tex), camera=cam, image_size=(w, h),
+                                  ground=False, grid=grid)
+        np.testing.assert_array_equal(keys, cpu.rasterize())
+
+
 def test_shadow_pass_is_occluded_on_its_segments(device):
     """Every pixel's visible fraction is exactly what hivox.occluded answers
     for the renderer's own segments (given in grid units, as the renderer
     traces them); both traversals render the same."""
     v, f = small_mesh()
-    img, info = shadows.render_shadows((v, f), spp=5, seed=3, device=device,
-                                       return_info=True, **SMALL)
+    kw = dict(resolution=32, image_size=(24, 18) if SIM and device != "cpu" else (48, 36))
+    img, info = shadows.render_shadows((v, f), spp=5, seed=3, device=device, return_info=True,
+                                       grid=sim_grid(device, (v, f), 32), **kw)
     sc = info["scene"]
     keys = sc.host_keys(sc.keys)
     pixels, points, normals, starts, ends, ends_world, lit = sc.shadow_rays(keys, 5, seed=3)
@@ -55,11 +127,11 @@ def test_shadow_pass_is_occluded_on_its_segments(device):
     assert np.all(info["visible"].reshape(-1)[keys == EMPTY_KEY] == -1)
     assert 0.05 < occ[lit].mean() < 0.95                # some shadow, some light
     flat = shadows.render_shadows((v, f), spp=5, seed=3, device=device, traversal="flat",
-                                  **SMALL)
+                                  grid=g, **kw)
     np.testing.assert_array_equal(flat, img)
     if device != "cpu":      # bit for bit (no FMA contraction in the CUDA kernels)
-        np.testing.assert_array_equal(img, shadows.render_shadows((v, f), spp=5, seed=3, **SMALL))
-    assert img.shape == (36, 48, 3) and img.dtype == np.float32
+        np.testing.assert_array_equal(img, shadows.render_shadows((v, f), spp=5, seed=3, **kw))
+    assert img.shape == kw["image_size"][::-1] + (3,) and img.dtype == np.float32
     assert 0.0 <= img.min() and img.max() <= 1.0
 
 
@@ -105,6 +177,7 @@ def test_frames_after_changes_equal_fresh_scenes(device, kind, monkeypatch):
     Scene = shadows.ShadowScene if kind == "shadows" else ao.AOScene
     extra = (lambda light: dict(light=light)) if kind == "shadows" else (
         lambda light: dict(max_distance=0.15))
+    g0 = sim_grid(device, (v, f), FRAME_KW["resolution"])      # for the fresh scenes
     calls = _allocations(monkeypatch, device)
     sc = Scene((v, f), device=device, **extra(None), **FRAME_KW)
     light2 = shadows.AreaLight.facing((0.2, -0.6, 0.9), (0.0, 0.0, 0.0), 0.25)
@@ -132,9 +205,10 @@ def test_frames_after_changes_equal_fresh_scenes(device, kind, monkeypatch):
     if kind == "shadows":
         (lit,) = frames((sc.set_light, light2))
         light = extra(light2)
-        check(lit, Scene((v, f), device=device, camera=sc.camera, **light, **FRAME_KW))
+        check(lit, Scene((v, f), device=device, camera=sc.camera, grid=g0, **light,
+                         **FRAME_KW))
     changed, moved = frames((sc.set_camera, cam2), (sc.update_mesh, v2))
-    check(changed, Scene((v, f), device=device, camera=cam2, **light, **FRAME_KW))
+    check(changed, Scene((v, f), device=device, camera=cam2, grid=g0, **light, **FRAME_KW))
     g = sc.grid
     g2 = hivox.voxelize(v2, f, method="paper", out=hivox.BitGrid.empty(g.shape, g.origin, g.pitch))
     check(moved, Scene((v2, f), device=device, camera=cam2, grid=g2, ground=sc.ground, **light,

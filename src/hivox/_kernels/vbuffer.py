@@ -28,13 +28,15 @@ Visibility buffer: one int64 key per pixel, ``(q << 32) | face`` with ``q``
 the depth quantized to 31 bits, so an atomic min keeps the nearest fragment
 (ties: the lowest face index, whatever the thread order).  Coverage is the
 closed ray-triangle test at the pixel centre (Moller-Trumbore), and the
-shading recomputes the exact float64 hit from the face index.  The keys are
-therefore independent of the raster's schedule: any schedule that tests
-every pixel centre of a face's padded screen box (``face_box``) gives the
-same buffer.  The raster takes two passes: one work item per face, which
-tests the pixels of a small box itself and queues a large one as tiles of
-``TILE_W x TILE_H`` pixels (``queue_face``), then one work item per queued
-tile (``raster_tile``), so a face covering the screen (the ground) is spread
+shading recomputes the exact float64 hit from the face index.  The pixels
+tested for a face are those of its screen box whose centres lie within
+``SPAN_PAD`` of its projected triangle (``face_screen``, ``row_span``), the
+same set on every target, so the keys are independent of the raster's
+schedule.  The raster takes two passes: one work item per face, which
+tests the pixels of a small box itself (``raster_face``) and queues a large
+one as tiles of ``TILE_W x TILE_H`` pixels (``queue_value``,
+``write_entry``), then one work item per queued tile pixel
+(``raster_tile``), so a face covering the screen (the ground) is spread
 over many threads.
 
 Renderers: a pixel's constant part (surface point, ray frame in grid units,
@@ -51,7 +53,7 @@ import math
 from .._jit import jit
 from .atomics import atomic_min_i64
 from .raster import texel_alpha
-from .traverse import segment_occluded
+from .traverse import INF, segment_occluded
 
 EMPTY_KEY = (1 << 63) - 1
 FACE_MASK = 0xFFFFFFFF
@@ -111,29 +113,84 @@ def _uv(uv, f, u, v):
             w * uv[f, 0, 1] + u * uv[f, 1, 1] + v * uv[f, 2, 1])
 
 
+@jit(inline="always")
+def face_ray(cam, verts, faces, f):
+    """Face f's constants for rays from the eye C (Moller-Trumbore's
+    per-origin terms, the very numbers ``ray_triangle`` forms): the edges
+    e1, e2, s = C - a, q = s x e1 and e2 . q, as one tuple."""
+    a, e1x, e1y, e1z, e2x, e2y, e2z = face_edges(verts, faces, f)
+    sx = cam[0] - verts[a, 0]
+    sy = cam[1] - verts[a, 1]
+    sz = cam[2] - verts[a, 2]
+    qx = sy * e1z - sz * e1y
+    qy = sz * e1x - sx * e1z
+    qz = sx * e1y - sy * e1x
+    return (e1x, e1y, e1z, e2x, e2y, e2z, sx, sy, sz, qx, qy, qz, e2x * qx + e2y * qy + e2z * qz)
+
+
+@jit(inline="always")
+def camera_hit(dx, dy, dz, c):
+    """``ray_triangle`` from the eye along d, with the face's constants c
+    (``face_ray``): the same operations in the same order, so the same
+    ``(hit, t, u, v)``."""
+    px = dy * c[5] - dz * c[4]
+    py = dz * c[3] - dx * c[5]
+    pz = dx * c[4] - dy * c[3]
+    det = c[0] * px + c[1] * py + c[2] * pz
+    if det == 0.0:
+        return False, 0.0, 0.0, 0.0
+    inv = 1.0 / det
+    u = (c[6] * px + c[7] * py + c[8] * pz) * inv
+    if u < 0.0 or u > 1.0:
+        return False, 0.0, 0.0, 0.0
+    v = (dx * c[9] + dy * c[10] + dz * c[11]) * inv
+    if v < 0.0 or u + v > 1.0:
+        return False, 0.0, 0.0, 0.0
+    return True, c[12] * inv, u, v
+
+
 @jit
-def fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, width, height):
-    """Visibility-buffer key of face f at pixel (px, py), or EMPTY_KEY."""
+def fragment_key(cam, uv, alpha, threshold, n_alpha, f, c, px, py, width, height, below):
+    """Visibility-buffer key of face f (constants c) at pixel (px, py), or
+    EMPTY_KEY; EMPTY_KEY too when the key is not below ``below`` (the
+    pixel's key so far: such a fragment cannot win, so its alpha texel is
+    never read; keys only decrease, so any earlier value of the pixel's key
+    gives the same buffer)."""
     dx, dy, dz = pixel_dir(cam, px, py, width, height)
-    hit, t, u, v = ray_triangle(cam[0], cam[1], cam[2], dx, dy, dz, verts, faces, f)
+    hit, t, u, v = camera_hit(dx, dy, dz, c)
     if not hit or t <= cam[14]:
+        return EMPTY_KEY
+    q = int(t * cam[15])
+    if q > 0x7FFFFFFE:
+        q = 0x7FFFFFFE
+    key = (q << 32) | f
+    if key >= below:
         return EMPTY_KEY
     if f < n_alpha:
         tu, tv = _uv(uv, f, u, v)
         if texel_alpha(alpha, tu, tv) < threshold:
             return EMPTY_KEY
-    q = int(t * cam[15])
-    if q > 0x7FFFFFFE:
-        q = 0x7FFFFFFE
-    return (q << 32) | f
+    return key
 
 
-# faces whose padded screen box holds more pixels than this are queued as tiles
-BIG_BOX = 128
-TILE_W, TILE_H = 16, 8           # a queued tile: TILE_W * TILE_H pixels, one thread each
+# A face's pixels are those of its screen box (its vertices' screen bounds)
+# whose centres lie within SPAN_PAD pixels of the projected triangle, row
+# by row (``row_span``); the exact test decides among them.  The projected
+# triangle and the exact test's acceptance region differ by rounding (some
+# 1e-10 pixel), far inside the pad, so only the exact test decides a pixel
+# of a face with any area on screen (tests/test_shadows.py: edges through
+# pixel centres).  An edge-on face has none: the exact test's hits there
+# are rounding (det ~ 0), and it is tested only along its projected segment
+# (a box padded by a whole pixel also took some pixels past the segment's
+# ends).  Faces whose box holds more than BIG_BOX pixels are
+# queued as tiles of TILE_W x TILE_H pixels, one thread each.
+SPAN_PAD = 1.0 / 1024.0
+BIG_BOX = 512
+TILE_W, TILE_H = 16, 8
 TILE_PIXELS = TILE_W * TILE_H
-# the raster queue's counter: (queued faces << QUEUE_SHIFT) | queued tiles, one
-# atomic add per face, so the faces' first tiles increase with their entry
+# the raster queue's counter: (queued faces << QUEUE_SHIFT) | queued tiles,
+# reserved by one atomic add per face (or per block of faces), so the faces'
+# first tiles increase with their entry
 QUEUE_SHIFT = 39
 QUEUE_TILES = (1 << QUEUE_SHIFT) - 1
 QUEUE_MAX_FACES = 1 << 23        # more faces than this are never queued (raster in place)
@@ -156,9 +213,9 @@ def _screen(cam, verts, v, width, height):
 
 @jit(inline="always")
 def _pixel_lo(v, n):
-    """ceil(v - 1) clamped to [0, n - 1] (compared as floats first: no
-    out-of-range float is ever turned into an int)."""
-    v = v - 1.0
+    """ceil(v - SPAN_PAD) clamped to [0, n - 1] (compared as floats first:
+    no out-of-range float is ever turned into an int)."""
+    v = v - SPAN_PAD
     if not v > 0.0:
         return 0
     if v > n - 1:
@@ -168,8 +225,8 @@ def _pixel_lo(v, n):
 
 @jit(inline="always")
 def _pixel_hi(v, n):
-    """floor(v + 1) clamped to [-1, n - 1]."""
-    v = v + 1.0
+    """floor(v + SPAN_PAD) clamped to [-1, n - 1]."""
+    v = v + SPAN_PAD
     if not v < n - 1:
         return n - 1
     if v < -1.0:
@@ -178,46 +235,84 @@ def _pixel_hi(v, n):
 
 
 @jit
-def face_box(cam, verts, faces, f, width, height):
-    """Pixel box ``(x0, x1, y0, y1)`` of face f: its vertices' screen bounds
-    padded by a pixel and clipped to the image (coverage is decided by the
-    exact test, so the box only has to hold every pixel centre the face
-    covers).  Empty (``x1 < x0``) when the face is off screen or crosses the
-    camera's near plane (such faces are not drawn)."""
-    z0, x0, y0 = _screen(cam, verts, faces[f, 0], width, height)
-    z1, x1, y1 = _screen(cam, verts, faces[f, 1], width, height)
-    z2, x2, y2 = _screen(cam, verts, faces[f, 2], width, height)
+def face_screen(cam, verts, faces, f, width, height):
+    """Face f on screen: ``(s, x0, x1, y0, y1)``, ``s`` its vertices' screen
+    positions ``(x0, y0, x1, y1, x2, y2)``, then its pixel box clipped to the
+    image; the box is empty (``x1 < x0``) when the face is off screen or
+    crosses the camera's near plane (such faces are not drawn)."""
+    z0, sx0, sy0 = _screen(cam, verts, faces[f, 0], width, height)
+    z1, sx1, sy1 = _screen(cam, verts, faces[f, 1], width, height)
+    z2, sx2, sy2 = _screen(cam, verts, faces[f, 2], width, height)
+    s = (sx0, sy0, sx1, sy1, sx2, sy2)
     near = cam[14]
     if not (z0 > near and z1 > near and z2 > near):
-        return 0, -1, 0, -1
-    xa = _pixel_lo(min(x0, x1, x2), width)
-    xb = _pixel_hi(max(x0, x1, x2), width)
-    ya = _pixel_lo(min(y0, y1, y2), height)
-    yb = _pixel_hi(max(y0, y1, y2), height)
+        return s, 0, -1, 0, -1
+    xa = _pixel_lo(min(sx0, sx1, sx2), width)
+    xb = _pixel_hi(max(sx0, sx1, sx2), width)
+    ya = _pixel_lo(min(sy0, sy1, sy2), height)
+    yb = _pixel_hi(max(sy0, sy1, sy2), height)
     if xb < xa or yb < ya:
-        return 0, -1, 0, -1
-    return xa, xb, ya, yb
+        return s, 0, -1, 0, -1
+    return s, xa, xb, ya, yb
 
 
 @jit(inline="always")
-def raster_pixel(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, keys, width,
-                 height):
-    """Min the key of face f at pixel (px, py) into ``keys`` (the nearest
-    fragment wins, ties the lowest face, whatever the order)."""
-    key = fragment_key(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, width, height)
+def _edge_span(xa, ya, xb, yb, lo, hi, x_lo, x_hi):
+    """[x_lo, x_hi] grown by the x-range of edge a-b within lo <= y <= hi."""
+    y0 = min(ya, yb)
+    y1 = max(ya, yb)
+    a = max(y0, lo)
+    b = min(y1, hi)
+    if a > b:
+        return x_lo, x_hi
+    xm = min(xa, xb)
+    xM = max(xa, xb)
+    if y1 == y0:
+        return min(x_lo, xm), max(x_hi, xM)
+    k = (xb - xa) / (yb - ya)
+    xa_ = min(max(xa + (a - ya) * k, xm), xM)
+    xb_ = min(max(xa + (b - ya) * k, xm), xM)
+    return min(x_lo, xa_, xb_), max(x_hi, xa_, xb_)
+
+
+@jit
+def row_span(s, py, x0, x1):
+    """Pixels ``(xa, xb)`` of row py (within [x0, x1]) whose centres lie
+    within SPAN_PAD of the projected triangle ``s`` (empty: xb < xa).  The
+    triangle meets the band |y - py| <= SPAN_PAD in a convex set whose x
+    extent is that of its edges' parts in the band."""
+    lo = py - SPAN_PAD
+    hi = py + SPAN_PAD
+    x_lo = INF
+    x_hi = -INF
+    x_lo, x_hi = _edge_span(s[0], s[1], s[2], s[3], lo, hi, x_lo, x_hi)
+    x_lo, x_hi = _edge_span(s[2], s[3], s[4], s[5], lo, hi, x_lo, x_hi)
+    x_lo, x_hi = _edge_span(s[4], s[5], s[0], s[1], lo, hi, x_lo, x_hi)
+    if x_lo > x_hi:
+        return 0, -1
+    return max(_pixel_lo(x_lo, x1 + 1), x0), _pixel_hi(x_hi, x1 + 1)
+
+
+@jit(inline="always")
+def raster_pixel(cam, uv, alpha, threshold, n_alpha, f, c, px, py, keys, width, height):
+    """Min the key of face f (constants c) at pixel (px, py) into ``keys``
+    (the nearest fragment wins, ties the lowest face, whatever the order)."""
     q = py * width + px
-    if key != EMPTY_KEY and key < keys[q]:
+    key = fragment_key(cam, uv, alpha, threshold, n_alpha, f, c, px, py, width, height, keys[q])
+    if key != EMPTY_KEY:
         atomic_min_i64(keys, q, key)
 
 
 @jit
-def raster_box(cam, verts, faces, uv, alpha, threshold, n_alpha, f, x0, x1, y0, y1, keys, width,
-               height):
-    """Every pixel of face f's box, by one thread."""
+def raster_face(cam, verts, faces, uv, alpha, threshold, n_alpha, f, s, x0, x1, y0, y1, keys,
+                width, height):
+    """Every pixel of face f (screen positions s, box x0..x1, y0..y1), by
+    one thread: row by row over the triangle's span."""
+    c = face_ray(cam, verts, faces, f)
     for py in range(y0, y1 + 1):
-        for px in range(x0, x1 + 1):
-            raster_pixel(cam, verts, faces, uv, alpha, threshold, n_alpha, f, px, py, keys,
-                         width, height)
+        xa, xb = row_span(s, py, x0, x1)
+        for px in range(xa, xb + 1):
+            raster_pixel(cam, uv, alpha, threshold, n_alpha, f, c, px, py, keys, width, height)
 
 
 @jit(inline="always")
@@ -228,14 +323,25 @@ def box_tiles(x0, x1, y0, y1):
 
 
 @jit(inline="always")
-def write_entry(entries, e, f, first, x0, x1, y0, y1, tiles_x):
+def queue_value(x0, x1, y0, y1):
+    """What a face with this box adds to the queue's counter."""
+    tx, nt = box_tiles(x0, x1, y0, y1)
+    return (1 << QUEUE_SHIFT) + nt
+
+
+@jit(inline="always")
+def write_entry(entries, old, f, x0, x1, y0, y1):
+    """Queue face f (box x0..x1, y0..y1) where the counter stood at ``old``
+    (its entry and first tile)."""
+    e = old >> QUEUE_SHIFT
+    tx, nt = box_tiles(x0, x1, y0, y1)
     entries[e, 0] = f
-    entries[e, 1] = first
+    entries[e, 1] = old & QUEUE_TILES
     entries[e, 2] = x0
     entries[e, 3] = y0
     entries[e, 4] = x1
     entries[e, 5] = y1
-    entries[e, 6] = tiles_x
+    entries[e, 6] = tx
 
 
 @jit
@@ -257,7 +363,7 @@ def find_entry(entries, n_entries, tile):
 def raster_tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_entries, tile, lane,
                 keys, width, height):
     """Pixel ``lane`` (0 .. TILE_PIXELS - 1, row major) of queued tile number
-    ``tile``."""
+    ``tile`` (the same pixels and tests as ``raster_face``)."""
     e = find_entry(entries, n_entries, tile)
     t = tile - entries[e, 1]
     tx = entries[e, 6]
@@ -265,8 +371,12 @@ def raster_tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_ent
     px = entries[e, 2] + (t - ty * tx) * TILE_W + (lane % TILE_W)
     py = entries[e, 3] + ty * TILE_H + lane // TILE_W
     if px <= entries[e, 4] and py <= entries[e, 5]:
-        raster_pixel(cam, verts, faces, uv, alpha, threshold, n_alpha, entries[e, 0], px, py,
-                     keys, width, height)
+        f = entries[e, 0]
+        s, x0, x1, y0, y1 = face_screen(cam, verts, faces, f, width, height)
+        xa, xb = row_span(s, py, x0, x1)
+        if xa <= px <= xb:
+            raster_pixel(cam, uv, alpha, threshold, n_alpha, f, face_ray(cam, verts, faces, f),
+                         px, py, keys, width, height)
 
 
 @jit(inline="always")

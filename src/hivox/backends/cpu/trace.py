@@ -159,14 +159,14 @@ def rebuild_levels(levels):
 
 @jit
 def _face(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width, height, boxes, f):
-    x0, x1, y0, y1 = V.face_box(cam, verts, faces, f, width, height)
+    s, x0, x1, y0, y1 = V.face_screen(cam, verts, faces, f, width, height)
     boxes[f, 0] = x0
     boxes[f, 1] = x1
     boxes[f, 2] = y0
     boxes[f, 3] = y1
     if x1 >= x0 and (x1 - x0 + 1) * (y1 - y0 + 1) <= V.BIG_BOX:
-        V.raster_box(cam, verts, faces, uv, alpha, threshold, n_alpha, f, x0, x1, y0, y1, keys,
-                     width, height)
+        V.raster_face(cam, verts, faces, uv, alpha, threshold, n_alpha, f, s, x0, x1, y0, y1, keys,
+                      width, height)
 
 
 @pjit
@@ -179,19 +179,16 @@ def _raster_faces(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width,
 def _queue(boxes, n_faces, entries):
     """The faces with a box larger than BIG_BOX as queue entries, in face
     order: ``(entries, tiles)``."""
-    n = 0
-    tiles = 0
+    count = 0
     for f in range(n_faces):
         x0 = boxes[f, 0]
         x1 = boxes[f, 1]
         y0 = boxes[f, 2]
         y1 = boxes[f, 3]
         if x1 >= x0 and (x1 - x0 + 1) * (y1 - y0 + 1) > V.BIG_BOX:
-            tx, nt = V.box_tiles(x0, x1, y0, y1)
-            V.write_entry(entries, n, f, tiles, x0, x1, y0, y1, tx)
-            n += 1
-            tiles += nt
-    return n, tiles
+            V.write_entry(entries, count, f, x0, x1, y0, y1)
+            count += V.queue_value(x0, x1, y0, y1)
+    return count >> V.QUEUE_SHIFT, count & V.QUEUE_TILES
 
 
 @jit

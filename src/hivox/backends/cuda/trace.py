@@ -16,8 +16,9 @@ Performance notes (the design the H100 targets rest on):
   division in the ray code;
 - a frame is three launches and no host round trip: the visibility raster
   (one thread per face, computing its screen box on the device; faces with
-  more than ``BIG_BOX`` pixels are queued, by one 64-bit atomic add each,
-  as tiles that a second launch spreads over a fixed grid of blocks), then
+  more than ``BIG_BOX`` pixels are queued, by one 64-bit atomic add per
+  block, as tiles that a second launch spreads over a fixed grid of blocks;
+  a face's pixels are only those of its rows' spans), then
   one frame kernel per renderer (``_frame_kernel``: per-pixel setup into
   shared memory, the rays, the colours by the block that completes a
   pixel, and the clearing of the next frame's visibility buffer and of the
@@ -76,19 +77,33 @@ def _fill_k(a, value):
 def _raster_faces_k(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width, height, split,
                     entries, queue):
     """One thread per face: the pixels of a small box tested here, a large
-    box queued as tiles (one atomic add reserves its entry and tiles)."""
+    box queued as tiles.  The block reserves its faces' entries and tiles
+    with one global atomic add (each face adds to a shared tally first), so
+    a scene with many large faces does not serialize on the counter."""
+    tally = cuda.shared.array(2, int64)      # the block's reservation, then its base
+    if cuda.threadIdx.x == 0:
+        tally[0] = 0
+    cuda.syncthreads()
     f = cuda.grid(1)
+    mine = -1
+    x0 = 0
+    x1 = -1
+    y0 = 0
+    y1 = -1
     if f < faces.shape[0]:
-        x0, x1, y0, y1 = V.face_box(cam, verts, faces, f, width, height)
+        s, x0, x1, y0, y1 = V.face_screen(cam, verts, faces, f, width, height)
         if x1 >= x0:
-            if split == 0 or (x1 - x0 + 1) * (y1 - y0 + 1) <= V.BIG_BOX:
-                V.raster_box(cam, verts, faces, uv, alpha, threshold, n_alpha, f, x0, x1, y0, y1,
-                             keys, width, height)
+            if split != 0 and (x1 - x0 + 1) * (y1 - y0 + 1) > V.BIG_BOX:
+                mine = cuda.atomic.add(tally, 0, V.queue_value(x0, x1, y0, y1))
             else:
-                tx, nt = V.box_tiles(x0, x1, y0, y1)
-                old = cuda.atomic.add(queue, 0, (1 << V.QUEUE_SHIFT) + nt)
-                V.write_entry(entries, old >> V.QUEUE_SHIFT, f, old & V.QUEUE_TILES, x0, x1, y0,
-                              y1, tx)
+                V.raster_face(cam, verts, faces, uv, alpha, threshold, n_alpha, f, s, x0, x1, y0,
+                              y1, keys, width, height)
+    cuda.syncthreads()
+    if cuda.threadIdx.x == 0 and tally[0] != 0:
+        tally[1] = cuda.atomic.add(queue, 0, tally[0])
+    cuda.syncthreads()
+    if mine >= 0:
+        V.write_entry(entries, tally[1] + mine, f, x0, x1, y0, y1)
 
 
 def _raster_tiles_k(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, queue, keys, width,
@@ -327,9 +342,11 @@ def to_device(device, *arrays):
 
 
 def upload(dst, host):
-    """Copy host values into a resident device array, in place (on the
-    device's stream: ordered with the launches)."""
-    dst.copy_to_device(np.ascontiguousarray(host, dst.dtype))
+    """Copy host values into a resident device array, in place: an
+    asynchronous copy on the default stream (ordered with the launches; the
+    pageable source is staged at once, so neither the host waits for the
+    GPU nor may a later change of ``host`` reach an earlier frame)."""
+    dst.copy_to_device(np.ascontiguousarray(host, dst.dtype), stream=cuda.default_stream())
 
 
 def host(a):
