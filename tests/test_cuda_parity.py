@@ -409,6 +409,34 @@ def test_adversarial_meshes_match_cpu(seed, method, snap):
     assert_same(a, b)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_dense_cluster_and_face_slivers_match_cpu(method):
+    """Many small triangles inside one block's window (every batch full, the
+    block-level box skip never fires) next to slivers lying exactly in voxel
+    faces and along voxel edges, where the inclusive/exclusive edge rules of
+    the setups decide every voxel."""
+    rng = np.random.default_rng(7)
+    centre = np.array([0.1, -0.2, 0.05])
+    cluster = centre + rng.uniform(-0.12, 0.12, (24, 3, 3))
+    k = np.arange(-6, 7) / 8.0                       # voxel faces at resolution 16
+    slivers = []
+    for a in k[::4]:
+        # in the plane x = a, thin in y
+        slivers.append([[a, -0.9, -0.9], [a, -0.9 + 1e-7, 0.9], [a, 0.5, 0.1]])
+        # an edge along z at y = a, z = a
+        slivers.append([[-0.8, a, a], [0.8, a, a], [0.8, a, a + 1e-9]])
+        # in the plane z = a, a needle exactly on a voxel edge line
+        slivers.append([[-0.75, 0.25, a], [0.75, 0.25, a], [0.0, 0.25 + 1e-6, a]])
+    tris = np.concatenate([cluster, np.asarray(slivers)])
+    v = tris.reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    box = [[-1.0] * 3, [1.0] * 3]
+    a = hivox.voxelize(v, f, bounds=box, resolution=16, method=method)
+    b = hivox.voxelize(v, f, bounds=box, resolution=16, method=method, device="cuda")
+    assert a.count() > 0
+    assert_same(a, b)
+
+
 # ------------------------------------------------- prepared-launch cache
 
 class _FakeKernel:
