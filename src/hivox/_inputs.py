@@ -130,6 +130,7 @@ def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True
       largest pitch of the other axes, centred.
     - ``pitch=h`` (or 3 values): shape ``ceil(extent / h)`` per axis (at
       least 1), origin at the ``bounds`` min.
+
     ``bounds`` defaults to the bounding box of ``points``.
     ``check_memory=False`` skips the check that the words fit in memory
     (:func:`hivox.voxelize_tiled` places grids it never holds whole).

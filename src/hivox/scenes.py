@@ -15,8 +15,8 @@ scene      triangles      layout                                  bounding box (
 =========  =============  ======================================  ===========================
 spheres    6,804 (-0.6%)  81 UV spheres (7 slices x 7 stacks)     [-0.885,0.885]^2 x
                           on a 9x9 grid, saddle-shaped heights    [-0.835,0.835]
-knot       52,992 (exact) (2,3) torus-knot (trefoil) tube,        [-0.907,0.907] x [-0.95,0.95]
-                          552 segments x 48 sides                 x [-0.412,0.412]
+knot       52,992         (2,3) torus-knot (trefoil) tube,        [-0.907,0.907] x [-0.95,0.95]
+           (exact)        552 segments x 48 sides                 x [-0.412,0.412]
 tree       607,608        trunk + 5 levels of tapered branch      [-0.627,0.627] x [-0.528,0.528]
            (exact)        tubes + 282,332 alpha-textured leaves   x [-0.95,0.95] (seed 0)
 =========  =============  ======================================  ===========================
@@ -657,6 +657,7 @@ def tree(
 # registry
 # --------------------------------------------------------------------------
 
+#: The scene generators by name: what :func:`load` builds.
 SCENES = {"spheres": spheres, "knot": knot, "tree": tree}
 
 

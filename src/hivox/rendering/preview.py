@@ -19,6 +19,7 @@ face the ray entered it by; two methods give exactly that:
     a grid of samples (at least two per pixel along each edge) into a depth
     buffer; the nearest sample wins.  Same picture, up to sample placement
     at face edges.
+
 ``"auto"`` (default) is ``"trace"``.
 
 Shading: Lambert from a light above-left of the camera plus ambient, a mild

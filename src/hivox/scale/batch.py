@@ -536,7 +536,7 @@ def _client(client, workers, scheduler, device):
 def local_cpu_cluster(n_workers, *, memory_limit="auto", **kwargs):
     """A LocalCluster on loopback: ``n_workers`` processes of one thread each,
     the CPU cores shared among their Numba thread pools (HIVOX_NUM_THREADS,
-    see :func:`limit_threads`)."""
+    see ``limit_threads``)."""
     distributed = require_distributed()
     threads = max(1, (os.cpu_count() or 1) // n_workers)
     env = dict(kwargs.pop("env", {}) or {})

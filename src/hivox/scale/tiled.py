@@ -37,7 +37,7 @@ Store layout (a Zarr v3 group)
     ``(tiles..., P)`` uint32, one chunk per tile: the tile's own
     :class:`hivox.Hierarchy` (xy-mip ``levels`` 1.. then ``octree`` 1.., each
     level's words in C order, packed one after the other as the traversal
-    packs them: :func:`pack_pyramid`), so a tile's whole pyramid is one read.
+    packs them: ``pack_pyramid``), so a tile's whole pyramid is one read.
     Traversals use it instead of rebuilding it.
 ``tiles/words``, ``tiles/levels/<k>``, ``tiles/octree/<k>``, ``tiles/voxels``
     The top pyramid: a :class:`hivox.BitGrid` over the tiles (bit set =

@@ -10,7 +10,7 @@ A camera is a plain dict (it travels to the page as JSON)::
      "projection": "perspective" | "orthographic",
      "up": "x" | "y" | "z"}
 
-Basis (the same as :func:`hivox.render.camera`): ``to_cam`` points from the
+Basis (the same as :mod:`hivox.rendering.camera`): ``to_cam`` points from the
 target to the eye; ``view = -to_cam``; ``right = view x up`` (or the second
 horizontal axis when looking straight along ``up``); ``screen_up = right x
 view``.

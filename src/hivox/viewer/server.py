@@ -86,6 +86,7 @@ class ViewerServer:
             self._httpd.server_close()
 
     def close(self):
+        """Stop serving and free the port."""
         if self._thread is not None:
             self._httpd.shutdown()
             self._thread.join()

@@ -94,6 +94,8 @@ def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=No
     """Defaults for ``hivox.voxelize(..., device="gl")`` and the functions
     here.
 
+    Parameters
+    ----------
     sampling : {"exact", "raster"}
         Sampling methods: the CPU's exact fragment rule (default) or the
         paper's raw rasterizer pipeline (see the module docstring).
@@ -107,7 +109,11 @@ def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=No
         pass (``_pipeline.Options``).
     tile : (tx, ty, tz) or False
         Cap the tile size below the GL limits (False: no cap).
-    Returns the previous settings as a dict (pass it back to restore).
+
+    Returns
+    -------
+    dict
+        The previous settings (pass it back to restore).
     """
     global _defaults
     prev = {"sampling": _defaults.sampling, "conservative_raster": _defaults.conservative_raster,
