@@ -10,7 +10,8 @@ A camera is a plain dict (it travels to the page as JSON)::
      "projection": "perspective" | "orthographic",
      "up": "x" | "y" | "z"}
 
-Basis (the same as :mod:`hivox.rendering.camera`): ``to_cam`` points from the
+Basis (:func:`hivox.rendering.camera.orbit_direction` and
+:func:`~hivox.rendering.camera.ortho_basis`, the one camera model): ``to_cam`` points from the
 target to the eye; ``view = -to_cam``; ``right = view x up`` (or the second
 horizontal axis when looking straight along ``up``); ``screen_up = right x
 view``.
@@ -41,7 +42,7 @@ import math
 
 import numpy as np
 
-AXES = {"x": 0, "y": 1, "z": 2}
+from hivox.rendering.camera import AXES, orbit_direction, ortho_basis
 PROJECTIONS = ("perspective", "orthographic")
 DEFAULT_FOV = 35.0
 DEFAULT_AZIMUTH = -60.0
@@ -84,24 +85,11 @@ def check_camera(camera):
 
 
 def basis(camera):
-    """``(to_cam, view, right, screen_up)`` unit vectors (float64)."""
-    a = AXES[camera["up"]]
-    h1, h2 = (a + 1) % 3, (a + 2) % 3
-    az = math.radians(camera["azimuth"])
-    el = math.radians(camera["elevation"])
-    to_cam = np.zeros(3)
-    to_cam[h1] = math.cos(el) * math.cos(az)
-    to_cam[h2] = math.cos(el) * math.sin(az)
-    to_cam[a] = math.sin(el)
-    view = -to_cam
-    up = np.zeros(3)
-    up[a] = 1.0
-    right = np.cross(view, up)
-    if np.linalg.norm(right) < 1e-9:        # looking straight along the up axis
-        right = np.zeros(3)
-        right[h2] = 1.0
-    right = right / np.linalg.norm(right)
-    return to_cam, view, right, np.cross(right, view)
+    """``(to_cam, view, right, screen_up)`` unit vectors (float64): the
+    orbit of :mod:`hivox.rendering.camera`, the one camera model."""
+    to_cam = orbit_direction(camera["azimuth"], camera["elevation"], camera["up"])
+    view, right, screen_up = ortho_basis(camera["azimuth"], camera["elevation"], camera["up"])
+    return to_cam, view, right, screen_up
 
 
 def box_of(shape, origin, pitch):
