@@ -1,13 +1,15 @@
 """CPU benchmark: voxelization of the paper's three scenes per method
 at 128^3, 256^3, 512^3, hierarchy construction, and trimesh's ``voxelized``
-(methods "subdivide" and "ray") on the same scenes in the same run.
+(methods "subdivide" and "ray") on the same scenes in the same run, and with
+``--peer-exe`` cuda_voxelizer's OpenMP CPU mode (``-cpu``, built into the
+git-ignored ``.peers/`` by ``../shared/tools/build-cuda-voxelizer.sh``).
 
 Every timing: warm-up (JIT compile excluded, reported separately), then the
 median of ``--repeat`` runs.  trimesh gets a fresh ``Trimesh`` per run (its ray
 acceleration structure is part of voxelizing a new or moved mesh), fewer
 repeats when slow, and a time budget per case (skipped beyond it, reported).
 
-    python bench/bench_cpu.py [--quick] [--json out.json]
+    python bench/bench_cpu.py [--quick] [--json out.json] [--peer-exe .peers/cuda_voxelizer]
 """
 
 import argparse
@@ -105,15 +107,26 @@ def bench_trimesh(name, v, f, res, repeat, budget, results, methods=("subdivide"
               f"({int(vg.filled_count)} voxels, {n} runs)", flush=True)
 
 
+def bench_cuda_voxelizer(exe, name, v, f, res, repeat, results):
+    """cuda_voxelizer -cpu: its own printed voxelization time (file reading and
+    writing excluded), median of ``repeat`` processes."""
+    import peer_cuda_voxelizer as cv
+    row = cv.time_peer(exe, {name: (v, f)}, [res], repeat, cpu=True, log=lambda *a: None)[0]
+    results.append(dict(tool="cuda_voxelizer", scene=name, resolution=res, method="cpu",
+                        ms=row["ms"], runs=len(row["runs_ms"]), runs_ms=row["runs_ms"]))
+    print(f"  cuda_voxelizer   -cpu {name:>7s} {res:4d}^3  {row['ms']:9.2f} ms  "
+          f"(runs {', '.join(f'{t:.1f}' for t in row['runs_ms'])})", flush=True)
+
+
 def ratios(results):
     rows = []
     for r in results:
-        if r["tool"] != "trimesh" or "ms" not in r:
+        if r["tool"] == "hivox" or "ms" not in r:
             continue
         for h in results:
             if (h["tool"] == "hivox" and h["scene"] == r["scene"] and h["resolution"] == r["resolution"]
                     and h["method"] == "conservative"):
-                rows.append(dict(scene=r["scene"], resolution=r["resolution"], peer=f"trimesh-{r['method']}",
+                rows.append(dict(scene=r["scene"], resolution=r["resolution"], peer=f"{r['tool']}-{r['method']}",
                                  speedup=r["ms"] / h["ms"]))
     return rows
 
@@ -130,6 +143,9 @@ def main(argv=None):
                    help="resolutions at which trimesh runs (default: all)")
     p.add_argument("--peer-methods", nargs="+", default=["subdivide", "ray"],
                    choices=["subdivide", "ray"], help="trimesh voxelized() methods to time")
+    p.add_argument("--peer-exe", default=None,
+                   help="a cuda_voxelizer executable: time its -cpu mode in the same run")
+    p.add_argument("--peer-repeat", type=int, default=3, help="cuda_voxelizer processes per case")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     if args.quick:
@@ -148,9 +164,11 @@ def main(argv=None):
             bench_hivox(name, v, f, uv, tex, res, args.repeat, results)
             if not args.no_peers and (args.peer_resolutions is None or res in args.peer_resolutions):
                 bench_trimesh(name, v, f, res, 3, args.peer_budget, results, args.peer_methods)
+            if args.peer_exe:
+                bench_cuda_voxelizer(args.peer_exe, name, v, f, res, args.peer_repeat, results)
     rr = ratios(results)
     if rr:
-        print("\nspeed-up of hivox conservative over trimesh (same run):")
+        print("\nspeed-up of hivox conservative over the peers (same run):")
         for r in rr:
             print(f"  {r['scene']:>7s} {r['resolution']:4d}^3  {r['peer']:>18s}  {r['speedup']:8.1f}x")
     if args.json:
