@@ -381,6 +381,14 @@ def window_last(words, ny, nz, j0, k0):
 # (below); the CUDA pipeline spreads the rows and the units of many triangles
 # over a block's threads (backends/cuda/voxelize.py).  The same functions on
 # the same arguments: the same doubles, the same voxels.
+#
+# One exception, for speed: the CPU loops (conservative_triangle, column_rows,
+# xproj_rows) write the unit step's few lines out in their innermost loop
+# instead of calling it (the unit's interval maths is still the shared
+# functions).  Numba's IR inlining of a unit step into a loop nest measured
+# 4-14 % slower on two CPU cores (knot and tree at 256^3).  The CUDA parity
+# tests compare the two compositions voxel for voxel (the pipeline calls the
+# unit steps, the CPU and the per-triangle kernel these loops).
 
 
 @jit(inline="always")
@@ -448,8 +456,11 @@ def conservative_triangle(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, ny,
             if all_set(words, i - i0, i - i0, j - j0, j - j0, ra, rb, w0):
                 continue        # ... and so a column (before its interval maths)
             ka, kb = conservative_column(tyz, plane, z0, z1, i, j, nz, k0, kw1)
-            if ka <= kb:
-                or_span(words, i, j, ka, kb, i0, j0, w0)
+            if ka > kb:
+                continue
+            # or_span written out (see "One exception" above)
+            for w in range(ka >> 5, (kb >> 5) + 1):
+                or_bits(words, i - i0, j - j0, w - w0, word_mask(w, ka, kb))
 
 
 PIXEL_PAD = 1e-6  # row-membership candidates of the -x projection are padded by this
@@ -611,12 +622,23 @@ def column_rows(ax, ab, ac, bx, bb, bc, cx, cb, cc, r0, r1, words, nb, nc, b_lo,
     area, xmin, xmax, bmin, bmax, terms = sampled_setup(ax, ab, bx, bb, cx, cb)
     if area == 0.0:
         return
+    w0 = k0 >> 5
     for i in range(r0, r1 + 1):
         qa, qb, s0, d0, s1, d1 = sampled_row(ax, ab, ac, bx, bb, bc, cx, cb, cc, xmin, xmax,
                                              bmin, bmax, terms, i, nb, b_lo, b_hi)
+        xc = i + 0.5
         for q in range(qa, qb + 1):
-            sampled_pixel(ax, ab, bx, bb, cx, cb, area, s0, d0, s1, d1, i, q, words, nc, c_lo,
-                          c_hi, i0, j0, k0, depth_is_y, uv, alpha, threshold, use_alpha, f)
+            qc = q + 0.5
+            d = depth_index(span_depth(s0, d0, s1, d1, qc), nc)
+            if d < c_lo or d > c_hi:
+                continue
+            if use_alpha and not alpha_at(ax, ab, bx, bb, cx, cb, area, xc, qc,
+                                          uv, alpha, threshold, f):
+                continue
+            if depth_is_y:
+                or_bits(words, i - i0, d - j0, (q >> 5) - w0, 1 << (q & 31))
+            else:
+                or_bits(words, i - i0, q - j0, (d >> 5) - w0, 1 << (d & 31))
 
 
 @jit(inline="always")
@@ -689,11 +711,27 @@ def xproj_rows(ax, ay, az, bx, by, bz, cx, cy, cz, r0, r1, words, nx, ny, nz, i0
     area, box, pyz, sxy, sxz, plane = xproj_setup(ax, ay, az, bx, by, bz, cx, cy, cz)
     if area == 0.0:
         return
+    w0 = k0 >> 5
     for i in range(r0, r1 + 1):
         ja, jb, zs0, zs1 = xproj_row(sxy, sxz, box, i, ny, j0, jw1)
+        xc = i + 0.5
         for j in range(ja, jb + 1):
-            xproj_column(ax, ay, az, bx, by, bz, cx, cy, cz, area, box, pyz, plane, zs0, zs1, i, j,
-                         words, nx, nz, i0, j0, k0, kw1, uv, alpha, threshold, use_alpha, f)
+            yc = j + 0.5
+            lo, hi = apply_plane(zs0 - PIXEL_PAD, zs1 + PIXEL_PAD, plane[0], plane[1], plane[2],
+                                 plane[3], plane[4], xc, yc)
+            lo, hi = apply_terms(pyz, yc, max(lo, box[2]), min(hi, box[3]))
+            ka, kb = centre_span(lo, hi, nz)
+            ka = max(ka, k0)
+            kb = min(kb, kw1)
+            if ka > kb:
+                continue
+            s0, d0, s1, d1 = line_span(ay, az, ax, by, bz, bx, cy, cz, cx, yc)
+            for k in range(ka, kb + 1):
+                zc = k + 0.5
+                d = depth_index(span_depth(s0, d0, s1, d1, zc), nx)
+                if d == i and (not use_alpha or alpha_at(ay, az, by, bz, cy, cz, area, yc, zc,
+                                                         uv, alpha, threshold, f)):
+                    or_bits(words, i - i0, j - j0, (k >> 5) - w0, 1 << (k & 31))
 
 
 @jit

@@ -61,9 +61,11 @@ def work_items(verts, faces, nx, i0=0, i1=None):
     return expand_items(counts)
 
 
-@jit
-def _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
-                   i0, j0, k0, method, uv, alpha, threshold, use_alpha):
+@jit(inline="always")
+def _run_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+              method, uv, alpha, threshold, use_alpha):
+    """Lane ``lane``'s blocks of BLOCK items, each the shared per-item body
+    on its rows of the window (i0, j0, k0) of an nx x ny x nz grid."""
     n = item_face.shape[0]
     i1 = i0 + words.shape[0] - 1
     for blk in range(lane, (n + BLOCK - 1) // BLOCK, lanes):
@@ -76,17 +78,44 @@ def _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, 
                                 method, uv, alpha, threshold, use_alpha)
 
 
+@jit
+def _grid_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
+               uv, alpha, threshold, use_alpha):
+    # the whole grid: window (0, 0, 0) of the words' own shape, as constants
+    # the compiler folds into the per-item body (8 % faster than the same
+    # body with the window as variables, measured on the knot and the tree)
+    _run_lane(lane, lanes, verts, faces, item_face, item_piece, words, words.shape[0],
+              words.shape[1], nz, 0, 0, 0, method, uv, alpha, threshold, use_alpha)
+
+
+@jit
+def _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
+                 i0, j0, k0, method, uv, alpha, threshold, use_alpha):
+    _run_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+              method, uv, alpha, threshold, use_alpha)
+
+
+# Blocks of BLOCK items are dealt round-robin to ``lanes`` parallel lanes
+# (prange gives each thread a contiguous range of lanes): balanced and
+# cache-friendly.  Bits are set with atomic OR, so lanes never lose each
+# other's bits.  The lane body is a separate function: Numba compiles code
+# inside a prange body markedly slower (measured 1.7x).  Two drivers of the
+# one lane body: whole grids, and windows (tiles; compiled only when used).
+
 @pjit
-def _voxelize_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0, method,
-                    uv, alpha, threshold, use_alpha, lanes):
-    """Blocks of BLOCK items are dealt round-robin to ``lanes`` parallel
-    lanes (prange gives each thread a contiguous range of lanes): balanced
-    and cache-friendly.  Bits are set with atomic OR, so lanes never lose
-    each other's bits.  The lane body is a separate function: Numba compiles
-    code inside a prange body markedly slower (measured 1.7x)."""
+def _voxelize_grid_items(verts, faces, item_face, item_piece, words, nz, method,
+                         uv, alpha, threshold, use_alpha, lanes):
     for lane in prange(lanes):
-        _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
-                       i0, j0, k0, method, uv, alpha, threshold, use_alpha)
+        _grid_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
+                   uv, alpha, threshold, use_alpha)
+
+
+@pjit
+def _voxelize_window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                           method, uv, alpha, threshold, use_alpha, lanes):
+    for lane in prange(lanes):
+        _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
+                     i0, j0, k0, method, uv, alpha, threshold, use_alpha)
 
 
 def alpha_stand_ins(uv, alpha):
@@ -114,8 +143,13 @@ def voxelize_window(verts, faces, words, shape, start, method, uv=None, alpha=No
         return words
     uv, alpha, use_alpha = alpha_stand_ins(uv, alpha)
     lanes = 8 * numba.get_num_threads()
-    _voxelize_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0, method,
-                    uv, alpha, np.float32(threshold), use_alpha, lanes)
+    if (i0, j0, k0) == (0, 0, 0) and words.shape[:2] == (nx, ny) and 32 * words.shape[2] >= nz:
+        _voxelize_grid_items(verts, faces, item_face, item_piece, words, nz, method,
+                             uv, alpha, np.float32(threshold), use_alpha, lanes)
+    else:
+        _voxelize_window_items(verts, faces, item_face, item_piece, words, nx, ny, nz,
+                               i0, j0, k0, method, uv, alpha, np.float32(threshold), use_alpha,
+                               lanes)
     return words
 
 
