@@ -145,3 +145,31 @@ def glb_triangle(count=3, buffer_view=True, uri=None):
             "accessors": [accessor, {"bufferView": 1, "componentType": 5125, "count": 3,
                                      "type": "SCALAR"}]}
     return glb(gltf, b"" if uri is not None else pos + idx)
+
+
+def gzip_stream(raw_deflate, data=None):
+    """A gzip member around a raw deflate stream (CRC and size of ``data``
+    when given, else 0: a bomb's trailer is never reached)."""
+    crc, size = (zlib.crc32(data), len(data)) if data is not None else (0, 0)
+    return (b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x00\xff" + raw_deflate
+            + struct.pack("<II", crc, size & 0xFFFFFFFF))
+
+
+def nrrd_file(fields, body):
+    """An attached-data NRRD: magic, ``field: value`` lines, a blank line, body."""
+    head = "NRRD0004\n" + "".join(f"{k}: {v}\n" for k, v in fields.items()) + "\n"
+    return head.encode("ascii") + body
+
+
+def tiff_file(width, length, *, compression=1, strip=b"\0" * 16, bits=8):
+    """A one-page, one-strip baseline TIFF (little-endian) whose header says
+    ``width`` x ``length`` whatever ``strip`` holds."""
+    entries = [(256, 4, width), (257, 4, length), (258, 3, bits), (259, 3, compression),
+               (262, 3, 1), (273, 4, None), (277, 3, 1), (278, 4, length), (279, 4, len(strip))]
+    data_at = 8 + 2 + 12 * len(entries) + 4
+    out = b"II*\0" + struct.pack("<IH", 8, len(entries))
+    for tag, kind, value in entries:
+        value = data_at if value is None else value
+        out += struct.pack("<HHI", tag, kind, 1)
+        out += struct.pack("<HH", value, 0) if kind == 3 else struct.pack("<I", value)
+    return out + b"\0\0\0\0" + strip

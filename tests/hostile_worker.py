@@ -12,7 +12,8 @@ reader and a file; the answer says what the reader did:
   positive pitch);
 - ``{"outcome": "error", "type": ..., "message": ...}`` for an exception;
 - with ``"reference": true``, the same for the trusted reference decoder of
-  :mod:`ref_decode` under ``"reference"``.
+  :mod:`ref_decode` under ``"reference"``;
+- with ``"trace": true``, ``"peak"``: the most memory the call held at once.
 
 The parent side is :class:`Worker`: one child serves many requests (start-up
 costs about a second), so a fuzz run batches thousands of cases into one
@@ -79,13 +80,23 @@ def _describe_grid(g, np):
             "problems": problems}
 
 
-def _run(func, args, kwargs, np):
+def _run(func, args, kwargs, np, trace=False):
+    import tracemalloc
     t0 = time.perf_counter()
+    if trace:
+        tracemalloc.start()
     try:
-        out = _describe_grid(func(*args, **kwargs), np)
+        result = func(*args, **kwargs)
+        peak = tracemalloc.get_traced_memory()[1] if trace else None
+        out = _describe_grid(result, np)
+        del result
     except BaseException as exc:  # noqa: BLE001 - report every outcome to the parent
+        peak = tracemalloc.get_traced_memory()[1] if trace else None
         out = {"outcome": "error", "type": type(exc).__name__, "message": str(exc),
                "mro": [c.__name__ for c in type(exc).__mro__]}
+    if trace:
+        tracemalloc.stop()
+        out["peak"] = peak
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -110,6 +121,9 @@ def child():
             importlib.import_module(module)
         except ImportError:
             pass
+    # compile count() now: JIT compilation under the limit would fail for the
+    # compiler's memory, not the reader's
+    hivox.BitGrid.empty((1, 1, 1)).count()
     limit = max(MEMORY_LIMIT, _vm_bytes() + (512 << 20))
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     print(json.dumps({"ready": True, "limit": limit}), flush=True)
@@ -118,7 +132,8 @@ def child():
         if req["reader"] not in funcs:
             print(json.dumps({"outcome": "missing"}), flush=True)
             continue
-        out = _run(funcs[req["reader"]], [req["path"]] + req["args"], req["kwargs"], np)
+        out = _run(funcs[req["reader"]], [req["path"]] + req["args"], req["kwargs"], np,
+                   req.get("trace", False))
         if req.get("reference"):
             ref = getattr(ref_decode, req["reader"], None)
             out["reference"] = (_run(ref, [req["path"]], {}, np) if ref is not None
@@ -158,11 +173,15 @@ class Worker:
         line = self.proc.stdout.readline()
         return json.loads(line) if line else {}
 
-    def read(self, reader, path, *, reference=False, args=(), kwargs=None, timeout=None):
+    def read(self, reader, path, *, reference=False, trace=False, args=(), kwargs=None,
+             timeout=None):
+        """The child's answer for ``reader(path, *args, **kwargs)``; ``trace``
+        adds ``"peak"``, the most memory the call held at once (tracemalloc:
+        NumPy arrays and Python objects, zlib's output included)."""
         if self.proc is None or self.proc.poll() is not None:
             self._start()
         req = {"reader": reader, "path": os.fspath(path), "reference": reference,
-               "args": list(args), "kwargs": kwargs or {}}
+               "trace": trace, "args": list(args), "kwargs": kwargs or {}}
         self.proc.stdin.write(json.dumps(req) + "\n")
         self.proc.stdin.flush()
         t0 = time.perf_counter()

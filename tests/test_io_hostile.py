@@ -8,8 +8,8 @@ inflates what a header claims fails there with a ``MemoryError`` (or dies)
 instead of taking the machine down, so these tests fail on such a reader
 rather than hang."""
 
-import gzip
-import os
+import bz2
+import importlib.util
 import struct
 import zlib
 
@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 
 import hivox
-from hivox.io import FormatError
 
-from hostile_files import (deflate_bomb, glb_triangle, member, npy_bytes, npy_header,
-                           npz_file, npz_members, zip_archive)
+from hostile_files import (deflate, deflate_bomb, glb_triangle, gzip_stream, member, npy_bytes,
+                           npy_header, npz_file, npz_members, nrrd_file, tiff_file, zip_archive)
 from hostile_worker import Worker, judge
 
 
@@ -31,20 +30,28 @@ def worker():
     w.close()
 
 
+#: a refused file may not make the reader hold more than this at once
+MAX_PEAK = 64 << 20
+
+
 def _read(worker, tmp_path, name, data, reader, **options):
     path = tmp_path / name
     path.write_bytes(data)
-    answer = worker.read(reader, path, **options)
+    answer = worker.read(reader, path, trace=True, **options)
     verdict = judge(answer, path, reader)
     assert verdict is None, verdict
     return answer
 
 
 def _refused(worker, tmp_path, name, data, reader, *words, **options):
-    """Read ``data`` as ``name``: it must be refused with an error naming the
-    file and containing each of ``words``."""
+    """Read ``data`` as ``name``: it must be refused from what it declares,
+    with an error naming the file and containing each of ``words``, without
+    running out of memory on the way (no MemoryError inside, and at most
+    :data:`MAX_PEAK` held at once)."""
     answer = _read(worker, tmp_path, name, data, reader, **options)
     assert answer["outcome"] == "error", f"{name} was read as {answer}"
+    assert "MemoryError" not in answer["message"], answer["message"]
+    assert answer["peak"] <= MAX_PEAK, f"{name}: {answer['peak']} bytes held before refusing"
     for w in words:
         assert w in answer["message"], answer["message"]
     return answer
@@ -182,3 +189,119 @@ def test_npz_words_in_either_byte_order_load(tmp_path, rng):
                           replace={"words": npy_bytes(fortran)})
     (tmp_path / "f.npz").write_bytes(npz_file(members))
     assert hivox.load(tmp_path / "f.npz") == g
+
+
+# ---------------------------------------------------------------------- .nrrd
+
+NRRD = {"type": "uint8", "dimension": 3, "sizes": "2 2 2", "encoding": "raw"}
+VOXELS = bytes([1, 0, 0, 1, 0, 1, 1, 0])
+
+
+def _nrrd(**fields):
+    return {**NRRD, **{k.replace("_", " "): v for k, v in fields.items()}}
+
+
+needs_nrrd = pytest.mark.skipif(importlib.util.find_spec("nrrd") is None,
+                                reason="pynrrd not installed")
+
+
+@needs_nrrd
+def test_nrrd_gzip_bomb_is_inflated_no_further_than_its_sizes(worker, tmp_path):
+    """sizes 2 2 2, and 4 GiB of gzip'd zeros: at most 8 bytes (+1) inflated."""
+    data = nrrd_file(_nrrd(encoding="gzip"), gzip_stream(deflate_bomb(VOXELS, 2 ** 32)))
+    _refused(worker, tmp_path, "bomb.nrrd", data, "nrrd", "more than the 8 bytes")
+
+
+@needs_nrrd
+def test_nrrd_bzip2_bomb_is_inflated_no_further_than_its_sizes(worker, tmp_path):
+    data = nrrd_file(_nrrd(encoding="bzip2"), bz2.compress(bytes(1 << 24)))
+    _refused(worker, tmp_path, "bomb.nrrd", data, "nrrd", "more than the 8 bytes")
+
+
+@needs_nrrd
+def test_nrrd_sizes_past_memory_are_refused_before_inflating(worker, tmp_path):
+    """The words (1 GiB) would fit; the dense doubles pynrrd builds (32 GiB)
+    do not, and the 4 MB gzip body could not hold them anyway."""
+    data = nrrd_file(_nrrd(encoding="gzip", sizes="2048 2048 1024", type="double",
+                           endian="little"), gzip_stream(deflate_bomb(b"", 2 ** 32)))
+    answer = _refused(worker, tmp_path, "big.nrrd", data, "nrrd", "(2048, 2048, 1024)")
+    assert answer["type"] in ("MemoryError", "FormatError")
+
+
+@needs_nrrd
+def test_nrrd_detached_data_file_is_not_opened(worker, tmp_path):
+    """'data file: /dev/zero' would make the reader read forever."""
+    data = nrrd_file(_nrrd(data_file="/dev/zero"), b"")
+    _refused(worker, tmp_path, "detached.nrrd", data, "nrrd", "'data file'")
+
+
+@needs_nrrd
+def test_nrrd_line_skip_past_the_end_is_refused(worker, tmp_path):
+    """'line skip: 10**12' on a short file: one readline per skipped line
+    (pynrrd's loop) never ends."""
+    data = nrrd_file(_nrrd(line_skip=10 ** 12), VOXELS)
+    _refused(worker, tmp_path, "skip.nrrd", data, "nrrd", "'line skip'")
+
+
+@needs_nrrd
+@pytest.mark.parametrize("body, words", [(VOXELS[:7], "truncated"), (VOXELS + b"\0", "more than")])
+def test_nrrd_raw_body_must_match_its_sizes(worker, tmp_path, body, words):
+    _refused(worker, tmp_path, "raw.nrrd", nrrd_file(_nrrd(), body), "nrrd", words)
+
+
+@needs_nrrd
+def test_nrrd_ascii_sizes_past_the_bytes_present_are_refused(worker, tmp_path):
+    data = nrrd_file(_nrrd(encoding="ascii", sizes="1000 1000 1000"), b"1 0 0 1\n0 1 1 0\n")
+    _refused(worker, tmp_path, "ascii.nrrd", data, "nrrd", "truncated")
+
+
+@needs_nrrd
+@pytest.mark.parametrize("fields, body", [
+    ({}, VOXELS), ({"encoding": "gzip"}, gzip_stream(deflate(VOXELS), VOXELS)),
+    ({"encoding": "bzip2"}, bz2.compress(VOXELS)), ({"encoding": "ascii"}, b"1 0 0 1\n0 1\n1 0\n"),
+    ({"byte skip": -1}, b"junk" + VOXELS), ({"byte skip": 3, "line skip": 1}, b"x\nabc" + VOXELS),
+    ({"type": "short", "endian": "big"}, np.array(list(VOXELS), ">i2").tobytes()),
+])
+def test_nrrd_encodings_read_as_pynrrd_reads_them(worker, tmp_path, fields, body):
+    answer = _read(worker, tmp_path, "ok.nrrd", nrrd_file({**NRRD, **fields}, body), "nrrd",
+                   reference=True)
+    assert answer["outcome"] == "grid" and answer["count"] == 4
+    assert answer["reference"]["outcome"] == "grid"
+
+
+# ----------------------------------------------------------------- .npy, .tif
+
+def test_npy_header_length_field_is_bounded(worker, tmp_path):
+    data = b"\x93NUMPY\x02\x00" + struct.pack("<I", 2 ** 31) + bytes(100)
+    _refused(worker, tmp_path, "h.npy", data, "npy", "header of 2147483648 bytes")
+
+
+def test_npy_shape_past_the_bytes_present_is_refused(worker, tmp_path):
+    data = npy_header((4096, 4096, 4096), "|b1") + bytes(100)
+    _refused(worker, tmp_path, "big.npy", data, "npy", "truncated")
+
+
+needs_tifffile = pytest.mark.skipif(importlib.util.find_spec("tifffile") is None,
+                                    reason="tifffile not installed")
+
+
+@needs_tifffile
+def test_tif_header_claiming_more_than_the_file_holds_is_refused_before_allocating(
+        worker, tmp_path):
+    """65535 x 65535 pixels from a 138-byte file: tifffile would allocate
+    the 4 GiB page before reading its 16-byte strip."""
+    _refused(worker, tmp_path, "big.tif", tiff_file(65535, 65535), "tif", "(65535, 65535)")
+
+
+@needs_tifffile
+def test_tif_compressed_page_claiming_more_than_its_ratio_is_refused(worker, tmp_path):
+    strip = zlib.compress(bytes(1 << 24), 9)
+    _refused(worker, tmp_path, "bomb.tif", tiff_file(65535, 32768, compression=8, strip=strip),
+             "tif", "compressed bytes")
+
+
+@needs_tifffile
+def test_tif_hand_made_page_reads(worker, tmp_path):
+    answer = _read(worker, tmp_path, "ok.tif", tiff_file(4, 4, strip=bytes([0, 255] * 8)), "tif",
+                   reference=True)
+    assert answer["outcome"] == "grid" and answer["shape"] == [4, 4, 1] and answer["count"] == 8

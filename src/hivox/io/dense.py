@@ -11,21 +11,41 @@ format   array                       placement
                                      origin`` = centre of voxel 0 (NRRD's rule)
 =======  ==========================  =============================================
 
-Readers accept any integer, float or bool data (nonzero = set) and validate
-the header's shape against memory and the file's size before reading the
-body.  The .npy writer streams one chunk of x slabs at a time; the .tif and
+Readers accept any integer, float or bool data (nonzero = set).  Before a
+body is read, the header's shape is checked against memory (the grid's words,
+and the dense array where the reader holds one: .tif and .nrrd) and against
+the file: an uncompressed body must be present in full; a compressed one may
+not claim more than its method can inflate from the bytes present, and is
+inflated through a bounded reader (never past what the header declares).
+The .npy reader memory-maps the file and packs one chunk of x slabs at a
+time.  The .npy writer streams one chunk of x slabs at a time; the .tif and
 .nrrd writers hold the dense uint8 volume (their libraries take whole arrays).
+
+NRRD bodies are decoded here, not by pynrrd (whose reader inflates a gzip
+body whole, and follows a ``data file`` field to any path): ``raw``,
+``gzip``, ``bzip2`` and ``ascii`` encodings, ``line skip`` and ``byte skip``
+(``byte skip: -1`` for raw data only); detached data (``data file``) is
+refused, a file never makes the reader open another one.
 """
 
+import bz2
 import io
 import os
+import warnings
+import zlib
 
 import numpy as np
 
 from ..grid import BitGrid, check_shape, words_shape
 from . import FormatError
+from ._limits import (MAX_DEFLATE_RATIO, READ_CHUNK, allocating, check_bytes, read_exactly,
+                      read_npy_header)
 from ._words import dense_chunks, host_words, pack, x_chunks, z_slice
 from .atomic import atomic_open
+
+#: a TIFF decoder (deflate, LZW, PackBits, ...) inflates at most this many
+#: bytes per stored byte (LZW's bound, the loosest of them, is about 2730)
+MAX_TIFF_RATIO = 4096
 
 
 def _check(shape, path):
@@ -40,12 +60,13 @@ def _check_dtype(dtype, path):
         raise FormatError(f"{path}: voxel data of dtype {dtype} is not bool, integer or float")
 
 
-def _pack_array(a, shape):
+def _pack_array(a, shape, path):
     """Words of a dense (nx, ny, nz) array-like (memory-mapped is fine),
     packed one chunk of x slabs at a time."""
-    words = np.zeros(words_shape(shape), np.uint32)
-    for x0, x1 in x_chunks(shape):
-        words[x0:x1] = pack(np.asarray(a[x0:x1]) != 0)
+    with allocating(path, "the grid's words"):
+        words = np.zeros(words_shape(shape), np.uint32)
+        for x0, x1 in x_chunks(shape):
+            words[x0:x1] = pack(np.asarray(a[x0:x1]) != 0)
     return words
 
 
@@ -65,13 +86,7 @@ def read_npy(path):
     """Read a 3D .npy array (nonzero = set) as a grid with origin 0, pitch 1."""
     path = os.fspath(path)
     with open(path, "rb") as fh:
-        try:
-            version = np.lib.format.read_magic(fh)
-            shape, fortran, dtype = (np.lib.format.read_array_header_1_0(fh) if version == (1, 0)
-                                     else np.lib.format.read_array_header_2_0(fh))
-        except Exception as exc:  # noqa: BLE001 - NumPy raises several types here
-            raise FormatError(f"{path}: not a valid .npy file ({exc})") from None
-        offset = fh.tell()
+        shape, fortran, dtype, offset = read_npy_header(fh, path, "the .npy file")
     if len(shape) != 3 or min(shape, default=0) < 1:
         raise FormatError(f"{path}: .npy array must be 3D and non-empty, got shape {shape}")
     _check_dtype(dtype, path)
@@ -83,7 +98,7 @@ def read_npy(path):
     a = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape,
                   order="F" if fortran else "C")
     try:
-        words = _pack_array(a, shape)
+        words = _pack_array(a, shape, path)
     finally:
         del a
     return BitGrid(words, shape)
@@ -136,11 +151,16 @@ def read_tif(path):
             shp = (1,) + shp
         if len(shp) != 3:
             raise FormatError(f"{path}: TIFF volume must be (z, y, x), got shape {series.shape}")
-        _check_dtype(np.dtype(series.dtype), path)
+        dtype = np.dtype(series.dtype)
+        _check_dtype(dtype, path)
         nz, ny, nx = shp
         shape = _check((nx, ny, nz), path)
+        _check_tif_size(tif, series, nx * ny * nz * dtype.itemsize, path)
         try:
-            data = series.asarray().reshape(nz, ny, nx)
+            with allocating(path, "the TIFF volume"):
+                data = series.asarray().reshape(nz, ny, nx)
+        except MemoryError:
+            raise
         except Exception as exc:  # noqa: BLE001 - truncated strips, bad compression, ...
             raise FormatError(f"{path}: could not read the TIFF pages ({type(exc).__name__}: "
                               f"{exc})") from None
@@ -148,8 +168,27 @@ def read_tif(path):
     origin, pitch = _meta_vec(meta, "hivox_origin", 0.0), _meta_vec(meta, "hivox_pitch", 1.0)
     if np.any(pitch <= 0):
         raise FormatError(f"{path}: hivox_pitch must be positive, got {pitch.tolist()}")
-    words = _pack_array(data.transpose(2, 1, 0), shape)
+    words = _pack_array(data.transpose(2, 1, 0), shape, path)
     return BitGrid(words, shape, origin, pitch)
+
+
+def _check_tif_size(tif, series, nbytes, path):
+    """The volume's dense bytes against memory and against the file: no more
+    than the file holds when every page is stored uncompressed, no more than
+    :data:`MAX_TIFF_RATIO` times it otherwise (tifffile allocates the whole
+    volume before it reads a strip)."""
+    check_bytes(nbytes, path, f"the TIFF volume {tuple(series.shape)} {series.dtype}")
+    size = os.path.getsize(path)
+    try:
+        compressed = any(int(getattr(p, "compression", 1)) != 1 for p in series.pages
+                         if p is not None)
+    except Exception as exc:  # noqa: BLE001 - a broken page list
+        raise FormatError(f"{path}: invalid TIFF pages ({type(exc).__name__}: {exc})") from None
+    limit = size * (MAX_TIFF_RATIO if compressed else 1)
+    if nbytes > limit:
+        raise FormatError(f"{path}: TIFF header claims a {tuple(series.shape)} {series.dtype} "
+                          f"volume ({nbytes} bytes), more than the file's {size} "
+                          f"{'compressed ' if compressed else ''}bytes can hold")
 
 
 def _meta_vec(meta, key, default):
@@ -183,8 +222,13 @@ def read_nrrd(path):
             header = nrrd.read_header(fh)
         except Exception as exc:  # noqa: BLE001 - pynrrd raises several types
             raise FormatError(f"{path}: not a valid NRRD header ({exc})") from None
-        sizes = [int(s) for s in np.atleast_1d(header.get("sizes", []))]
-        if int(header.get("dimension", 0)) != 3 or len(sizes) != 3 or min(sizes) < 1:
+        try:
+            sizes = [int(s) for s in np.atleast_1d(header.get("sizes", []))]
+            dimension = int(header.get("dimension", 0))
+        except (TypeError, ValueError, OverflowError):
+            raise FormatError(f"{path}: NRRD 'sizes' must be integers, got "
+                              f"{header.get('sizes')!r}") from None
+        if dimension != 3 or len(sizes) != 3 or min(sizes) < 1:
             raise FormatError(f"{path}: NRRD volume must have 3 axes, got sizes {sizes}")
         shape = _check(sizes, path)
         try:
@@ -193,15 +237,145 @@ def read_nrrd(path):
             if isinstance(exc, FormatError):
                 raise
             raise FormatError(f"{path}: invalid NRRD placement fields ({exc})") from None
+        data = _nrrd_data(header, fh, path, shape)
+    return BitGrid(_pack_array(data, shape, path), shape, origin, pitch)
+
+
+_NRRD_TYPES = {}
+for _names, _code in ((("signed char", "int8", "int8_t"), "i1"),
+                      (("uchar", "unsigned char", "uint8", "uint8_t"), "u1"),
+                      (("short", "short int", "signed short", "signed short int", "int16",
+                        "int16_t"), "i2"),
+                      (("ushort", "unsigned short", "unsigned short int", "uint16", "uint16_t"),
+                       "u2"),
+                      (("int", "signed int", "int32", "int32_t"), "i4"),
+                      (("uint", "unsigned int", "uint32", "uint32_t"), "u4"),
+                      (("longlong", "long long", "long long int", "signed long long",
+                        "signed long long int", "int64", "int64_t"), "i8"),
+                      (("ulonglong", "unsigned long long", "unsigned long long int", "uint64",
+                        "uint64_t"), "u8"),
+                      (("float",), "f4"), (("double",), "f8")):
+    for _name in _names:
+        _NRRD_TYPES[_name] = _code
+
+
+def _nrrd_int(header, keys, path, default):
+    for key in keys:
+        if key in header:
+            try:
+                return int(header[key])
+            except (TypeError, ValueError, OverflowError):
+                raise FormatError(f"{path}: NRRD {key!r} must be an integer, got "
+                                  f"{header[key]!r}") from None
+    return default
+
+
+def _nrrd_data(header, fh, path, shape):
+    """The (x, y, z) voxel array of the body at ``fh``, its size checked
+    against memory and the file before it is read (see the module
+    docstring for the encodings read)."""
+    for key in ("data file", "datafile"):
+        if key in header:
+            raise FormatError(f"{path}: NRRD {key!r} (detached data) is not read; a .nrrd file "
+                              f"must hold its data")
+    kind = str(header.get("type", "")).strip().lower()
+    if kind not in _NRRD_TYPES:
+        raise FormatError(f"{path}: NRRD 'type' {header.get('type')!r} is not a number type")
+    encoding = str(header.get("encoding", "")).strip().lower()
+    dtype = np.dtype(_NRRD_TYPES[kind])
+    if dtype.itemsize > 1 and encoding not in ("ascii", "text", "txt"):
+        endian = str(header.get("endian", "")).strip().lower()
+        if endian not in ("little", "big"):
+            raise FormatError(f"{path}: NRRD 'endian' must be 'little' or 'big' for {kind} "
+                              f"data, got {header.get('endian')!r}")
+        dtype = dtype.newbyteorder("<" if endian == "little" else ">")
+    n = shape[0] * shape[1] * shape[2]
+    nbytes = n * dtype.itemsize
+    check_bytes(nbytes, path, f"the NRRD volume {shape} {kind}")
+    line_skip = _nrrd_int(header, ("line skip", "lineskip"), path, 0)
+    byte_skip = _nrrd_int(header, ("byte skip", "byteskip"), path, 0)
+    if line_skip < 0 or byte_skip < -1:
+        raise FormatError(f"{path}: NRRD 'line skip' ({line_skip}) must be >= 0 and 'byte skip' "
+                          f"({byte_skip}) >= -1")
+    for _ in range(line_skip):
+        if not fh.readline():
+            raise FormatError(f"{path}: NRRD 'line skip' {line_skip} runs past the end of the file")
+    size = os.fstat(fh.fileno()).st_size
+    what = f"the NRRD data ({shape} {kind}, {encoding})"
+    if encoding == "raw":
+        start = size - nbytes if byte_skip == -1 else fh.tell() + byte_skip
+        if start < fh.tell() or size - start < nbytes:
+            raise FormatError(f"{path}: NRRD raw data is truncated: sizes {shape} of {kind} need "
+                              f"{nbytes} bytes, the file holds {max(0, size - start)}")
+        fh.seek(start)
+        raw = read_exactly(fh, nbytes, path, what)
+    elif encoding in ("gzip", "gz", "bzip2", "bz2"):
+        if byte_skip == -1 or byte_skip > READ_CHUNK:
+            raise FormatError(f"{path}: NRRD 'byte skip' {byte_skip} with {encoding} data is not "
+                              f"read (0..{READ_CHUNK})")
+        gz = encoding in ("gzip", "gz")
+        if gz and nbytes + byte_skip > MAX_DEFLATE_RATIO * (size - fh.tell()) + 1024:
+            raise FormatError(f"{path}: NRRD sizes {shape} of {kind} need {nbytes} bytes, more "
+                              f"than the file's {size - fh.tell()} gzip bytes can hold")
+        decoder = zlib.decompressobj(zlib.MAX_WBITS | 16) if gz else bz2.BZ2Decompressor()
+        raw = read_exactly(_Inflating(fh, decoder, path, encoding), nbytes + byte_skip, path,
+                           what)[byte_skip:]
+    elif encoding in ("ascii", "text", "txt"):
+        if byte_skip == -1:
+            raise FormatError(f"{path}: NRRD 'byte skip' -1 with ascii data is not read")
+        fh.seek(byte_skip, os.SEEK_CUR)
+        left = max(0, size - fh.tell())
+        if n > left // 2 + 1:
+            raise FormatError(f"{path}: NRRD ascii data is truncated: sizes {shape} need {n} "
+                              f"numbers, the file's {left} bytes hold at most {left // 2 + 1}")
+        check_bytes(8 * (left // 2 + 1) + left, path, what)
+        text = fh.read().decode("ascii", "replace")
         try:
-            data = nrrd.read_data(header, fh, path)
-        except Exception as exc:  # noqa: BLE001 - truncated gzip, bad type, ...
-            raise FormatError(f"{path}: could not read the NRRD data ({type(exc).__name__}: "
-                              f"{exc})") from None
-    if tuple(data.shape) != shape:
-        raise FormatError(f"{path}: NRRD data has shape {data.shape}, the header says {shape}")
-    _check_dtype(data.dtype, path)
-    return BitGrid(_pack_array(data, shape), shape, origin, pitch)
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", DeprecationWarning)
+                values = np.fromstring(text, dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            raise FormatError(f"{path}: NRRD ascii data holds something other than "
+                              f"numbers") from None
+        if values.size != n:
+            raise FormatError(f"{path}: NRRD ascii data holds {values.size} numbers; sizes "
+                              f"{shape} need {n}")
+        return values.reshape(shape[::-1]).transpose(2, 1, 0)
+    else:
+        raise FormatError(f"{path}: NRRD 'encoding' {header.get('encoding')!r} is not read "
+                          f"(raw, gzip, bzip2 and ascii are)")
+    # NRRD's first axis is the fastest: (x, y, z) is C order (z, y, x)
+    return raw.view(dtype).reshape(shape[::-1]).transpose(2, 1, 0)
+
+
+class _Inflating:
+    """A ``read(n)`` stream of the inflated body, inflating at most ``n``
+    bytes per call (zlib's and bz2's ``max_length``), so a bomb is never
+    inflated past what the caller asks for; the compressed stream ends the
+    data (bytes after it are ignored, as in a gzip file's trailing padding)."""
+
+    def __init__(self, fh, decoder, path, encoding):
+        self.fh, self.decoder, self.path, self.encoding = fh, decoder, path, encoding
+
+    def read(self, n):
+        d = self.decoder
+        while not d.eof:
+            if isinstance(d, bz2.BZ2Decompressor):
+                data = self.fh.read(READ_CHUNK) if d.needs_input else b""
+                if d.needs_input and not data:
+                    break
+            else:
+                data = d.unconsumed_tail or self.fh.read(READ_CHUNK)
+                if not data:
+                    break
+            try:
+                out = d.decompress(data, n)
+            except (OSError, EOFError, ValueError, zlib.error) as exc:
+                raise FormatError(f"{self.path}: corrupt NRRD {self.encoding} data "
+                                  f"({exc})") from None
+            if out:
+                return out
+        return b""
 
 
 def _nrrd_placement(header, path):
