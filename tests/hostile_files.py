@@ -173,3 +173,34 @@ def tiff_file(width, length, *, compression=1, strip=b"\0" * 16, bits=8):
         out += struct.pack("<HHI", tag, kind, 1)
         out += struct.pack("<HH", value, 0) if kind == 3 else struct.pack("<I", value)
     return out + b"\0\0\0\0" + strip
+
+
+def vox_file(models, nodes=b""):
+    """A MagicaVoxel file: ``models`` is a list of (size, xyz uint8 (K, 3))."""
+    def chunk(cid, content=b"", children=b""):
+        return cid + struct.pack("<ii", len(content), len(children)) + content + children
+    body = b""
+    for size, xyz in models:
+        xyzi = np.empty((len(xyz), 4), np.uint8)
+        xyzi[:, :3] = xyz
+        xyzi[:, 3] = 1
+        body += chunk(b"SIZE", struct.pack("<iii", *size))
+        body += chunk(b"XYZI", struct.pack("<i", len(xyz)) + xyzi.tobytes())
+    return b"VOX " + struct.pack("<i", 150) + chunk(b"MAIN", b"", body + nodes)
+
+
+def vox_instances(model, copies):
+    """Scene graph nodes: root transform 0 -> group 1 -> ``copies`` transforms,
+    each to a shape node of ``model``, all at the same translation."""
+    def chunk(cid, content):
+        return cid + struct.pack("<ii", len(content), 0) + content
+    empty = struct.pack("<i", 0)
+    out = chunk(b"nTRN", struct.pack("<i", 0) + empty + struct.pack("<iiii", 1, -1, -1, 0))
+    kids = [2 + 2 * i for i in range(copies)]
+    out += chunk(b"nGRP", struct.pack("<i", 1) + empty + struct.pack(f"<i{copies}i", copies, *kids))
+    for i in range(copies):
+        out += chunk(b"nTRN", struct.pack("<i", 2 + 2 * i) + empty
+                     + struct.pack("<iiii", 3 + 2 * i, -1, 0, 0))
+        out += chunk(b"nSHP", struct.pack("<i", 3 + 2 * i) + empty + struct.pack("<ii", 1, model)
+                     + empty)
+    return out

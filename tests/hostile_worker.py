@@ -69,7 +69,9 @@ def _describe_grid(g, np):
         nz = g.shape[2]
         if nz % 32 and np.any(w[:, :, -1] >> np.uint32(nz % 32)):
             problems.append(f"bits set past nz={nz}")
-        pop = int(np.unpackbits(np.ascontiguousarray(w).view(np.uint8)).sum(dtype=np.int64))
+        flat = np.ascontiguousarray(w).reshape(-1).view(np.uint8)
+        pop = sum(int(np.unpackbits(flat[i:i + (1 << 20)]).sum(dtype=np.int64))
+                  for i in range(0, flat.size, 1 << 20))
         if g.count() != pop:
             problems.append(f"count() {g.count()} != popcount {pop}")
     if not (np.all(np.isfinite(g.origin)) and np.all(np.isfinite(g.pitch)) and np.all(g.pitch > 0)):

@@ -10,16 +10,21 @@ rather than hang."""
 
 import bz2
 import importlib.util
+import os
 import struct
 import zlib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import hivox
+from hivox.io import FormatError
 
 from hostile_files import (deflate, deflate_bomb, glb_triangle, gzip_stream, member, npy_bytes,
-                           npy_header, npz_file, npz_members, nrrd_file, tiff_file, zip_archive)
+                           npy_header, npz_file, npz_members, nrrd_file, tiff_file, vox_file,
+                           vox_instances, zip_archive)
 from hostile_worker import Worker, judge
 
 
@@ -305,3 +310,211 @@ def test_tif_hand_made_page_reads(worker, tmp_path):
     answer = _read(worker, tmp_path, "ok.tif", tiff_file(4, 4, strip=bytes([0, 255] * 8)), "tif",
                    reference=True)
     assert answer["outcome"] == "grid" and answer["shape"] == [4, 4, 1] and answer["count"] == 8
+
+
+# -------------------------------------------------------------------- binvox
+
+def _binvox(dim="4 4 4", scale="1.0", body=bytes([0, 64]), extra=""):
+    return (f"#binvox 1\ndim {dim}\ntranslate 0 0 0\nscale {scale}\n{extra}data\n".encode("ascii")
+            + body)
+
+
+def test_binvox_scale_too_small_for_its_dim_is_refused_naming_the_file(worker, tmp_path):
+    """scale 5e-324 over dim 4 is a voxel size of 0."""
+    _refused(worker, tmp_path, "tiny.binvox", _binvox(scale="5e-324"), "binvox", "'scale'")
+
+
+def test_binvox_second_dim_line_is_refused(worker, tmp_path):
+    data = _binvox(extra="dim 8 8 8\n", body=bytes([0, 255, 0, 255]) + bytes([0, 2]))
+    _refused(worker, tmp_path, "two.binvox", data, "binvox", "two 'dim' lines")
+
+
+@pytest.mark.parametrize("body, words", [(bytes([0, 255, 1, 255]), "overrun"),
+                                         (bytes([0, 63]), "truncated"),
+                                         (bytes([0, 0, 0, 64]), "count 0"),
+                                         (bytes([2, 64]), "value 2")])
+def test_binvox_runs_must_cover_exactly_the_declared_voxels(worker, tmp_path, body, words):
+    _refused(worker, tmp_path, "runs.binvox", _binvox(body=body), "binvox", words)
+
+
+def test_binvox_dim_past_memory_is_refused_before_allocating(worker, tmp_path):
+    data = _binvox(dim="100000 100000 100000", body=bytes([0, 255]) * 16)
+    answer = _refused(worker, tmp_path, "big.binvox", data, "binvox", "100000^3")
+    assert answer["type"] == "MemoryError"
+
+
+# ----------------------------------------------------------------------- .vox
+
+FULL_64 = np.argwhere(np.ones((64, 64, 64), bool)).astype(np.uint8)
+
+
+def test_vox_model_instanced_over_itself_is_refused_before_writing(worker, tmp_path):
+    """One full 64^3 model placed 4096 times at the same spot by 280 KB of
+    scene graph: 10^9 voxel writes (24 GiB of indices) into a 64^3 grid."""
+    data = vox_file([((64, 64, 64), FULL_64)], vox_instances(0, 4096))
+    _refused(worker, tmp_path, "instances.vox", data, "vox", "placed models")
+
+
+def test_vox_model_instanced_a_few_times_side_by_side_reads(worker, tmp_path):
+    one = np.array([[0, 0, 0], [1, 1, 1]], np.uint8)
+    data = vox_file([((2, 2, 2), one)], vox_instances(0, 3))
+    answer = _read(worker, tmp_path, "three.vox", data, "vox", reference=True)
+    assert answer["outcome"] == "grid" and answer["count"] == 2
+
+
+@pytest.mark.parametrize("patch, words", [
+    ((24, struct.pack("<i", 10 ** 9)), "more than its parent holds"),     # SIZE content size
+    ((32, struct.pack("<iii", 0, 4, 4)), "sizes are 1..256"),              # SIZE values
+    ((56, struct.pack("<i", 10 ** 8)), "claims 100000000 voxels"),         # XYZI count
+])
+def test_vox_header_fields_past_the_bytes_present_are_refused(worker, tmp_path, patch, words):
+    data = bytearray(vox_file([((4, 4, 4), np.array([[1, 2, 3]], np.uint8))]))
+    at, value = patch
+    data[at:at + len(value)] = value
+    _refused(worker, tmp_path, "patched.vox", bytes(data), "vox", words)
+
+
+# ----------------------------------------------------------------------- .ply
+
+PLY_HEAD = ("ply\nformat {fmt} 1.0\ncomment hivox shape 4 4 4\ncomment hivox origin 0 0 0\n"
+            "comment hivox pitch 1 1 1\nelement vertex {count}\n{props}{more}end_header\n")
+XYZ = "property float x\nproperty float y\nproperty float z\n"
+
+
+def _ply(count="1", body=b"0.5 0.5 0.5\n", fmt="ascii", props=XYZ, more=""):
+    return PLY_HEAD.format(fmt=fmt, count=count, props=props, more=more).encode("ascii") + body
+
+
+def test_ply_element_count_of_thousands_of_digits_is_refused_naming_the_file(worker, tmp_path):
+    _refused(worker, tmp_path, "digits.ply", _ply(count="9" * 5000), "ply", "element")
+
+
+def test_ply_vertex_property_named_twice_is_refused(worker, tmp_path):
+    _refused(worker, tmp_path, "twice.ply", _ply(props=XYZ + "property float x\n"), "ply",
+             "two properties named 'x'")
+
+
+@pytest.mark.parametrize("fmt, body", [("ascii", b"0.5 0.5 0.5\n"),
+                                       ("binary_little_endian", bytes(12))])
+def test_ply_vertex_count_past_the_bytes_present_is_refused(worker, tmp_path, fmt, body):
+    _refused(worker, tmp_path, "count.ply", _ply(count=str(10 ** 15), fmt=fmt, body=body), "ply",
+             "truncated")
+
+
+def test_ply_later_elements_with_list_properties_are_skipped(worker, tmp_path):
+    more = "element face 1\nproperty list uchar int vertex_indices\n"
+    data = _ply(count="2", body=b"0.5 0.5 0.5\n1.5 2.5 3.5\n3 0 1 1\n", more=more)
+    answer = _read(worker, tmp_path, "mesh.ply", data, "ply")
+    assert answer["outcome"] == "grid" and answer["count"] == 2
+
+
+# --------------------------------------------------------------------- meshes
+
+EMPTY_MESHES = {"empty.obj": b"", "comments.obj": b"# nothing\n# here\n",
+                "vertices.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\n",
+                "empty.stl": b"solid empty\nendsolid empty\n"}
+
+
+@pytest.mark.skipif(importlib.util.find_spec("trimesh") is None, reason="trimesh not installed")
+@pytest.mark.parametrize("name", sorted(EMPTY_MESHES))
+def test_mesh_file_without_triangles_is_an_error_naming_the_file(tmp_path, name):
+    from hivox.io import FormatError
+    from hivox.io.mesh import load_mesh_file
+    path = tmp_path / name
+    path.write_bytes(EMPTY_MESHES[name])
+    with pytest.raises(FormatError, match="holds no triangles") as info:
+        load_mesh_file(path)
+    assert str(path) in str(info.value)
+    with pytest.raises(FormatError, match="holds no triangles"):
+        hivox.voxelize(str(path), resolution=8)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("trimesh") is None, reason="trimesh not installed")
+def test_cli_voxelize_of_an_empty_mesh_file_exits_non_zero(tmp_path, capsys):
+    from hivox.cli import main
+    (tmp_path / "e.obj").write_bytes(b"")
+    assert main(["voxelize", str(tmp_path / "e.obj"), "-o", str(tmp_path / "e.npz"),
+                 "-r", "8", "--no-progress"]) == 1
+    assert not (tmp_path / "e.npz").exists()
+    assert "holds no triangles" in capsys.readouterr().err
+
+
+needs_trimesh = pytest.mark.skipif(importlib.util.find_spec("trimesh") is None,
+                                   reason="trimesh not installed")
+
+
+@needs_trimesh
+def test_glb_bufferless_accessor_claiming_more_than_the_file_is_refused(worker, tmp_path):
+    """A bufferless accessor is zeros of its declared count: 2**31 VEC3
+    floats (24 GiB) from a 600-byte file."""
+    data = glb_triangle(count=2 ** 31, buffer_view=False)
+    _refused(worker, tmp_path, "zeros.glb", data, "mesh", "no buffer view")
+
+
+@needs_trimesh
+def test_glb_accessor_count_past_its_buffer_view_is_refused(worker, tmp_path):
+    _refused(worker, tmp_path, "count.glb", glb_triangle(count=2 ** 31), "mesh",
+             "from buffer view 0")
+
+
+@needs_trimesh
+@pytest.mark.parametrize("uri", ["/dev/zero", "../../../../etc/hostname", "fifo"])
+def test_mesh_reads_no_file_outside_its_folder_nor_a_device(worker, tmp_path, uri):
+    os.mkfifo(tmp_path / "fifo")
+    _refused(worker, tmp_path, "uri.glb", glb_triangle(uri=uri), "mesh", "not a file in the")
+
+
+@needs_trimesh
+def test_glb_nested_json_is_refused(worker, tmp_path):
+    js = b"[" * 100000 + b"]" * 100000
+    data = struct.pack("<4sII", b"glTF", 2, 20 + len(js)) + struct.pack("<I4s", len(js), b"JSON") + js
+    _refused(worker, tmp_path, "deep.glb", data, "mesh", "nested too deeply")
+
+
+@needs_trimesh
+def test_voxel_mesh_claiming_a_large_grid_builds_no_dense_array(worker, tmp_path):
+    """'# hivox shape 1024 1024 1024' and no faces: an empty 1024^3 grid
+    (128 MiB of words), without the 1 GiB int8 column array (and its 2 GiB
+    running sum) a dense decoder builds."""
+    data = b"# hivox shape 1024 1024 1024\n# hivox origin 0 0 0\n# hivox pitch 1 1 1\n"
+    answer = _read(worker, tmp_path, "claim.obj", data, "voxel_mesh")
+    assert answer["outcome"] == "grid" and answer["count"] == 0
+    assert answer["peak"] < (128 << 20) + MAX_PEAK
+
+
+@needs_trimesh
+@pytest.mark.parametrize("line, words", [(b"# hivox shape 4 -1 4\n", "`shape`"),
+                                         (b"# hivox pitch nan 1 1\n", "`pitch`")])
+def test_voxel_mesh_bad_placement_comments_are_refused_naming_the_file(worker, tmp_path, line,
+                                                                       words):
+    lines = {b"shape": b"# hivox shape 4 4 4\n", b"origin": b"# hivox origin 0 0 0\n",
+             b"pitch": b"# hivox pitch 1 1 1\n"}
+    lines[line.split()[2]] = line
+    _refused(worker, tmp_path, "bad.obj", b"".join(lines.values()), "voxel_mesh", words)
+
+
+def _dense_runs(key, shape):
+    """The column rule the slow, obvious way: a dense running sum per column."""
+    nx, ny, nz = shape
+    delta = np.zeros((nx, ny, nz + 1), np.int64)
+    for i, j, k, s in key:
+        delta[i, j, k] += 1 if s < 0 else -1
+    run = np.cumsum(delta, axis=2)
+    if run.min(initial=0) < 0 or run.max(initial=0) > 1 or np.any(run[:, :, -1]):
+        return None
+    return hivox.BitGrid.from_dense(run[:, :, :nz] > 0).words
+
+
+@given(st.lists(st.tuples(st.integers(0, 2), st.integers(0, 1), st.integers(0, 70),
+                          st.sampled_from([-1, 1])), max_size=24, unique=True))
+@settings(max_examples=300)
+def test_voxel_mesh_column_rule_matches_the_dense_running_sum(key):
+    from hivox.io.meshes import _runs_to_words
+    shape = (3, 2, 70)
+    key = np.unique(np.array(key, np.int64).reshape(-1, 4), axis=0)
+    want = _dense_runs(key, shape)
+    if want is None:
+        with pytest.raises(FormatError, match="do not pair up"):
+            _runs_to_words(key, shape, "f.obj")
+    else:
+        np.testing.assert_array_equal(_runs_to_words(key, shape, "f.obj"), want)

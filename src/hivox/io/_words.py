@@ -72,12 +72,18 @@ def words_from_indices(shape, idx):
     """Words of a grid with the voxels ``idx`` (K, 3) set (indices must be in
     range: the caller validates them)."""
     words = np.zeros(words_shape(shape), np.uint32)
+    or_indices(words, idx)
+    return words
+
+
+def or_indices(words, idx):
+    """Set the voxels ``idx`` (K, 3) in ``words`` (indices must be in range:
+    the caller validates them)."""
     if len(idx):
         idx = np.asarray(idx, np.int64)
         k = idx[:, 2]
         np.bitwise_or.at(words, (idx[:, 0], idx[:, 1], k >> 5),
                          np.left_shift(np.uint32(1), (k & 31).astype(np.uint32)))
-    return words
 
 
 def z_slice(words, k):

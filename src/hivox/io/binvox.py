@@ -47,6 +47,7 @@ import numpy as np
 
 from ..grid import BitGrid, check_shape, words_shape
 from . import FormatError
+from ._limits import allocating, check_bytes
 from ._words import host_words, pack, unpack, x_chunks
 from .atomic import atomic_open
 
@@ -142,6 +143,8 @@ def _parse_header(data, path):
     for text in lines[1:]:
         parts = text.split()
         if parts:
+            if parts[0] in fields:
+                raise FormatError(f"{path}: binvox header has two {parts[0]!r} lines")
             fields[parts[0]] = parts[1:]
     if "dim" not in fields:
         raise FormatError(f"{path}: binvox header has no 'dim' line")
@@ -166,15 +169,22 @@ def _parse_header(data, path):
                           f"{translate.tolist()}")
     if len(scale) != 1 or not np.isfinite(scale[0]) or scale[0] <= 0:
         raise FormatError(f"{path}: binvox 'scale' must be one positive number, got {scale}")
+    if not scale[0] / dims[0] > 0:
+        raise FormatError(f"{path}: binvox 'scale' {scale[0]!r} over dim {dims[0]} gives a voxel "
+                          f"size of 0 (the number is too small)")
     return version, dims, translate, scale[0], pos
 
 
 def read_binvox(path):
     """Read a ``#binvox 1`` or ``#binvox 2`` file into a :class:`BitGrid`.
 
-    Validated before anything is allocated: the header, the grid's size
-    against memory, the body's length and every run (no count 0, no value
-    other than 0/1 in version 1, runs covering exactly d^3 voxels).
+    Validated before the grid is allocated: the header (at most 32 lines of
+    at most 1024 bytes), the grid's size against memory, the body's length
+    and every run (no count 0, no value other than 0/1 in version 1, runs
+    covering exactly d^3 voxels: a run past the declared size is refused,
+    not clipped).  The run arrays cost about 20 bytes per byte of body
+    (checked against memory too); the voxels are expanded one chunk of x
+    slabs at a time.
     """
     path = os.fspath(path)
     with open(path, "rb") as fh:
@@ -184,6 +194,7 @@ def read_binvox(path):
         shape = check_shape(dims, "dim")
     except MemoryError as exc:
         raise MemoryError(f"{path}: header claims a {dims[0]}^3 grid: {exc}") from None
+    check_bytes(20 * (len(data) - offset), path, "the binvox runs")
     body = np.frombuffer(data, np.uint8, offset=offset)
     if body.size % 2:
         raise FormatError(f"{path}: binvox body is truncated (odd number of bytes, "
@@ -205,7 +216,8 @@ def read_binvox(path):
     if covered > n:
         raise FormatError(f"{path}: binvox runs overrun the grid: they cover {covered} voxels, "
                           f"but a {dims[0]}^3 grid has {n}")
-    words = _decode(values != 0, ends - counts, ends, shape)
+    with allocating(path, "the grid's words"):
+        words = _decode(values != 0, ends - counts, ends, shape)
     return BitGrid(words, shape, translate, scale / shape[0])
 
 

@@ -23,9 +23,10 @@ import os
 
 import numpy as np
 
-from ..grid import check_shape
+from ..grid import check_shape, words_shape
 from . import FormatError
-from ._words import exposed, host_words, indices, pack
+from ._limits import allocating
+from ._words import CHUNK_VOXELS, exposed, host_words, indices
 
 FILE_TYPES = {".obj": "obj", ".glb": "glb", ".stl": "stl"}
 
@@ -128,19 +129,17 @@ def _obj_placement(path):
 
 
 def _triangles(path):
+    """(F, 3, 3) triangles of a mesh file, loaded with the checks of
+    :mod:`hivox.io.mesh`."""
     trimesh = _require_trimesh()
-    try:
-        loaded = trimesh.load(path, process=False, force=None)
-    except Exception as exc:  # noqa: BLE001 - translate any loader failure
-        raise FormatError(f"{path}: could not read the mesh ({type(exc).__name__}: {exc})") from exc
-    from .mesh import flatten_scene
-    if isinstance(loaded, trimesh.Scene):
-        v, f = flatten_scene(loaded)
-    elif hasattr(loaded, "faces"):
-        v, f = np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64)
-    else:
-        v, f = np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return v[f] if len(f) else np.zeros((0, 3, 3))
+    from .mesh import read_triangles
+    v, f = read_triangles(path, trimesh)
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise FormatError(f"{path}: mesh faces refer to vertices it does not have")
+    if not np.all(np.isfinite(v)):
+        raise FormatError(f"{path}: mesh vertices hold non-finite coordinates")
+    with allocating(path, f"its {len(f)} triangles"):
+        return v[f] if len(f) else np.zeros((0, 3, 3))
 
 
 def _infer_placement(tri, path):
@@ -180,26 +179,79 @@ def read_voxel_mesh(path, *, shape=None, origin=None, pitch=None):
     from ..grid import BitGrid, _vec3
     try:
         shape = check_shape(shape)
+        origin, pitch = _vec3(origin, "origin"), _vec3(pitch, "pitch", positive=True)
     except MemoryError as exc:
         raise MemoryError(f"{path}: its placement claims a {shape} grid: {exc}") from None
-    origin, pitch = _vec3(origin, "origin"), _vec3(pitch, "pitch", positive=True)
+    except (TypeError, ValueError) as exc:
+        raise FormatError(f"{path}: invalid placement ({exc})") from None
     nx, ny, nz = shape
-    delta = np.zeros((nx, ny, nz + 1), np.int8)
+    key = np.empty((0, 4), np.int64)
     if len(tri):
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        zf = np.abs(n[:, 2]) > 0.99 * np.linalg.norm(n, axis=1)
-        u = (tri[zf].mean(axis=1) - origin) / pitch
-        key = np.stack([np.floor(u[:, 0]), np.floor(u[:, 1]), np.round(u[:, 2]),
-                        np.sign(n[zf, 2])], axis=1).astype(np.int64)
-        key = np.unique(key, axis=0)   # the two triangles of a quad give one key
-        i, j, k, s = key.T
-        if len(key) and (i.min() < 0 or j.min() < 0 or k.min() < 0 or i.max() >= nx
-                         or j.max() >= ny or k.max() > nz):
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            zf = np.abs(n[:, 2]) > 0.99 * np.linalg.norm(n, axis=1)
+            u = (tri[zf].mean(axis=1) - origin) / pitch
+            cell = np.stack([np.floor(u[:, 0]), np.floor(u[:, 1]), np.round(u[:, 2])], axis=1)
+        if len(cell) and (not np.all(np.isfinite(cell)) or np.any(cell.min(axis=0) < 0)
+                          or np.any(cell.max(axis=0) > (nx - 1, ny - 1, nz))):
             raise FormatError(f"{path}: mesh faces lie outside the grid placement")
-        # a face looking down (-z) at boundary k opens voxel k; one looking up closes it
-        np.add.at(delta, (i, j, k), np.where(s < 0, 1, -1).astype(np.int8))
-    run = np.cumsum(delta, axis=2, dtype=np.int16)
-    if run.min(initial=0) < 0 or run.max(initial=0) > 1 or np.any(run[:, :, -1]):
+        key = np.concatenate([cell.astype(np.int64), np.sign(n[zf, 2])[:, None].astype(np.int64)],
+                             axis=1)
+        key = np.unique(key, axis=0)   # the two triangles of a quad give one key
+    with allocating(path, "the grid's words"):
+        words = _runs_to_words(key, shape, path)
+    return BitGrid(words, shape, origin, pitch)
+
+
+def _runs_to_words(key, shape, path):
+    """Words from the z faces ``key`` (K, 4) = (i, j, k, sign), unique: along
+    every (i, j) column a face looking down (-z) at boundary k opens a run of
+    set voxels and one looking up closes it.  Done per column from the faces
+    alone (no dense array: the work is the faces plus the words they set), so
+    a tiny file claiming a large grid costs only the grid's zeroed words.
+
+    The column's boundary events, summed per k (an up and a down face at one
+    k cancel: two runs that touch), must alternate open, close, ... and end
+    closed; anything else is not a closed, outward-wound voxel surface."""
+    nx, ny, nz = shape
+    nw = words_shape(shape)[2]
+    words = np.zeros((nx, ny, nw), np.uint32)
+    if not len(key):
+        return words
+    col = key[:, 0] * ny + key[:, 1]
+    k, d = key[:, 2], np.where(key[:, 3] < 0, 1, -1)
+    # sum the events at one (column, k); keys are sorted by (i, j, k, sign)
+    ck = col * (nz + 1) + k
+    first = np.concatenate([[True], ck[1:] != ck[:-1]])
+    d = np.add.reduceat(d, np.flatnonzero(first))
+    col, k = col[first], k[first]
+    keep = d != 0
+    col, k, d = col[keep], k[keep], d[keep]
+    # within each column the events must read +1, -1, +1, -1, ...
+    start = np.concatenate([[True], col[1:] != col[:-1]])
+    pos = np.arange(len(col)) - np.maximum.accumulate(np.where(start, np.arange(len(col)), 0))
+    last = np.concatenate([col[1:] != col[:-1], [True]]) if len(col) else np.zeros(0, bool)
+    if np.any(d != np.where(pos % 2 == 0, 1, -1)) or np.any(last & (pos % 2 == 0)):
         raise FormatError(f"{path}: not a closed, outward-wound voxel surface (the z faces of "
                           f"a column do not pair up)")
-    return BitGrid(pack(run[:, :, :nz]), shape, origin, pitch)
+    a, b, c = k[0::2], k[1::2], col[0::2]        # runs [a, b) in column c
+    flat = words.reshape(-1)
+    w0, w1 = a >> 5, (b - 1) >> 5
+    span = w1 - w0 + 1
+    # the runs' words, a batch of at most CHUNK_VOXELS words at a time
+    ends = np.cumsum(span)
+    lo = 0
+    while lo < len(a):
+        hi = int(np.searchsorted(ends, (ends[lo - 1] if lo else 0) + CHUNK_VOXELS, "right"))
+        hi = max(hi, lo + 1)
+        s = span[lo:hi]
+        run = np.repeat(np.arange(lo, hi), s)
+        offset = np.arange(len(run)) - np.repeat(np.cumsum(s) - s, s)
+        w = w0[run] + offset
+        mask = np.full(len(run), 0xFFFFFFFF, np.uint64)
+        head, tail = w == w0[run], w == w1[run]
+        mask[head] &= (np.uint64(0xFFFFFFFF) << (a[run][head] & 31).astype(np.uint64))
+        mask[tail] &= np.uint64(0xFFFFFFFF) >> (31 - ((b[run][tail] - 1) & 31)).astype(np.uint64)
+        np.bitwise_or.at(flat, c[run] * nw + w, (mask & np.uint64(0xFFFFFFFF)).astype(np.uint32))
+        lo = hi
+    return words

@@ -13,12 +13,15 @@ so that :func:`read_ply` gives the same grid back.  A PLY file from elsewhere
 points on a lattice of that pitch land on voxel centres).
 """
 
+import io
 import os
+import warnings
 
 import numpy as np
 
 from ..grid import check_shape
 from . import FormatError
+from ._limits import allocating, check_bytes
 from ._words import host_words, indices, words_from_indices
 from .atomic import atomic_open
 
@@ -54,12 +57,19 @@ def write_ply(grid, path, *, dtype="float32", ascii=False):
 
 
 def _header(data, path):
-    end = data.find(b"end_header", 0, MAX_HEADER)
-    if not data.startswith(b"ply") or end < 0:
+    """(format, hivox comments, first element, body offset).  Only the first
+    element (the vertices) is read; later elements (faces, ...) may have list
+    properties, never parsed."""
+    if not data.startswith(b"ply"):
         raise FormatError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
+    at = data.find(b"\nend_header", 0, MAX_HEADER)
+    if at < 0:
+        raise FormatError(f"{path}: not a PLY file (no 'end_header' line in its first "
+                          f"{MAX_HEADER} bytes)")
+    end = at + 1
     nl = data.find(b"\n", end)
-    if nl < 0:
-        raise FormatError(f"{path}: PLY header is truncated")
+    if nl < 0 or data[end + len(b"end_header"):nl].strip():
+        raise FormatError(f"{path}: PLY header is truncated (no line break after 'end_header')")
     try:
         lines = data[:end].decode("ascii").splitlines()
     except UnicodeDecodeError:
@@ -72,19 +82,27 @@ def _header(data, path):
         if parts[0] == "format":
             fmt = parts[1] if len(parts) > 1 else None
         elif parts[0] == "comment" and len(parts) > 2 and parts[1] == "hivox":
+            if parts[2] in comments:
+                raise FormatError(f"{path}: PLY header has two 'comment hivox {parts[2]}' lines")
             comments[parts[2]] = parts[3:]
         elif parts[0] == "element":
-            if len(parts) != 3 or not parts[2].isdigit():
-                raise FormatError(f"{path}: malformed PLY line {line!r}")
+            # at most 18 digits: a count past 10^18 is no count of bytes present
+            if len(parts) != 3 or not parts[2].isdigit() or len(parts[2]) > 18:
+                raise FormatError(f"{path}: malformed PLY line {line!r} (element NAME COUNT)")
             elements.append((parts[1], int(parts[2]), []))
         elif parts[0] == "property":
             if not elements:
                 raise FormatError(f"{path}: PLY property before any element")
+            if len(elements) > 1 and len(parts) == 5 and parts[1] == "list":
+                continue                      # a later element's list: never read
             if len(parts) != 3:
                 raise FormatError(f"{path}: unsupported PLY property {line!r} (list properties "
-                                  f"are not read)")
+                                  f"of the vertices are not read)")
             if parts[1] not in _TYPES:
                 raise FormatError(f"{path}: unknown PLY type {parts[1]!r}")
+            if any(parts[2] == n for n, _ in elements[-1][2]):
+                raise FormatError(f"{path}: PLY element {elements[-1][0]!r} has two properties "
+                                  f"named {parts[2]!r}")
             elements[-1][2].append((parts[2], _TYPES[parts[1]]))
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise FormatError(f"{path}: unknown PLY format {fmt!r}")
@@ -129,20 +147,31 @@ def read_ply(path, *, pitch=None):
             raise MemoryError(f"{path}: header claims a {placement[0]} grid: {exc}") from None
     order = "<" if fmt == "binary_little_endian" else ">"
     dt = np.dtype([(n, order + t) for n, t in props])
+    body = len(data) - offset
     if fmt == "ascii":
-        text = data[offset:].split(b"\n", count)[:count] if count else []
-        if len(text) < count or (count and not text[-1].strip()):
-            raise FormatError(f"{path}: PLY body is truncated (fewer than {count} vertex lines)")
+        # a vertex line holds len(props) numbers, each at least one byte and a separator
+        if count * 2 * len(props) > body + 1:
+            raise FormatError(f"{path}: PLY body is truncated: {count} vertex lines of "
+                              f"{len(props)} numbers need more than the {body} bytes present")
+        check_bytes(count * len(props) * 8 + body, path, f"the {count} PLY vertices")
         try:
-            rows = np.array([[float(v) for v in t.split()] for t in text], np.float64).reshape(
-                count, len(props))
-        except ValueError:
-            raise FormatError(f"{path}: PLY vertex lines must hold {len(props)} numbers") from None
+            with allocating(path, f"the {count} PLY vertices"), warnings.catch_warnings():
+                warnings.simplefilter("ignore")          # "empty input" for count 0
+                rows = np.loadtxt(io.BytesIO(data[offset:]), dtype=np.float64, ndmin=2,
+                                  max_rows=count, comments=None) if count else \
+                    np.empty((0, len(props)))
+        except ValueError as exc:
+            raise FormatError(f"{path}: PLY vertex lines must hold {len(props)} numbers "
+                              f"({exc})") from None
+        if rows.shape != (count, len(props)):
+            raise FormatError(f"{path}: PLY body is truncated or malformed: {rows.shape[0]} "
+                              f"vertex lines of {rows.shape[1] if rows.ndim == 2 else 0} numbers, "
+                              f"the header says {count} of {len(props)}")
         cols = {n: rows[:, i] for i, (n, _) in enumerate(props)}
     else:
-        if len(data) - offset < count * dt.itemsize:
+        if body < count * dt.itemsize:
             raise FormatError(f"{path}: PLY body is truncated: {count} vertices need "
-                              f"{count * dt.itemsize} bytes, the file has {len(data) - offset}")
+                              f"{count * dt.itemsize} bytes, the file has {body}")
         rec = np.frombuffer(data, dt, count=count, offset=offset)
         cols = {n: rec[n] for n, _ in props}
     with np.errstate(invalid="ignore", over="ignore"):
@@ -156,10 +185,14 @@ def read_ply(path, *, pitch=None):
             raise FormatError(f"{path}: PLY file holds no points to voxelize")
         h = np.broadcast_to(np.asarray(pitch, np.float64), (3,))
         lo, hi = pts.min(axis=0) - 0.5 * h, pts.max(axis=0) + 0.5 * h
-        return voxelize_points(pts, pitch=h, bounds=np.stack([lo, hi]))
+        with allocating(path, f"its points voxelized at pitch {h.tolist()}"):
+            return voxelize_points(pts, pitch=h, bounds=np.stack([lo, hi]))
     shape, origin, p = placement
-    u = np.floor((pts - origin) / p)
+    with np.errstate(invalid="ignore", over="ignore"):
+        u = np.floor((pts - origin) / p)
     if len(u) and not (np.all(u >= 0) and np.all(u < np.asarray(shape))):
         raise FormatError(f"{path}: PLY points lie outside the grid its header declares")
     idx = u.astype(np.int64)
-    return BitGrid(words_from_indices(shape, idx), shape, origin, p)
+    with allocating(path, "the grid's words"):
+        words = words_from_indices(shape, idx)
+    return BitGrid(words, shape, origin, p)

@@ -22,6 +22,15 @@ the min corner of the models' union (0 for hivox's own files); pass
 ``hivox.load(path, origin=..., pitch=...)`` to place it.  The reader accepts
 files without a scene graph (each model at the origin) and rejects rotated
 transforms (``_r`` other than the identity).
+
+Reading a hostile file: every chunk's content and children sizes are checked
+against its parent's bytes, a SIZE against 1..256, an XYZI count against its
+chunk's bytes and every voxel against its model's size, every dictionary,
+string and child list against the bytes left in its chunk, translations
+against 2^24, the scene graph against cycles and a depth of 64, the models'
+union against memory, and the voxels all placements write against the
+grid's voxel count (a model instanced over itself many times) -- all before
+the grid is allocated.
 """
 
 import os
@@ -31,7 +40,8 @@ import numpy as np
 
 from ..grid import check_shape
 from . import FormatError
-from ._words import host_words, indices, words_from_indices
+from ._limits import allocating
+from ._words import host_words, indices, or_indices
 from .atomic import atomic_open
 
 MAX_MODEL = 256
@@ -182,7 +192,7 @@ def read_vox(path):
             s = sizes[len(voxels)]
             if k and np.any(xyz.max(axis=0) >= s):
                 raise FormatError(f"{path}: model {len(voxels)} has a voxel outside its size {s}")
-            voxels.append(xyz.astype(np.int64))
+            voxels.append(xyz)                    # a view of the file: 3 bytes a voxel
         elif cid in (b"nTRN", b"nGRP", b"nSHP"):
             node_id = r.i32()
             r.dict()
@@ -226,10 +236,21 @@ def read_vox(path):
         shape = check_shape(dims)
     except MemoryError as exc:
         raise MemoryError(f"{path}: its models span a {dims} grid: {exc}") from None
-    idx = np.concatenate([voxels[m] + (low - lo) for low, (m, _) in zip(lows, placed)]) \
-        if placed else np.empty((0, 3), np.int64)
-    from ..grid import BitGrid
-    return BitGrid(words_from_indices(shape, idx), shape, lo.astype(np.float64), 1.0)
+    # a model placed by many shape nodes is written once per placement: the
+    # work (and a placement's index array) is bounded by the grid, so a few
+    # bytes of scene graph cannot make the reader write more voxels than the
+    # grid holds (disjoint placements never do)
+    placed_voxels = sum(len(voxels[m]) for m, _ in placed)
+    if placed_voxels > shape[0] * shape[1] * shape[2]:
+        raise FormatError(f"{path}: its {len(placed)} placed models write {placed_voxels} voxels "
+                          f"into a {dims} grid of {shape[0] * shape[1] * shape[2]}; models "
+                          f"placed over each other that many times are not read")
+    from ..grid import BitGrid, words_shape
+    with allocating(path, "the grid's words"):
+        words = np.zeros(words_shape(shape), np.uint32)
+        for low, (m, _) in zip(lows, placed):
+            or_indices(words, voxels[m].astype(np.int64) + (low - lo))
+    return BitGrid(words, shape, lo.astype(np.float64), 1.0)
 
 
 def _translation(text, path):
