@@ -136,11 +136,12 @@ def child():
             continue
         out = _run(funcs[req["reader"]], [req["path"]] + req["args"], req["kwargs"], np,
                    req.get("trace", False))
-        if req.get("reference"):
-            ref = getattr(ref_decode, req["reader"], None)
-            out["reference"] = (_run(ref, [req["path"]], {}, np) if ref is not None
-                                else {"outcome": "missing"})
         print(json.dumps(out), flush=True)
+        if req.get("reference"):
+            # a second line: the parent tells a hang of the reference from one of the reader
+            ref = getattr(ref_decode, req["reader"], None)
+            print(json.dumps(_run(ref, [req["path"]], {}, np) if ref is not None
+                             else {"outcome": "missing"}), flush=True)
 
 
 # --------------------------------------------------------------- the parent
@@ -162,18 +163,30 @@ class Worker:
         self.stderr = tempfile.TemporaryFile(mode="w+")
         self.proc = subprocess.Popen([sys.executable, os.path.join(HERE, "hostile_worker.py")],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self.stderr, text=True, env=env, bufsize=1)
+                                     stderr=self.stderr, env=env, bufsize=0)
+        self.buffer = b""
         ready = self._answer(120.0)
         if not ready or not ready.get("ready"):
             raise RuntimeError(f"the reader child did not start: {ready} {self._stderr()}")
         self.limit = ready["limit"]
 
     def _answer(self, timeout):
-        r, _, _ = select.select([self.proc.stdout], [], [], timeout)
-        if not r:
-            return None
-        line = self.proc.stdout.readline()
-        return json.loads(line) if line else {}
+        """The child's next JSON line; None after ``timeout`` seconds without
+        one, {} at end of file.  Read with os.read into our own buffer: a
+        buffered readline could hold a second line where select cannot see it."""
+        deadline = time.perf_counter() + timeout
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self.buffer:
+            left = deadline - time.perf_counter()
+            r, _, _ = select.select([fd], [], [], max(0.0, left))
+            if not r:
+                return None
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                return {}
+            self.buffer += chunk
+        line, _, self.buffer = self.buffer.partition(b"\n")
+        return json.loads(line)
 
     def read(self, reader, path, *, reference=False, trace=False, args=(), kwargs=None,
              timeout=None):
@@ -184,8 +197,15 @@ class Worker:
             self._start()
         req = {"reader": reader, "path": os.fspath(path), "reference": reference,
                "trace": trace, "args": list(args), "kwargs": kwargs or {}}
-        self.proc.stdin.write(json.dumps(req) + "\n")
+        self.proc.stdin.write((json.dumps(req) + "\n").encode())
         self.proc.stdin.flush()
+        out = self._next(timeout)
+        if reference and out["outcome"] not in ("hang", "crash"):
+            # the reference libraries are not under test: their hang or crash is no verdict
+            out["reference"] = self._next(timeout)
+        return out
+
+    def _next(self, timeout):
         t0 = time.perf_counter()
         out = self._answer(self.timeout if timeout is None else timeout)
         if out is None:
@@ -237,7 +257,7 @@ def judge(answer, path, reader):
     if answer["problems"]:
         return f"the grid is not self-consistent: {answer['problems']}"
     ref = answer.get("reference")
-    if ref is None or ref.get("outcome") == "missing":
+    if ref is None or ref.get("outcome") in ("missing", "hang", "crash"):
         return None
     if ref.get("outcome") == "error":
         if ref["type"] == "Unchecked":

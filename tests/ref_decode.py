@@ -207,6 +207,14 @@ def ply(path):
 
 def nrrd(path):
     import nrrd as pynrrd
+    with open(path, "rb") as fh:
+        raw = fh.read()
+        fh.seek(0)
+        header = pynrrd.read_header(fh)
+    skip = int(header.get("line skip", header.get("lineskip", 0)))
+    if skip > raw.count(b"\n") or "data file" in header or "datafile" in header:
+        # pynrrd loops once per skipped line, and follows a data file anywhere
+        raise Unchecked("pynrrd would not finish (or would read another file)")
     data, header = pynrrd.read(path)
     assert data.ndim == 3
     _small(data.shape)
@@ -219,8 +227,31 @@ def nrrd(path):
     return BitGrid.from_dense(np.asarray(data) != 0, origin=centre - 0.5 * pitch, pitch=pitch)
 
 
+def _tif_loops(path):
+    """Whether the chain of directories revisits one (tifffile then walks it
+    for a very long time): the reference gives no verdict on such a file."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    order = "<" if data[:2] == b"II" else ">"
+    if len(data) < 8 or struct.unpack(order + "H", data[2:4])[0] != 42:
+        return False
+    seen, offset = set(), struct.unpack(order + "I", data[4:8])[0]
+    while offset and offset + 2 <= len(data):
+        if offset in seen:
+            return True
+        seen.add(offset)
+        (n,) = struct.unpack(order + "H", data[offset:offset + 2])
+        at = offset + 2 + 12 * n
+        if at + 4 > len(data):
+            return False
+        (offset,) = struct.unpack(order + "I", data[at:at + 4])
+    return False
+
+
 def tif(path):
     import tifffile
+    if _tif_loops(path):
+        raise Unchecked("the TIFF directory chain loops")
     a = tifffile.imread(path)
     if a.ndim == 2:
         a = a[None]

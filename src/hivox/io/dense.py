@@ -28,9 +28,11 @@ body whole, and follows a ``data file`` field to any path): ``raw``,
 refused, a file never makes the reader open another one.
 """
 
+import bisect
 import bz2
 import io
 import os
+import struct
 import warnings
 import zlib
 
@@ -53,6 +55,9 @@ def _check(shape, path):
         return check_shape(shape)
     except MemoryError as exc:
         raise MemoryError(f"{path}: header claims a {tuple(shape)} grid: {exc}") from None
+    except (TypeError, ValueError):
+        raise FormatError(f"{path}: the volume's shape must be three positive sizes (the grid "
+                          f"convention), got {tuple(shape)}") from None
 
 
 def _check_dtype(dtype, path):
@@ -138,20 +143,29 @@ def read_tif(path):
     comes from a hivox-written description, else origin 0, pitch 1."""
     tifffile = _require("tifffile", "tifffile", ".tif volumes")
     path = os.fspath(path)
+    _check_tif_chain(path)
     try:
         tif = tifffile.TiffFile(path)
     except Exception as exc:  # noqa: BLE001 - tifffile raises several types
         raise FormatError(f"{path}: not a readable TIFF file ({exc})") from None
     with tif:
-        if not tif.series:
+        try:
+            # tifffile parses IFDs lazily: any attribute may meet a broken tag
+            series = tif.series[0] if tif.series else None
+            shp = () if series is None else tuple(int(s) for s in series.shape)
+            dtype = None if series is None else np.dtype(series.dtype)
+            meta = (tif.shaped_metadata or [{}])[0] if hasattr(tif, "shaped_metadata") else {}
+        except MemoryError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - tifffile raises many types on broken tags
+            raise FormatError(f"{path}: invalid TIFF structure ({type(exc).__name__}: "
+                              f"{exc})") from None
+        if series is None:
             raise FormatError(f"{path}: TIFF file holds no image")
-        series = tif.series[0]
-        shp = tuple(int(s) for s in series.shape)
         if len(shp) == 2:
             shp = (1,) + shp
         if len(shp) != 3:
             raise FormatError(f"{path}: TIFF volume must be (z, y, x), got shape {series.shape}")
-        dtype = np.dtype(series.dtype)
         _check_dtype(dtype, path)
         nz, ny, nx = shp
         shape = _check((nx, ny, nz), path)
@@ -164,12 +178,52 @@ def read_tif(path):
         except Exception as exc:  # noqa: BLE001 - truncated strips, bad compression, ...
             raise FormatError(f"{path}: could not read the TIFF pages ({type(exc).__name__}: "
                               f"{exc})") from None
-        meta = (tif.shaped_metadata or [{}])[0] if hasattr(tif, "shaped_metadata") else {}
     origin, pitch = _meta_vec(meta, "hivox_origin", 0.0), _meta_vec(meta, "hivox_pitch", 1.0)
     if np.any(pitch <= 0):
         raise FormatError(f"{path}: hivox_pitch must be positive, got {pitch.tolist()}")
     words = _pack_array(data.transpose(2, 1, 0), shape, path)
     return BitGrid(words, shape, origin, pitch)
+
+
+def _check_tif_chain(path):
+    """Walk the chain of image file directories (IFDs) before tifffile does:
+    every IFD inside the file, none overlapping another (so a chain that
+    loops back is refused, and there are at most size / 18 of them: tifffile
+    builds one page object per IFD and follows a loop for a very long time)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = fh.read(16)
+        if len(head) < 8 or head[:2] not in (b"II", b"MM"):
+            raise FormatError(f"{path}: not a TIFF file (byte order mark {head[:2]!r})")
+        order = "<" if head[:2] == b"II" else ">"
+        (magic,) = struct.unpack(order + "H", head[2:4])
+        if magic == 42:
+            offset, count_fmt, entry, next_fmt = struct.unpack(order + "I", head[4:8])[0], "H", 12, "I"
+        elif magic == 43 and len(head) == 16:
+            offset, count_fmt, entry, next_fmt = struct.unpack(order + "Q", head[8:16])[0], "Q", 20, "Q"
+        else:
+            raise FormatError(f"{path}: not a TIFF file (magic {magic}, expected 42 or 43)")
+        taken = []
+        while offset:
+            cn, nn = struct.calcsize(count_fmt), struct.calcsize(next_fmt)
+            if offset + cn > size:
+                raise FormatError(f"{path}: TIFF directory {len(taken)} at byte {offset} lies past "
+                                  f"the end of the file ({size} bytes)")
+            fh.seek(offset)
+            (n,) = struct.unpack(order + count_fmt, fh.read(cn))
+            end = offset + cn + n * entry + nn
+            if end > size:
+                raise FormatError(f"{path}: TIFF directory {len(taken)} at byte {offset} claims {n} "
+                                  f"entries, past the end of the file ({size} bytes)")
+            # the directories seen so far are disjoint: sorted by start, only
+            # the neighbours of the new one can overlap it
+            at = bisect.bisect_left(taken, (offset, end))
+            if (at > 0 and taken[at - 1][1] > offset) or (at < len(taken) and taken[at][0] < end):
+                raise FormatError(f"{path}: TIFF directory {len(taken)} at byte {offset} overlaps "
+                                  f"an earlier one (the directory chain loops)")
+            taken.insert(at, (offset, end))
+            fh.seek(end - nn)
+            (offset,) = struct.unpack(order + next_fmt, fh.read(nn))
 
 
 def _check_tif_size(tif, series, nbytes, path):

@@ -16,14 +16,16 @@ member              dtype                       shape and values
 Loads without pickle.  A hostile file is refused before anything sized by
 it is inflated or allocated (:func:`load_npz` lists the checks, in order).
 Members other than these five (say, an extra key saved with ``np.savez``)
-are ignored: never opened, never inflated.  A member present twice is
-refused (which copy is meant is ambiguous).  Bits set past ``nz`` are
+are ignored: never opened, never inflated.  A member present twice (also as
+``shape`` beside ``shape.npy``, which NumPy reads as the same key) is
+refused: which copy is meant is ambiguous.  Bits set past ``nz`` are
 refused, not masked: ``BitGrid`` requires them to be 0 (its ``count()``
 and every kernel rely on it), so such a file is corrupt.
 """
 
 import os
 import zipfile
+import zlib
 from collections import Counter
 
 import numpy as np
@@ -78,9 +80,14 @@ def load_npz(path):
     """
     path = os.fspath(path)
     with open(path, "rb") as fh:
-        if fh.read(6) == b"\x93NUMPY":
+        magic = fh.read(6)
+        if magic == b"\x93NUMPY":
             raise FormatError(f"{path}: not a hivox grid (a single .npy array, not an .npz "
                               f"archive)")
+        if magic[:4] != b"PK\x03\x04":
+            # as NumPy: zipfile would also take an archive behind other data
+            raise FormatError(f"{path}: not an .npz file (it does not start with a zip "
+                              f"member, magic {magic[:4]!r})")
         file_bytes = os.fstat(fh.fileno()).st_size
         zip_directory(fh, path, "the .npz archive", MAX_ENTRIES, MAX_DIRECTORY)
         try:
@@ -92,18 +99,21 @@ def load_npz(path):
                 return _grid_from(zf, path, file_bytes)
             except (FormatError, MemoryError):
                 raise
-            except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError,
-                    RuntimeError) as exc:
+            except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError,
+                    NotImplementedError, RuntimeError) as exc:
                 # zlib errors, a bad CRC, a local header that disagrees with the directory
                 raise FormatError(f"{path}: corrupt .npz member ({type(exc).__name__}: "
                                   f"{exc})") from None
 
 
 def _grid_from(zf, path, file_bytes):
-    names = Counter(info.filename for info in zf.infolist())
-    twice = sorted(n for n, c in names.items() if c > 1 and n[:-4] in MEMBERS)
+    # NumPy reads member "shape" for key 'shape' as readily as "shape.npy":
+    # both spellings count as the member, and two of them are ambiguous
+    keys = Counter(n[:-4] if n.endswith(".npy") else n for n in (i.filename for i in zf.infolist()))
+    twice = sorted(k for k in MEMBERS if keys[k] > 1)
     if twice:
-        raise FormatError(f"{path}: .npz member {twice[0]!r} is present {names[twice[0]]} times")
+        raise FormatError(f"{path}: .npz member '{twice[0]}.npy' is present {keys[twice[0]]} times")
+    names = {i.filename for i in zf.infolist()}
     missing = [m for m in MEMBERS if m + ".npy" not in names]
     if missing:
         raise FormatError(f"{path}: not a hivox grid, missing {', '.join(missing)}")

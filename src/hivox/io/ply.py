@@ -111,7 +111,7 @@ def _header(data, path):
     names = [n for n, _ in elements[0][2]]
     if not {"x", "y", "z"} <= set(names):
         raise FormatError(f"{path}: PLY vertices have no x, y, z properties")
-    return fmt, comments, elements[0], nl + 1
+    return fmt, comments, elements[0], len(elements) == 1, nl + 1
 
 
 def _placement(comments, path):
@@ -134,7 +134,7 @@ def read_ply(path, *, pitch=None):
     path = os.fspath(path)
     with open(path, "rb") as fh:
         data = fh.read()
-    fmt, comments, (_, count, props), offset = _header(data, path)
+    fmt, comments, (_, count, props), alone, offset = _header(data, path)
     placement = None
     if pitch is None:
         if not {"shape", "origin", "pitch"} <= set(comments):
@@ -157,12 +157,16 @@ def read_ply(path, *, pitch=None):
         try:
             with allocating(path, f"the {count} PLY vertices"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")          # "empty input" for count 0
+                # vertices alone: every line is read, so a count edited down is
+                # refused rather than read as fewer points
                 rows = np.loadtxt(io.BytesIO(data[offset:]), dtype=np.float64, ndmin=2,
-                                  max_rows=count, comments=None) if count else \
-                    np.empty((0, len(props)))
+                                  max_rows=None if alone else count, comments=None) \
+                    if count or alone else np.empty((0, len(props)))
         except ValueError as exc:
             raise FormatError(f"{path}: PLY vertex lines must hold {len(props)} numbers "
                               f"({exc})") from None
+        if rows.size == 0:
+            rows = rows.reshape(0, len(props))
         if rows.shape != (count, len(props)):
             raise FormatError(f"{path}: PLY body is truncated or malformed: {rows.shape[0]} "
                               f"vertex lines of {rows.shape[1] if rows.ndim == 2 else 0} numbers, "
@@ -172,6 +176,9 @@ def read_ply(path, *, pitch=None):
         if body < count * dt.itemsize:
             raise FormatError(f"{path}: PLY body is truncated: {count} vertices need "
                               f"{count * dt.itemsize} bytes, the file has {body}")
+        if alone and body != count * dt.itemsize:
+            raise FormatError(f"{path}: PLY body holds {body} bytes, but its {count} vertices "
+                              f"(its only element) take {count * dt.itemsize}")
         rec = np.frombuffer(data, dt, count=count, offset=offset)
         cols = {n: rec[n] for n, _ in props}
     with np.errstate(invalid="ignore", over="ignore"):
