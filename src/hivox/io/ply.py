@@ -154,6 +154,9 @@ def read_ply(path, *, pitch=None):
             raise FormatError(f"{path}: PLY body is truncated: {count} vertex lines of "
                               f"{len(props)} numbers need more than the {body} bytes present")
         check_bytes(count * len(props) * 8 + body, path, f"the {count} PLY vertices")
+        if not data[offset:].isascii():
+            # NumPy's parser would take a Latin-1 no-break space for a separator
+            raise FormatError(f"{path}: ascii PLY body holds bytes that are not ASCII")
         try:
             with allocating(path, f"the {count} PLY vertices"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")          # "empty input" for count 0
