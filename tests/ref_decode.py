@@ -32,7 +32,10 @@ def npz(path):
     with np.load(path, allow_pickle=False) as data:
         shape = tuple(int(s) for s in data["shape"])
         _small(shape)
-        return BitGrid(np.ascontiguousarray(data["words"]), shape, data["origin"], data["pitch"])
+        words = data["words"]
+        if words.dtype.kind == "u" and words.dtype.itemsize == 4:
+            words = words.astype(np.uint32)          # either byte order holds the same words
+        return BitGrid(np.ascontiguousarray(words), shape, data["origin"], data["pitch"])
 
 
 def npy(path):

@@ -329,8 +329,24 @@ def _npy(a):
     return buf.getvalue()
 
 
+def _npz_needing_zip_version(version):
+    data = bytearray(VALID["npz"][0])
+    at = data.find(b"PK\x01\x02") + 6                  # "version needed to extract"
+    data[at:at + 2] = struct.pack("<H", version)
+    return bytes(data)
+
+
 # Regression cases: inputs that once broke a reader.
 REGRESSIONS = [
+    # (found by this fuzzer) ply: a 400-digit size in the placement comment overflowed
+    # the float in check_shape's message (OverflowError)
+    ("ply", b"ply\nformat ascii 1.0\ncomment hivox shape " + b"9" * 400 + b" 1 1\n"
+            b"comment hivox origin 0 0 0\ncomment hivox pitch 1 1 1\nelement vertex 0\n"
+            b"property float x\nproperty float y\nproperty float z\nend_header\n"),
+    # binvox: the same through 'dim' (OverflowError)
+    ("binvox", b"#binvox 1\ndim " + b" ".join([b"9" * 300] * 3) + b"\ndata\n\x00\x01"),
+    # (found by this fuzzer) npz: an entry needing zip version 25.5 (NotImplementedError)
+    ("npz", _npz_needing_zip_version(255)),
     # vox: XYZI before any SIZE chunk indexed an empty list
     ("vox", b"VOX " + (150).to_bytes(4, "little") + b"MAIN" + (0).to_bytes(4, "little")
      + (16).to_bytes(4, "little") + b"XYZI" + (4).to_bytes(4, "little") + (0).to_bytes(4, "little")

@@ -483,7 +483,7 @@ def test_voxel_mesh_claiming_a_large_grid_builds_no_dense_array(worker, tmp_path
 
 
 @needs_trimesh
-@pytest.mark.parametrize("line, words", [(b"# hivox shape 4 -1 4\n", "`shape`"),
+@pytest.mark.parametrize("line, words", [(b"# hivox shape 4 -1 4\n", "three positive integers"),
                                          (b"# hivox pitch nan 1 1\n", "`pitch`")])
 def test_voxel_mesh_bad_placement_comments_are_refused_naming_the_file(worker, tmp_path, line,
                                                                        words):

@@ -3,10 +3,17 @@
 ``hivox.save(grid, path)`` / ``hivox.load(path)`` pick the format from the
 extension through one registry (:mod:`hivox.io.formats`); each format lives in
 its own module (``npz``, ``binvox``, ``vox``, ``ply``, ``meshes``, ``dense``).
-Writers write atomically (:mod:`hivox.io.atomic`); readers validate a file
-before they allocate a grid, and raise :class:`FormatError` naming the file
-and the problem (or ``MemoryError`` when a header claims a grid larger than
-memory).  No reader ever returns a partial grid.
+Writers write atomically (:mod:`hivox.io.atomic`).
+
+Readers treat every file as hostile: nothing is allocated, inflated or looped
+over from a number read in a file until that number has been checked against
+the bytes actually present and against the memory available (the helpers and
+the bounds are in :mod:`hivox.io._limits`; each reader's docstring lists its
+checks).  A bad file raises :class:`FormatError` naming the file and the
+field, a file claiming more than memory raises ``MemoryError`` naming the
+file, and no reader ever returns a partial grid.  Mesh files
+(:func:`hivox.io.mesh.load_mesh_file`) that hold no triangles are a
+:class:`FormatError` too.
 """
 
 

@@ -32,6 +32,33 @@ MAX_NPY_HEADER = 10000
 READ_CHUNK = 1 << 20
 
 
+#: no grid memory holds has a side this long; checked before any arithmetic
+#: on a size read from a file (a 400-digit size overflows a float)
+MAX_SIDE = 1 << 48
+
+
+def check_grid(shape, path, claim):
+    """:func:`hivox.grid.check_shape` for a shape read from a file: a
+    ``MemoryError`` naming the file (``claim``: what claims the grid, e.g.
+    "header claims a (4, 4, 4) grid") when the words exceed memory, and a
+    :class:`FormatError` when the shape is not three positive integers."""
+    from ..grid import check_shape
+    try:
+        sides = tuple(int(s) for s in shape)
+    except (TypeError, ValueError, OverflowError):
+        raise FormatError(f"{path}: {claim}: the shape must be three positive integers") from None
+    if len(sides) == 3 and min(sides) >= 1 and max(sides) > MAX_SIDE:
+        raise MemoryError(f"{path}: {claim}: a side longer than {MAX_SIDE} voxels is far more "
+                          f"than memory holds")
+    try:
+        return check_shape(sides)
+    except MemoryError as exc:
+        raise MemoryError(f"{path}: {claim}: {exc}") from None
+    except (TypeError, ValueError):
+        raise FormatError(f"{path}: {claim}: the shape must be three positive integers (the "
+                          f"grid convention), got {sides}") from None
+
+
 def check_bytes(nbytes, path, what):
     """Raise ``MemoryError`` naming ``path`` when ``nbytes`` (for ``what``)
     exceed the memory available."""

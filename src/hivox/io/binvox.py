@@ -45,9 +45,9 @@ import os
 
 import numpy as np
 
-from ..grid import BitGrid, check_shape, words_shape
+from ..grid import BitGrid, words_shape
 from . import FormatError
-from ._limits import allocating, check_bytes
+from ._limits import allocating, check_bytes, check_grid
 from ._words import host_words, pack, unpack, x_chunks
 from .atomic import atomic_open
 
@@ -190,10 +190,7 @@ def read_binvox(path):
     with open(path, "rb") as fh:
         data = fh.read()
     version, dims, translate, scale, offset = _parse_header(data, path)
-    try:
-        shape = check_shape(dims, "dim")
-    except MemoryError as exc:
-        raise MemoryError(f"{path}: header claims a {dims[0]}^3 grid: {exc}") from None
+    shape = check_grid(dims, path, f"header claims a {dims[0]}^3 grid")
     check_bytes(20 * (len(data) - offset), path, "the binvox runs")
     body = np.frombuffer(data, np.uint8, offset=offset)
     if body.size % 2:

@@ -38,10 +38,10 @@ import zlib
 
 import numpy as np
 
-from ..grid import BitGrid, check_shape, words_shape
+from ..grid import BitGrid, words_shape
 from . import FormatError
-from ._limits import (MAX_DEFLATE_RATIO, READ_CHUNK, allocating, check_bytes, read_exactly,
-                      read_npy_header)
+from ._limits import (MAX_DEFLATE_RATIO, READ_CHUNK, allocating, check_bytes, check_grid,
+                      read_exactly, read_npy_header)
 from ._words import dense_chunks, host_words, pack, x_chunks, z_slice
 from .atomic import atomic_open
 
@@ -51,13 +51,7 @@ MAX_TIFF_RATIO = 4096
 
 
 def _check(shape, path):
-    try:
-        return check_shape(shape)
-    except MemoryError as exc:
-        raise MemoryError(f"{path}: header claims a {tuple(shape)} grid: {exc}") from None
-    except (TypeError, ValueError):
-        raise FormatError(f"{path}: the volume's shape must be three positive sizes (the grid "
-                          f"convention), got {tuple(shape)}") from None
+    return check_grid(shape, path, f"header claims a {tuple(shape)} grid")
 
 
 def _check_dtype(dtype, path):

@@ -263,7 +263,7 @@ def _check_zip(fh, size, path):
     try:
         with zipfile.ZipFile(fh) as zf:
             infos = zf.infolist()
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+    except (zipfile.BadZipFile, NotImplementedError, OSError, ValueError, EOFError) as exc:
         raise FormatError(f"{path}: not a readable zip archive ({exc})") from None
     for info in infos:
         check_zip_member(info, path, size, None)

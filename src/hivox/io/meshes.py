@@ -23,9 +23,9 @@ import os
 
 import numpy as np
 
-from ..grid import check_shape, words_shape
+from ..grid import words_shape
 from . import FormatError
-from ._limits import allocating
+from ._limits import allocating, check_grid
 from ._words import CHUNK_VOXELS, exposed, host_words, indices
 
 FILE_TYPES = {".obj": "obj", ".glb": "glb", ".stl": "stl"}
@@ -177,11 +177,9 @@ def read_voxel_mesh(path, *, shape=None, origin=None, pitch=None):
         origin = o1 if origin is None else origin
         pitch = p1 if pitch is None else pitch
     from ..grid import BitGrid, _vec3
+    shape = check_grid(shape, path, f"its placement claims a {shape} grid")
     try:
-        shape = check_shape(shape)
         origin, pitch = _vec3(origin, "origin"), _vec3(pitch, "pitch", positive=True)
-    except MemoryError as exc:
-        raise MemoryError(f"{path}: its placement claims a {shape} grid: {exc}") from None
     except (TypeError, ValueError) as exc:
         raise FormatError(f"{path}: invalid placement ({exc})") from None
     nx, ny, nz = shape

@@ -30,10 +30,10 @@ from collections import Counter
 
 import numpy as np
 
-from ..grid import BitGrid, check_shape, words_nbytes, words_shape
+from ..grid import BitGrid, words_nbytes, words_shape
 from . import FormatError
-from ._limits import (MAX_NPY_HEADER, allocating, check_bytes, check_zip_member, npy_nbytes,
-                      read_exactly, read_npy_header, zip_directory)
+from ._limits import (MAX_NPY_HEADER, allocating, check_bytes, check_grid, check_zip_member,
+                      npy_nbytes, read_exactly, read_npy_header, zip_directory)
 from .atomic import atomic_open
 
 FORMAT_VERSION = 1
@@ -92,7 +92,7 @@ def load_npz(path):
         zip_directory(fh, path, "the .npz archive", MAX_ENTRIES, MAX_DIRECTORY)
         try:
             zf = zipfile.ZipFile(fh)
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        except (zipfile.BadZipFile, NotImplementedError, OSError, ValueError, EOFError) as exc:
             raise FormatError(f"{path}: not a readable .npz file ({exc})") from None
         with zf:
             try:
@@ -140,10 +140,7 @@ def _grid_from(zf, path, file_bytes):
     if min(shape) < 1:
         raise FormatError(f"{path}: 'shape' must be three positive integers (the grid "
                           f"convention: every size >= 1), got {shape}")
-    try:
-        check_shape(shape)
-    except MemoryError as exc:
-        raise MemoryError(f"{path}: header claims a {shape} grid: {exc}") from None
+    check_grid(shape, path, f"header claims a {shape} grid")
     origin = _vector(values["origin"], "origin", path).astype(np.float64)
     pitch = _vector(values["pitch"], "pitch", path).astype(np.float64)
     if not np.all(np.isfinite(origin)):

@@ -19,9 +19,8 @@ import warnings
 
 import numpy as np
 
-from ..grid import check_shape
 from . import FormatError
-from ._limits import allocating, check_bytes
+from ._limits import allocating, check_bytes, check_grid
 from ._words import host_words, indices, words_from_indices
 from .atomic import atomic_open
 
@@ -141,10 +140,7 @@ def read_ply(path, *, pitch=None):
             raise FormatError(f"{path}: this PLY file has no hivox placement comments; pass "
                               f"pitch=... (the voxel size) to voxelize its points")
         placement = _placement(comments, path)
-        try:
-            check_shape(placement[0])
-        except MemoryError as exc:
-            raise MemoryError(f"{path}: header claims a {placement[0]} grid: {exc}") from None
+        check_grid(placement[0], path, f"header claims a {placement[0]} grid")
     order = "<" if fmt == "binary_little_endian" else ">"
     dt = np.dtype([(n, order + t) for n, t in props])
     body = len(data) - offset

@@ -38,9 +38,8 @@ import struct
 
 import numpy as np
 
-from ..grid import check_shape
 from . import FormatError
-from ._limits import allocating
+from ._limits import allocating, check_grid
 from ._words import host_words, indices, or_indices
 from .atomic import atomic_open
 
@@ -232,10 +231,7 @@ def read_vox(path):
     lo = np.min(lows, axis=0)
     hi = np.max([low + sizes[m] for low, (m, _) in zip(lows, placed)], axis=0)
     dims = tuple(int(v) for v in hi - lo)
-    try:
-        shape = check_shape(dims)
-    except MemoryError as exc:
-        raise MemoryError(f"{path}: its models span a {dims} grid: {exc}") from None
+    shape = check_grid(dims, path, f"its models span a {dims} grid")
     # a model placed by many shape nodes is written once per placement: the
     # work (and a placement's index array) is bounded by the grid, so a few
     # bytes of scene graph cannot make the reader write more voxels than the
