@@ -86,10 +86,14 @@ def load_npz(path):
                               f"archive)")
         if magic[:4] != b"PK\x03\x04":
             # as NumPy: zipfile would also take an archive behind other data
-            raise FormatError(f"{path}: not an .npz file (it does not start with a zip "
+            raise FormatError(f"{path}: not a readable .npz file (it does not start with a zip "
                               f"member, magic {magic[:4]!r})")
         file_bytes = os.fstat(fh.fileno()).st_size
-        zip_directory(fh, path, "the .npz archive", MAX_ENTRIES, MAX_DIRECTORY)
+        try:
+            zip_directory(fh, path, "the .npz archive", MAX_ENTRIES, MAX_DIRECTORY)
+        except FormatError as exc:
+            raise FormatError(f"{path}: not a readable .npz file ("
+                              f"{str(exc)[len(path) + 2:]})") from None
         try:
             zf = zipfile.ZipFile(fh)
         except (zipfile.BadZipFile, NotImplementedError, OSError, ValueError, EOFError) as exc:

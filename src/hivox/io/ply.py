@@ -59,7 +59,7 @@ def _header(data, path):
     """(format, hivox comments, first element, body offset).  Only the first
     element (the vertices) is read; later elements (faces, ...) may have list
     properties, never parsed."""
-    if not data.startswith(b"ply"):
+    if not (data.startswith(b"ply\n") or data.startswith(b"ply\r\n")):
         raise FormatError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
     at = data.find(b"\nend_header", 0, MAX_HEADER)
     if at < 0:
@@ -70,7 +70,8 @@ def _header(data, path):
     if nl < 0 or data[end + len(b"end_header"):nl].strip():
         raise FormatError(f"{path}: PLY header is truncated (no line break after 'end_header')")
     try:
-        lines = data[:end].decode("ascii").splitlines()
+        # lines end at "\n" only: str.splitlines would also break at \v, \f, \x1c, ...
+        lines = [line.rstrip("\r") for line in data[:end].decode("ascii").split("\n")]
     except UnicodeDecodeError:
         raise FormatError(f"{path}: PLY header is not ASCII") from None
     fmt, comments, elements = None, {}, []
