@@ -348,6 +348,10 @@ REGRESSIONS = [
     ("ply", b"ply\x0bformat ascii 1.0\ncomment hivox shape 1 1 1\ncomment hivox origin 0 0 0\n"
             b"comment hivox pitch 1 1 1\nelement vertex 1\nproperty float x\nproperty float y\n"
             b"property float z\nend_header\n0.5 0.5 0.5\n"),
+    # (found by this fuzzer) ply: a vertical tab between two numbers of an ascii body
+    ("ply", b"ply\nformat ascii 1.0\ncomment hivox shape 1 1 1\ncomment hivox origin 0 0 0\n"
+            b"comment hivox pitch 1 1 1\nelement vertex 1\nproperty float x\nproperty float y\n"
+            b"property float z\nend_header\n0.5\x0b0.5 0.5\n"),
     # binvox: the same through 'dim' (OverflowError)
     ("binvox", b"#binvox 1\ndim " + b" ".join([b"9" * 300] * 3) + b"\ndata\n\x00\x01"),
     # (found by this fuzzer) npz: an entry needing zip version 25.5 (NotImplementedError)

@@ -326,13 +326,13 @@ def _nrrd_data(header, fh, path, shape):
         if key in header:
             raise FormatError(f"{path}: NRRD {key!r} (detached data) is not read; a .nrrd file "
                               f"must hold its data")
-    kind = str(header.get("type", "")).strip().lower()
+    kind = str(header.get("type", "")).strip()          # NRRD's names are lower case
     if kind not in _NRRD_TYPES:
         raise FormatError(f"{path}: NRRD 'type' {header.get('type')!r} is not a number type")
-    encoding = str(header.get("encoding", "")).strip().lower()
+    encoding = str(header.get("encoding", "")).strip()
     dtype = np.dtype(_NRRD_TYPES[kind])
     if dtype.itemsize > 1 and encoding not in ("ascii", "text", "txt"):
-        endian = str(header.get("endian", "")).strip().lower()
+        endian = str(header.get("endian", "")).strip()
         if endian not in ("little", "big"):
             raise FormatError(f"{path}: NRRD 'endian' must be 'little' or 'big' for {kind} "
                               f"data, got {header.get('endian')!r}")

@@ -15,6 +15,7 @@ points on a lattice of that pitch land on voxel centres).
 
 import io
 import os
+import re
 import warnings
 
 import numpy as np
@@ -28,6 +29,7 @@ _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2
           "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
           "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 MAX_HEADER = 1 << 16
+_CONTROL = re.compile(rb"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
 def write_ply(grid, path, *, dtype="float32", ascii=False):
@@ -151,9 +153,11 @@ def read_ply(path, *, pitch=None):
             raise FormatError(f"{path}: PLY body is truncated: {count} vertex lines of "
                               f"{len(props)} numbers need more than the {body} bytes present")
         check_bytes(count * len(props) * 8 + body, path, f"the {count} PLY vertices")
-        if not data[offset:].isascii():
-            # NumPy's parser would take a Latin-1 no-break space for a separator
-            raise FormatError(f"{path}: ascii PLY body holds bytes that are not ASCII")
+        if not data[offset:].isascii() or _CONTROL.search(data, offset):
+            # NumPy's parser would take a Latin-1 no-break space, or a vertical
+            # tab, for a separator
+            raise FormatError(f"{path}: ascii PLY body holds bytes that are not printable "
+                              f"ASCII, tabs or line breaks")
         try:
             with allocating(path, f"the {count} PLY vertices"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")          # "empty input" for count 0
