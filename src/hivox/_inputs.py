@@ -279,6 +279,10 @@ def available_memory():
 
 
 def human_bytes(n):
+    """``n`` bytes for a message ("1.5 GiB"); any size, however many digits
+    (a hostile header's), without overflowing a float."""
+    if n >= 1024 ** 7:
+        return f"about 10^{len(str(int(n))) - 1} B"
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if n < 1024 or unit == "PiB":
             return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"

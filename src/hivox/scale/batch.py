@@ -149,9 +149,7 @@ def voxelize_file(job):
         return row
     try:
         vertices, faces = load_mesh_file(job.input)
-        row["triangles"] = int(len(faces))
-        if len(faces) == 0:
-            raise ValueError(f"{job.input} holds no triangles (unreadable or empty mesh file)")
+        row["triangles"] = int(len(faces))      # never 0: load_mesh_file refuses that
         grid = voxelize(vertices, faces, **dict(job.options))
         row["voxels"] = int(grid.count())
         folder = os.path.dirname(job.output)
