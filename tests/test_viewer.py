@@ -430,6 +430,31 @@ def test_empty_grid_shows_only_background(browser, tmp_path):
     _assert_no_console_errors(browser)
 
 
+def test_benchmark_hook_times_each_frame(browser, tmp_path):
+    """``window.hivoxViewer.benchmark(n, step)``, what bench/bench_viewer.py
+    times: n positive finite frame times, n frames really drawn, the camera
+    turned by n * step degrees of azimuth (no two frames the same view); a
+    bad ``n`` is refused."""
+    from selenium.common.exceptions import JavascriptException
+    dense = np.zeros((8, 8, 8), dtype=bool)
+    dense[2:6, 1:7, 3:5] = True
+    path = tmp_path / "tiny.html"
+    write_page(BitGrid.from_dense(dense), path)
+    _open(browser, _file_url(path))
+    _js(browser, "setCanvasSize(32, 24)")
+    frames = _js(browser, "frames")
+    azimuth = _js(browser, "getCamera()")["azimuth"]
+    times = _js(browser, "benchmark(4, 2.5)")
+    assert isinstance(times, list) and len(times) == 4, times
+    assert all(isinstance(t, (int, float)) and np.isfinite(t) and t > 0 for t in times), times
+    assert _js(browser, "frames") == frames + 4
+    assert _js(browser, "getCamera()")["azimuth"] == pytest.approx(azimuth + 4 * 2.5)
+    _assert_no_console_errors(browser)
+    for bad in ("0", "2.5", "'4'"):
+        with pytest.raises(JavascriptException, match="`n` must be a positive integer"):
+            _js(browser, f"benchmark({bad})")
+
+
 def _requests(driver):
     """URLs the browser requested since the last call (CDP Network events)."""
     urls = []

@@ -41,7 +41,9 @@ and names that level on screen when it is not 0
 
 Testing.  ``window.hivoxViewer`` in the page exposes the camera uniforms and
 a debug read-back (the hit cell of every pixel, as integers), so a test can
-cast the same rays with :func:`hivox.first_hit` and compare exactly.
+cast the same rays with :func:`hivox.first_hit` and compare exactly;
+``benchmark(n)`` gives the milliseconds of each of n finished frames, the
+camera orbiting between them (``bench/bench_viewer.py``).
 """
 
 from .camera import default_camera, grid_uniforms, pixel_rays

@@ -1351,20 +1351,29 @@
     },
     // the pointer readout at canvas pixel (x, y), y down as in the page
     hoverAt(x, y) { viewer.hover = { x, y }; viewer.pick(); return viewer.ui.readout.textContent; },
-    // ms per frame over n synchronous frames (readPixels of one pixel waits
-    // for the GPU); for measurements, not for the page
-    benchmark(n) {
+    // the benchmark hook (bench/bench_viewer.py): the ms of each of n
+    // frames, as an array.  A frame is one render() (the walk and the
+    // overlay) and a readPixels of one pixel, which returns only once the GPU
+    // has finished it, so each time is a whole frame, not a queued command
+    // list.  Before each frame the camera turns by `step` degrees of azimuth
+    // (default 1), so no two frames see the same view; it is left turned by
+    // n * step, and a later call goes on from there.  The presentation to the
+    // screen (compositing) is not part of it.  For measurements, not the page.
+    benchmark(n, step) {
+      if (!(Number.isInteger(n) && n >= 1)) throw new Error('benchmark: `n` must be a positive integer, got ' + n);
+      const turn = step === undefined ? 1.0 : step;
       const gl = viewer.gl;
       const px = new Uint8Array(4);
-      viewer.render();
-      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
-      const t0 = performance.now();
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);     // nothing queued before the first
+      const times = [];
       for (let i = 0; i < n; i++) {
-        viewer.state.camera.azimuth += 360 / n;
+        const t0 = performance.now();
+        viewer.state.camera.azimuth += turn;
         viewer.render();
         gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+        times.push(performance.now() - t0);
       }
-      return (performance.now() - t0) / n;
+      return times;
     },
     screenshot() { return viewer.screenshot(); },
   };
