@@ -39,7 +39,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
 from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
-from hivox.viewer import page_meta, write_page  # noqa: E402
+from hivox.viewer import page_meta, texture_bytes, write_page  # noqa: E402
 
 # tests/test_viewer.py's flags; SWIFTSHADER_FLAGS are the ones --gpu drops
 SWIFTSHADER_FLAGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")
@@ -201,10 +201,13 @@ def main(argv=None):
         print(f"hivox {hivox.__version__} viewer benchmark on {info['cpu']} ({info['cores']} cores); "
               f"{binfo['chromium']}; GL renderer: {binfo['unmasked_renderer'] or binfo['renderer']}; "
               f"canvas {args.width}x{args.height}", flush=True)
-        # JIT compile (voxelize, the page's camera and counts) on a small grid first, excluded
+        # JIT compile (voxelize, the page's camera and counts, and the octree a
+        # coarser level needs) on a small grid first, excluded
         t0 = time.perf_counter()
         v, f = scene_mesh("knot")
-        write_page(hivox.voxelize(v, f, resolution=16), os.path.join(folder, "warmup.html"))
+        small = hivox.voxelize(v, f, resolution=16)
+        write_page(small, os.path.join(folder, "warmup.html"))
+        write_page(small, os.path.join(folder, "warmup.html"), max_bytes=texture_bytes((8, 8, 8)))
         jit_s = time.perf_counter() - t0
         print(f"JIT warm-up (first voxelize and page in this process): {jit_s:.2f} s", flush=True)
         for name in args.scenes:
