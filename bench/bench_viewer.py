@@ -1,11 +1,14 @@
 """Viewer benchmark: frame times of the WebGL2 viewer (hivox.viewer) on the
 paper's three scenes at 64^3 to 512^3, in headless Chromium driven by Selenium.
+(``--scenes empty``: an empty grid of each size, the frame's floor.)
 
 Per case (scene, size): the scene voxelized (conservative, no alpha texture),
 its self-contained page written by :func:`hivox.viewer.write_page` with the
 default texture budget (build time in Python, page size in bytes, and the
 octree level the page chose: 0 unless the budget made it coarser), the page
-opened from a file and its first frame waited for; then, at a fixed canvas
+opened from a file and waited for (``first_frame_s``: navigation until the
+page says it is ready: words decoded, pyramid built, textures uploaded, its
+first frame submitted, not necessarily finished); then, at a fixed canvas
 (``--width`` x ``--height`` drawing-buffer pixels), ``--warmup`` untimed
 frames and ``--frames`` timed ones through the page's
 ``window.hivoxViewer.benchmark(n)``: one ``render()`` and a one-pixel
@@ -46,6 +49,9 @@ SWIFTSHADER_FLAGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")
 COMMON_FLAGS = ("--headless=new", "--no-sandbox", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--no-first-run",
                 "--force-device-scale-factor=1", "--disable-gpu-driver-bug-workarounds")
+# a scene name beside the paper's: an empty grid, every ray leaves at the pyramid's
+# top, so its frame time is the floor (clear, overlay, read-back, the box test)
+EMPTY = "empty"
 CALL_SECONDS = 20.0      # frames per benchmark() call are chosen to take about this long
 
 
@@ -160,13 +166,22 @@ def time_case(driver, width, height, frames, warmup, budget, min_frames):
 
 
 def scene_mesh(name):
-    """The scene's triangles (the tree without its alpha texture: conservative)."""
-    return hivox.scenes.load(name)
+    """The scene's triangles (the tree without its alpha texture: conservative);
+    None for "empty"."""
+    return None if name == EMPTY else hivox.scenes.load(name)
+
+
+def scene_grid(mesh, res):
+    """The scene voxelized at ``res``^3, or an empty grid of that size."""
+    if mesh is None:
+        return hivox.BitGrid.empty((res, res, res))
+    return hivox.voxelize(*mesh, resolution=res)
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenes", nargs="+", default=["knot", "spheres", "tree"])
+    p.add_argument("--scenes", nargs="+", default=["knot", "spheres", "tree"],
+                   help=f"hivox.scenes names, or {EMPTY!r}: an empty grid (the frame's floor)")
     p.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256, 512])
     p.add_argument("--frames", type=int, default=60, help="timed frames per case (at most)")
     p.add_argument("--warmup", type=int, default=3, help="untimed frames first")
@@ -204,17 +219,16 @@ def main(argv=None):
         # JIT compile (voxelize, the page's camera and counts, and the octree a
         # coarser level needs) on a small grid first, excluded
         t0 = time.perf_counter()
-        v, f = scene_mesh("knot")
-        small = hivox.voxelize(v, f, resolution=16)
+        small = scene_grid(scene_mesh("knot"), 16)
         write_page(small, os.path.join(folder, "warmup.html"))
         write_page(small, os.path.join(folder, "warmup.html"), max_bytes=texture_bytes((8, 8, 8)))
         jit_s = time.perf_counter() - t0
         print(f"JIT warm-up (first voxelize and page in this process): {jit_s:.2f} s", flush=True)
         for name in args.scenes:
-            v, f = scene_mesh(name)
-            print(f"{name}: {len(f)} triangles", flush=True)
+            mesh = scene_mesh(name)
+            print(f"{name}: {len(mesh[1]) if mesh else 0} triangles", flush=True)
             for res in args.sizes:
-                grid = hivox.voxelize(v, f, resolution=res)
+                grid = scene_grid(mesh, res)
                 path = os.path.join(folder, f"{name}_{res}.html")
                 t0 = time.perf_counter()
                 write_page(grid, path, title=f"{name} {res}^3")
@@ -238,7 +252,7 @@ def main(argv=None):
                 lvl = f", level {row['level']}" if row["level"] else ""
                 print(f"  {name:>7s} {res:4d}^3  median {med:9.2f} ms  p90 {row['p90_ms']:9.2f} ms  "
                       f"{row['fps']:7.2f} fps  ({len(times)} frames; page {row['page_bytes']:,} B built in "
-                      f"{row['build_ms']:.0f} ms{lvl}; first frame after {first_s:.1f} s)", flush=True)
+                      f"{row['build_ms']:.0f} ms{lvl}; ready after {first_s:.1f} s)", flush=True)
     finally:
         driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
