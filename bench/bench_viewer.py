@@ -213,8 +213,12 @@ def main(argv=None):
         binfo = browser_info(driver, chrome)
         if not binfo.get("webgl2"):
             sys.exit("this chromium offers no WebGL2")
+        renderer = binfo["unmasked_renderer"] or binfo["renderer"] or ""
+        if args.gpu and "swiftshader" in renderer.lower():
+            print("warning: --gpu, but the browser renders with SwiftShader (no GPU it will use); "
+                  "try --browser-flag=--use-angle=vulkan or --browser-flag=--use-angle=gl", flush=True)
         print(f"hivox {hivox.__version__} viewer benchmark on {info['cpu']} ({info['cores']} cores); "
-              f"{binfo['chromium']}; GL renderer: {binfo['unmasked_renderer'] or binfo['renderer']}; "
+              f"{binfo['chromium']}; GL renderer: {renderer}; "
               f"canvas {args.width}x{args.height}", flush=True)
         # JIT compile (voxelize, the page's camera and counts, and the octree a
         # coarser level needs) on a small grid first, excluded
