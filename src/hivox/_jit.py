@@ -8,13 +8,29 @@ edit anywhere in hivox means a fresh folder and a fresh compile, never stale
 machine code.  ``HIVOX_JIT_CACHE=0`` turns the cache off; ``HIVOX_CACHE_DIR``
 moves it (default ``~/.cache/hivox``).  No ``fastmath``: zero ray directions
 produce infinities that must stay infinite.
+
+The compile notice
+------------------
+A first, uncached compile takes seconds (``hivox warmup`` lists them per
+kernel family), so before the first one of a process hivox prints ONE line on
+stderr saying what it compiles, unless ``HIVOX_COMPILE_NOTICE=0``
+(``config.compile_notice``).  It hooks Numba's ``numba:compile`` event, which
+Numba raises only when it really compiles a function: a dispatcher loaded
+from the on-disk cache (a hit on its index file in the folder above) raises
+none, so a cached process prints nothing.  The same watch adds up the
+seconds spent compiling (:func:`compile_seconds`), so the command line can
+report a kernel's time apart from its compile.
 """
 
 import hashlib
 import os
+import sys
+import threading
+import time
 
 import numba
 from numba import njit
+from numba.core import event
 
 from ._config import config
 
@@ -44,6 +60,11 @@ def _cache_dir():
 _CACHE_DIR = _cache_dir() if CACHE else None
 
 
+def cache_dir():
+    """The folder of this install's compiled kernels (None with the cache off)."""
+    return _CACHE_DIR
+
+
 def _compile(fn, **kw):
     if not CACHE:
         return njit(cache=False, **kw)(fn)
@@ -67,3 +88,138 @@ def jit(fn=None, **kw):
 def pjit(fn):
     """A parallel (``prange``) CPU driver."""
     return _compile(fn, parallel=True)
+
+
+# ------------------------------------------------------------------ compile watch
+
+#: what the notice names, by the module of the outermost hivox function on
+#: the stack when the first compile starts (the public call being made), and
+#: the compile time it announces: CPU seconds measured per kernel family with
+#: ``hivox warmup`` on a 2-core machine, rounded up (the table in hivox/warmup.py)
+ENTRIES = {
+    "hivox.voxelize": ("the voxelizer", 15),
+    "hivox.grid": ("the grid queries", 5),
+    "hivox.hierarchy": ("the pyramids", 5),
+    "hivox.trace": ("the ray queries", 15),
+    "hivox.apps.fill": ("the solid fill", 25),
+    "hivox.apps.ops": ("the grid operators", 5),
+    "hivox.apps.distance": ("the distance fields", 5),
+    "hivox.apps.collide": ("the collision queries", 10),
+    "hivox.apps.repair": ("repair", 25),
+    "hivox.rendering.preview": ("the preview renderer", 20),
+    "hivox.rendering.ao": ("ambient occlusion", 35),
+    "hivox.rendering.shadows": ("the soft-shadow renderer", 35),
+    "hivox.scale.tiled": ("the tiled voxelizer", 20),
+}
+_GENERIC = (None, 15)
+
+
+def _is_hivox(dispatcher):
+    module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+    return module == "hivox" or module.startswith("hivox.")
+
+
+def _entry():
+    """(what, seconds) of the public hivox call now compiling: that of the
+    outermost frame on the stack in a module of :data:`ENTRIES`."""
+    found = None
+    frame = sys._getframe(1)
+    while frame is not None:
+        module = frame.f_globals.get("__name__", "")
+        if module in ENTRIES:
+            found = ENTRIES[module]
+        frame = frame.f_back
+    return found or _GENERIC
+
+
+class _CompileWatch(event.Listener):
+    """Adds up the seconds of hivox's real compiles (``numba:compile``, the
+    outermost ones) and counts the functions compiled; prints the notice
+    before the first."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.depth = 0
+        self.started = 0.0
+        self.seconds = 0.0
+        self.compiles = 0
+        self.noticed = False
+
+    def on_start(self, ev):
+        if not _is_hivox(ev.data.get("dispatcher")):
+            return
+        with self.lock:
+            self.compiles += 1
+            if self.depth == 0:
+                self.started = time.perf_counter()
+                if not self.noticed and config.compile_notice:
+                    self.noticed = True
+                    _print_notice(*_entry())
+            self.depth += 1
+
+    def on_end(self, ev):
+        if not _is_hivox(ev.data.get("dispatcher")):
+            return
+        with self.lock:
+            self.depth -= 1
+            if self.depth == 0:
+                self.seconds += time.perf_counter() - self.started
+
+
+class _LockWatch(event.Listener):
+    """Seconds spent holding Numba's compiler lock (outermost holds, per
+    thread): compiles plus loading compiled code from the on-disk cache."""
+
+    def __init__(self):
+        self.local = threading.local()
+        self.lock = threading.Lock()
+        self.seconds = 0.0
+
+    def on_start(self, ev):
+        depth = getattr(self.local, "depth", 0)
+        if depth == 0:
+            self.local.started = time.perf_counter()
+        self.local.depth = depth + 1
+
+    def on_end(self, ev):
+        self.local.depth -= 1
+        if self.local.depth == 0:
+            with self.lock:
+                self.seconds += time.perf_counter() - self.local.started
+
+
+def _print_notice(what, seconds):
+    if CACHE:
+        when = "once; cached afterwards"
+    else:
+        when = "in every process: the on-disk cache is off, HIVOX_JIT_CACHE=0"
+    of = f" of {what}" if what else ""
+    print(f"hivox: compiling the CPU kernels{of} (about {seconds} s, {when}; `hivox warmup` "
+          f"compiles them all ahead)", file=sys.stderr, flush=True)
+
+
+_WATCH = _CompileWatch()
+_LOCK = _LockWatch()
+event.register("numba:compile", _WATCH)
+event.register("numba:compiler_lock", _LOCK)
+
+
+def compile_seconds():
+    """Seconds this process has spent compiling hivox's kernels so far."""
+    with _WATCH.lock:
+        extra = time.perf_counter() - _WATCH.started if _WATCH.depth else 0.0
+        return _WATCH.seconds + extra
+
+
+def jit_seconds():
+    """Seconds this process has spent in Numba's compiler so far: compiles
+    and loads of cached machine code (the first call of each kernel in a
+    process loads it)."""
+    with _LOCK.lock:
+        return _LOCK.seconds
+
+
+def compile_count():
+    """hivox functions compiled (not loaded from the cache) in this process
+    so far, nested helpers included."""
+    return _WATCH.compiles
