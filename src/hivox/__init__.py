@@ -12,7 +12,8 @@ from .io.formats import load, save
 from .io.convert import from_trimesh_voxels, to_torch
 from .trace import first_hit, occluded
 from .rendering.shadows import render_shadows
-from .rendering.ao import ambient_occlusion
+from .rendering.ao import ambient_occlusion, render_grid_ao
+from .rendering.preview import render, slices
 from .scale.tiled import TiledGrid, voxelize_tiled, open_tiled as open  # noqa: A001 - hivox.open is public
 from .scale import batch, tiled  # noqa: F401 - `from hivox import batch` is documented
 from .apps.fill import NotWatertightWarning, fill_enclosed, interior
@@ -30,4 +31,5 @@ __all__ = ["BitGrid", "Hierarchy", "voxelize", "voxelize_points", "voxelize_line
            "occluded", "first_hit", "render_shadows",
            "voxelize_tiled", "open", "TiledGrid",
            "interior", "fill_enclosed", "NotWatertightWarning", "resample", "collide", "Collision",
-           "distance_field", "repair", "ambient_occlusion", "show"]
+           "distance_field", "repair", "ambient_occlusion", "show", "render", "slices",
+           "render_grid_ao"]

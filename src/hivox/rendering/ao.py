@@ -151,7 +151,7 @@ def _max_distance(scene, max_distance):
 def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,
                       method="conservative", bias=2.0, device="cpu",
                       image_size=DEFAULT_IMAGE_SIZE, seed=0, ground=True, camera=None, grid=None,
-                      output=None, return_info=False, **shading):
+                      output=None, return_info=False, up="z", **shading):
     """Render the ambient occlusion of a mesh through its voxel hierarchy.
 
     Parameters
@@ -163,7 +163,7 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
     max_distance : float, optional
         Length of the rays (world units); default half the object's
         bounding radius.
-    resolution, method, bias, device, image_size, seed, ground, camera, grid
+    resolution, method, bias, device, image_size, seed, ground, camera, grid, up
         As in :func:`hivox.render_shadows` (``bias`` in voxels).
     output : path, optional
         Also write the image as an 8-bit sRGB PNG (atomically).
@@ -185,7 +185,7 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
     t0 = time.perf_counter()
     scene = _scene(mesh_or_scene, None, resolution=resolution, method=method, bias=bias,
                    device=device, image_size=image_size, ground=ground, camera=camera, grid=grid,
-                   **shading)
+                   up=up, **shading)
     md = _max_distance(scene, max_distance)
     seconds = dict(scene.seconds)
     t1 = time.perf_counter()

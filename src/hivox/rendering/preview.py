@@ -346,16 +346,19 @@ def render(grid, *, azimuth=None, elevation=None, size=512, up="z", level=None,
                  margin=margin).image
 
 
-def slices(grid, *, count=16, axis="z", columns=None, max_width=1024, level=None,
+def slices(grid, *, count=16, axis="z", up=None, columns=None, max_width=1024, level=None,
            pyramid="octree", labels=True, occupied=True):
     """A montage of ``count`` evenly spaced slices across ``axis`` (across the
     slices that hold set voxels when ``occupied``, else the whole grid).
 
-    Each tile shows one slice with the other two axes in right-handed order
-    (for z: x to the right, y up; for x: y right, z up; for y: z right, x up),
-    set voxels dark on white, scaled by a whole factor so the montage is at
-    most ``max_width`` pixels wide.  ``labels`` writes "z=k" above each tile
-    when Pillow is installed.
+    Each tile shows one slice, set voxels dark on white, scaled by a whole
+    factor so the montage is at most ``max_width`` pixels wide.  Without
+    ``up`` (or with ``up == axis``) the other two axes are drawn in
+    right-handed order (for z: x to the right, y up; for x: y right, z up;
+    for y: z right, x up); with ``up`` another axis, that axis points up and
+    the remaining one right (a side view: for ``up="z"``, slices across y
+    show x right, z up).  ``labels`` writes "z=k" above each tile when Pillow
+    is installed.
 
     Returns
     -------
@@ -368,9 +371,13 @@ def slices(grid, *, count=16, axis="z", columns=None, max_width=1024, level=None
         raise ValueError(f"`axis` must be 'x', 'y' or 'z', got {axis!r}")
     if not isinstance(count, (int, np.integer)) or count < 1:
         raise ValueError(f"`count` must be a positive integer, got {count!r}")
+    a = _AXES[axis]
+    h_axis, v_axis = (a + 1) % 3, (a + 2) % 3       # right-handed: right, up
+    if up is not None and up_axis(up) != a:
+        v_axis = up_axis(up)
+        h_axis = 3 - a - v_axis
     g = _level_grid(grid, level, pyramid).to("cpu")
     words = host_words(g)
-    a = _AXES[axis]
     lo, hi = 0, g.shape[a]
     box = occupied_bounds(words, g.shape) if occupied else None
     if box is not None:
@@ -379,11 +386,13 @@ def slices(grid, *, count=16, axis="z", columns=None, max_width=1024, level=None
     tiles = []
     for k in ks:
         if a == 2:
-            sl = z_slice(words, int(k))                       # (nx, ny): x right, y up
+            sl = z_slice(words, int(k))                                  # (nx, ny)
         elif a == 0:
-            sl = unpack(words[int(k)][None], g.shape[2])[0]   # (ny, nz): y right, z up
+            sl = unpack(words[int(k)][None], g.shape[2])[0]              # (ny, nz)
         else:
-            sl = unpack(words[:, int(k)][:, None], g.shape[2])[:, 0].T   # (nz, nx): z right, x up
+            sl = unpack(words[:, int(k)][:, None], g.shape[2])[:, 0]     # (nx, nz)
+        if h_axis > v_axis:
+            sl = sl.T                                                    # (right, up)
         tiles.append(sl.T[::-1])
     th, tw = tiles[0].shape
     cols = int(columns) if columns else int(math.ceil(math.sqrt(len(tiles))))

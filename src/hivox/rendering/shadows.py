@@ -92,14 +92,14 @@ class AreaLight:
         return cls(tuple(c - 0.5 * e1 - 0.5 * e2), tuple(e1), tuple(e2), tuple(colour))
 
     @classmethod
-    def auto(cls, bounds, *, azimuth=35.0, elevation=58.0, distance=2.2, size=0.45):
+    def auto(cls, bounds, *, azimuth=35.0, elevation=58.0, distance=2.2, size=0.45, up="z"):
         """A square of ``size`` x the bounding radius, ``distance`` radii from
-        the centre of ``bounds``, at ``azimuth``/``elevation`` degrees."""
+        the centre of ``bounds``, at ``azimuth``/``elevation`` degrees around
+        the ``up`` axis (:func:`hivox.rendering.camera.orbit_direction`)."""
         lo, hi = np.asarray(bounds, np.float64)
         centre = 0.5 * (lo + hi)
         radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
-        a, e = math.radians(azimuth), math.radians(elevation)
-        direction = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+        direction = orbit_direction(azimuth, elevation, up)
         return cls.facing(centre + distance * radius * direction, centre, size * radius)
 
 
@@ -133,14 +133,19 @@ def load_scene(mesh_or_scene):
     return v, f, None, None, str(mesh_or_scene) if isinstance(mesh_or_scene, str) else "mesh"
 
 
-def _ground_quad(bounds):
+def _ground_quad(bounds, up="z"):
+    """Two triangles under the object, across the ``up`` axis, facing up."""
+    from .camera import up_axis
     lo, hi = bounds
     centre = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
-    z = lo[2] - 0.02 * radius
     s = 2.6 * radius
-    v = np.array([[centre[0] - s, centre[1] - s, z], [centre[0] + s, centre[1] - s, z],
-                  [centre[0] + s, centre[1] + s, z], [centre[0] - s, centre[1] + s, z]])
+    a = up_axis(up)
+    h1, h2 = (a + 1) % 3, (a + 2) % 3            # (h1, h2, up) is right-handed
+    v = np.empty((4, 3))
+    v[:, a] = lo[a] - 0.02 * radius
+    v[:, h1] = centre[h1] + s * np.array([-1, 1, 1, -1])
+    v[:, h2] = centre[h2] + s * np.array([-1, -1, 1, 1])
     return v, np.array([[0, 1, 2], [0, 2, 3]], np.int64)
 
 
@@ -171,7 +176,7 @@ class ShadowScene:
                  method="conservative", bias=2.0, device="cpu", image_size=DEFAULT_IMAGE_SIZE,
                  ground=True, traversal="hierarchical", grid=None, colour=(0.78, 0.78, 0.8),
                  ground_colour=(0.92, 0.9, 0.85), background=(0.62, 0.7, 0.82), ambient=0.12,
-                 alpha_threshold=0.5):
+                 alpha_threshold=0.5, up="z"):
         from .. import trace
         from ..voxelize import voxelize
         self.backend = _devices.backend(device).require("render", "soft-shadow renderer")
@@ -214,7 +219,7 @@ class ShadowScene:
         self.bias_world = bias * voxel
         # triangles: object then ground (receiver only)
         if ground:
-            gv, gf = _ground_quad(self.bounds)
+            gv, gf = _ground_quad(self.bounds, up)
             self.verts = np.ascontiguousarray(np.concatenate([v, gv]))
             self.faces = np.ascontiguousarray(np.concatenate([f, gf + v.shape[0]]))
         else:
@@ -234,8 +239,9 @@ class ShadowScene:
             self.alpha = np.ones((1, 1), np.float32)
             self.n_alpha = 0
         self.alpha_threshold = float(alpha_threshold)
-        self.camera = camera if camera is not None else Camera.auto(self.bounds, ground=ground)
-        self.light = light if light is not None else AreaLight.auto(self.bounds)
+        self.camera = camera if camera is not None else Camera.auto(self.bounds, ground=ground,
+                                                                    up=up)
+        self.light = light if light is not None else AreaLight.auto(self.bounds, up=up)
         self.cam = self._camera_array()
         self.light_arr = np.concatenate([_vec(self.light.corner, "light.corner"),
                                          _vec(self.light.edge1, "light.edge1"),
@@ -408,7 +414,7 @@ def _progress(progress, name):
 def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution=128,
                    method="conservative", bias=2.0, device="cpu", image_size=DEFAULT_IMAGE_SIZE,
                    seed=0, ground=True, traversal="hierarchical", grid=None, output=None,
-                   progress=False, return_info=False, **shading):
+                   progress=False, return_info=False, up="z", **shading):
     """Render ray-traced soft shadows of a mesh through its voxel hierarchy.
 
     Parameters
@@ -445,6 +451,10 @@ def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution
         Occluder voxels to use instead of voxelizing the mesh.
     output : path, optional
         Also write the image as an 8-bit sRGB PNG (atomically).
+    up : {"z", "y", "x"}
+        World axis pointing up: the default camera and light orbit it, the
+        ground lies across it (the paper scenes are z-up, most mesh files
+        y-up; ``hivox shadows`` picks by the file, see :mod:`hivox.cli`).
     progress : bool
         Show a tqdm progress bar on the CPU (when tqdm is installed).
     return_info : bool
@@ -463,7 +473,7 @@ def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution
     spp = _check_spp(spp)
     scene = ShadowScene(mesh_or_scene, camera=camera, light=light, resolution=resolution,
                         method=method, bias=bias, device=device, image_size=image_size,
-                        ground=ground, traversal=traversal, grid=grid, **shading)
+                        ground=ground, traversal=traversal, grid=grid, up=up, **shading)
     image, visible = scene.render(spp, seed, progress=progress)
     if output is not None:
         write_png(output, image)
