@@ -21,6 +21,10 @@ Fill modes (``fill=``)
 ``"vote"``
     The parity along x, y and z, and the majority of the three: a crack that
     breaks one line leaves the other two right (for meshes with small holes).
+    A voxel whose lines cross holes along two of the three axes is still
+    wrong, so a mesh that is not closed is reported as for parity (a
+    :class:`NotWatertightWarning`; its count of odd lines adds the three
+    axes).
 ``"winding"``
     The generalized winding number (Jacobson et al. 2013) at every voxel
     centre, inside where ``|w| >= 0.5``: robust to holes, duplicated faces and
@@ -49,7 +53,8 @@ FILLS = ("parity", "vote", "winding", "flood")
 
 
 class NotWatertightWarning(UserWarning):
-    """A mesh given to ``fill="parity"`` is not closed: its fill may be wrong."""
+    """A mesh given to ``fill="parity"`` or ``"vote"`` is not closed: its
+    fill may be wrong."""
 
 
 def check_fill(fill, vertices=None, faces=None):
@@ -88,18 +93,23 @@ def _report_open(faces, odd_lines, fill):
     n_open = open_edges(faces).shape[0]
     if n_open == 0 and odd_lines == 0:
         return
-    warnings.warn(
-        f"the mesh is not watertight: {n_open} edge(s) are used by an odd number of faces, "
-        f"and {odd_lines} column line(s) of the grid cross it an odd number of times (their "
-        f"fill={fill!r} is unreliable); use fill='vote' for small cracks, 'winding' or 'flood' "
-        f"for broken meshes", NotWatertightWarning, stacklevel=4)
+    if fill == "vote":
+        what = (f"{odd_lines} lines of the grid along x, y and z cross it an odd number of "
+                f"times; fill='vote' is wrong where two of a voxel's three lines do")
+        advice = "use 'winding' or 'flood' for broken meshes"
+    else:
+        what = (f"{odd_lines} column line(s) of the grid cross it an odd number of times (their "
+                f"fill={fill!r} is unreliable)")
+        advice = "use fill='vote' for small cracks, 'winding' or 'flood' for broken meshes"
+    warnings.warn(f"the mesh is not watertight: {n_open} edge(s) are used by an odd number of "
+                  f"faces, and {what}; {advice}", NotWatertightWarning, stacklevel=4)
 
 
 def interior_words(grid, verts_gu, faces, fill):
     """Words (on ``grid.device``) of the voxels of ``grid``'s placement whose
     centre is inside the mesh (vertices in grid units) by ``fill``; for
-    "flood", ``grid`` must hold the surface.  Warns for parity on an open
-    mesh."""
+    "flood", ``grid`` must hold the surface.  Warns for parity and vote on
+    an open mesh."""
     apps = _devices.apps(grid.device)
     shape = grid.shape
     if fill == "parity":
@@ -107,8 +117,9 @@ def interior_words(grid, verts_gu, faces, fill):
         _report_open(faces, odd, fill)
         return words
     if fill == "vote":
-        votes = [apps.parity(verts_gu, faces, shape, axis, grid.device)[0] for axis in (0, 1, 2)]
-        return apps.majority(*votes)
+        votes = [apps.parity(verts_gu, faces, shape, axis, grid.device) for axis in (0, 1, 2)]
+        _report_open(faces, sum(int(odd) for _, odd in votes), fill)
+        return apps.majority(*(words for words, _ in votes))
     if fill == "winding":
         return apps.winding(verts_gu, faces, shape, grid.device)
     outside, _ = apps.exterior(grid.words, shape[2])

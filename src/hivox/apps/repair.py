@@ -36,10 +36,22 @@ SURFACES = ("faces", "marching_cubes")
 
 
 class RepairWarning(UserWarning):
-    """The repaired solid is probably not what was meant (nothing enclosed)."""
+    """The repaired solid is probably not what was meant: nothing is
+    enclosed, or a closing (``close=K``) left holes open (see
+    :data:`CLOSED_FRACTION`)."""
 
 
 PAD = 2           # empty voxels around the mesh (plus ``close``), so the outside is connected
+
+#: ``repair(close=K)`` warns when the interior it encloses (solid voxels that
+#: are not surface voxels) is less than this fraction of the interior that a
+#: parity vote of the input finds (``fill="vote"``: the majority of the
+#: parities along x, y and z, which a few holes do not change): then holes
+#: wider than about ``2K`` voxels let the outside flood in, and the result is
+#: mostly the thickened surface.  A closing only ever adds to what the flood
+#: of the input encloses, so comparing with that flood says nothing once the
+#: input leaks; the vote is the hole-tolerant estimate to compare with.
+CLOSED_FRACTION = 0.5
 
 
 def _placement(vertices, resolution, pad):
@@ -139,6 +151,25 @@ def _exterior(shell):
     return BitGrid(outside, g.shape).to_dense()
 
 
+def _check_closing(vertices, faces, grid, shell, inner, close):
+    """Warn (RepairWarning) when the closing enclosed far less than a parity
+    vote of the input finds inside (the rule of :data:`CLOSED_FRACTION`)."""
+    import warnings
+
+    from .fill import NotWatertightWarning, interior
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotWatertightWarning)   # it is broken: that is the point
+        voted = interior(vertices, faces, fill="vote", like=grid).to_dense() & ~shell
+    expected, got = int(voted.sum()), int(inner.sum())
+    if expected and got < CLOSED_FRACTION * expected:
+        warnings.warn(
+            f"close={close} enclosed {got} interior voxels, only {100.0 * got / expected:.0f} % of "
+            f"the {expected} that a parity vote of the input finds inside: holes wider than about "
+            f"{2 * close} voxels are still open and the result is mostly the thickened surface; "
+            f"pass a larger close, a lower resolution, or fill='winding'", RepairWarning,
+            stacklevel=3)
+
+
 def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=0,
            offset="outer", surface="faces", device="cpu", return_grid=False):
     """A watertight, manifold, outward-oriented mesh rebuilt from a broken one.
@@ -158,7 +189,8 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         With "flood": also close holes up to about ``2 * close`` voxels wide
         (a morphological closing of radius ``close`` voxels: the shell is
         dilated before the flood, the outside dilated back after it; also
-        fills concave gaps narrower than that).
+        fills concave gaps narrower than that).  Warns (``RepairWarning``)
+        when the closing left holes open (:data:`CLOSED_FRACTION`).
     offset : {"outer", "mid"}
         ``"outer"``: keep the whole shell of surface voxels (the output
         contains the input; volume error up to ``area * 2 * sqrt(3) *
@@ -226,6 +258,8 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         if offset == "mid":
             raise ValueError(advice + "; offset='mid' would return nothing")
         warnings.warn(advice + "; the result is the thickened surface", RepairWarning, stacklevel=2)
+    elif close:
+        _check_closing(vertices, faces, grid, shell, inner, close)
     if offset == "mid":
         d_out = distance_field(BitGrid.from_dense(outside, origin, h))
         d_in = distance_field(BitGrid.from_dense(inner, origin, h))
@@ -241,4 +275,4 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
     return out_v, out_f
 
 
-__all__ = ["repair", "RepairWarning", "well_composed", "dilate"]
+__all__ = ["repair", "RepairWarning", "CLOSED_FRACTION", "well_composed", "dilate"]
