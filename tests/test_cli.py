@@ -32,8 +32,10 @@ def test_voxelize_scene_prints_one_line(tmp_path, capsys):
     assert main(["voxelize", "--scene", "knot", "-r", "16", "-o", str(out)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1
-    assert re.match(r"knot: 16x16x16 conservative grid, \d+ voxels set, [\d.]+ ms .*-> .*knot\.npz$",
-                    lines[0])
+    assert re.match(r"knot: 16x16x16 conservative grid, \d+ voxels set; load [\d.]+ m?s, voxelize "
+                    r"[\d.]+ m?s( \(\+ [\d.]+ s (compiling|loading compiled) kernels\))?, write "
+                    r"[\d.]+ m?s -> .*knot\.npz$", lines[0])
+    assert "JIT compile included" not in lines[0]
     g = hivox.load(out)
     assert g.shape == (16, 16, 16) and g.count() > 0
 
@@ -48,7 +50,8 @@ def test_batch_over_a_folder_reports_failures_and_goes_on(meshes, tmp_path, caps
     assert os.listdir(out / "sub") == ["ball.binvox"]  # folder layout mirrored
     assert hivox.load(out / "box.binvox").shape == (8, 8, 8)
     assert "3 inputs: 2 written, 0 skipped, 1 failed" in io.out
-    assert "broken.obj: FAILED" in io.err and "failed: " in io.err
+    failed = [line for line in io.err.splitlines() if "broken.obj" in line]
+    assert len(failed) == 1 and "broken.obj: FAILED" in failed[0]     # said once
     assert re.search(r"\[\d/3\] ", io.out)             # plain progress lines without a bar
 
     # resuming: finished outputs are skipped, the broken input fails again
@@ -90,13 +93,33 @@ def test_unmatched_pattern_and_missing_file_are_per_input_failures(tmp_path, cap
     (["voxelize"], "at least one INPUT"),
     (["voxelize", "a.obj", "-o", "x.unknown"], "extension"),
     (["voxelize", "a.obj", "--out-dir", "d", "--format", "gif"], "`format` must be one of"),
-    (["voxelize", "a.obj", "-o", "x.npz", "-r", "1", "2"], "--resolution"),
-    (["render", "a.npz", "-o", "a.png", "--size", "1", "2", "3"], "--size"),
+    (["voxelize", "a.obj", "-o", "x.npz", "-r", "1", "2"], "`--resolution` takes 1 or 3"),
+    (["voxelize", "a.obj", "-o", "x.npz", "-r", "0"], "`--resolution` must be positive, got 0"),
+    (["voxelize", "a.obj", "-o", "x.npz", "--pitch", "-1"], "`--pitch` must be positive"),
+    (["voxelize", "a.obj", "-o", "x.npz", "-r", "4", "--pitch", "1"], "not both"),
+    (["voxelize", "a.obj", "-o", "x.npz", "--device", "tpu"], "`--device` must be"),
+    (["voxelize", "a.obj", "-o", "x.npz", "--device", "gl", "--fill", "flood"], "solid fill"),
+    (["voxelize", "a.obj", "-o", "x.npz", "--bounds", "0", "0", "0", "-1", "1", "1"],
+     "`--bounds`"),
+    (["render", "a.npz", "-o", "a.png", "--size", "1", "2", "3"], "`--size` takes 1 or 2"),
+    (["render", "a.npz", "-o", "a.png", "--size", "0"], "`--size` must be from 1"),
+    (["render", "a.npz", "-o", "a.jpg"], "`--output` must name a .png"),
+    (["render", "a.npz", "-o", "a.png", "--ao", "--ao-rays", "0"], "`--ao-rays`"),
+    (["slices", "a.npz", "-o", "a.png", "--count", "0"], "`--count` must be positive"),
+    (["shadows", "--scene", "knot", "-o", "a.png", "--spp", "0"], "`--spp` must be from 1"),
+    (["shadows", "--scene", "knot", "-o", "a.png", "-r", "0"], "`--resolution`"),
+    (["convert", "a.npz", "b.gif"], "extension"),
+    (["repair", "a.obj", "b.obj", "--close", "2", "--fill", "vote"], "`--close`"),
 ])
 def test_usage_errors(argv, message, capsys):
+    """Exit 2, the command's own usage line, the error once; no input is read
+    (none of these files exists)."""
     code = main(argv)
-    assert code in (1, 2)
-    assert message in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert message in err
+    assert err.startswith(f"usage: hivox {argv[0]} ")
+    assert err.count("error:") == 1
 
 
 def test_info_convert_render_slices(tmp_path, capsys):

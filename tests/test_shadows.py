@@ -165,4 +165,4 @@ def test_cli_shadows(tmp_path, capsys):
                      "-o", str(out)]) == 0
     assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "rays" in capsys.readouterr().out
-    assert cli.main(["shadows", "--scene", "knot", "--spp", "0", "-o", str(out)]) == 1
+    assert cli.main(["shadows", "--scene", "knot", "--spp", "0", "-o", str(out)]) == 2

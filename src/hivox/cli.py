@@ -6,24 +6,64 @@ which returns the exit code.  Heavy modules are imported inside handlers, so
 ``hivox --help`` stays instant.  To add a command: write both functions
 (put an example in ``EXAMPLES``) and append the adder to ``COMMANDS``.
 
-Exit codes: 0 success, 1 when an input or the command failed, 2 for a usage
-error.
+Exit codes: 0 success; 1 when an input or the command failed (one line on
+stderr per failure); 2 for a usage error (the command's usage line, then the
+error, before any input is read); 130 when interrupted (Ctrl-C), 143 when
+terminated (SIGTERM).
+
+Outputs
+-------
+- No command writes over one of its inputs: an output that is the same file
+  as an input (``os.path.samefile`` for files that exist, the normalized real
+  path for outputs still to be written) is a usage error, before anything
+  runs.
+- Every file is written atomically (:mod:`hivox.io.atomic`: a temporary
+  ``.NAME.XXXXXXXX.tmp`` beside it, renamed into place).  A process killed
+  outright (``kill -9``, a crash) leaves its temporary behind; the next
+  command that writes NAME removes it (:func:`remove_stale_temporaries`:
+  only temporaries of NAME that no process holds open, or, where that cannot
+  be told, that were last written :data:`STALE_SECONDS` ago or more).  An
+  interrupted command (Ctrl-C, SIGTERM) removes its own on the way out.
+
+Which way is up
+---------------
+The picture commands (``render``, ``render --ao``, ``slices``, ``shadows``)
+take ``--up {x,y,z}``, the world axis drawn upward.  The default depends on
+the source (:func:`default_up`): the built-in scenes are z-up, and so are
+grid files (``.npz`` and every other format ``hivox render`` reads: a grid
+keeps its world axes); mesh files are y-up (glTF by its specification; OBJ,
+PLY, STL, OFF by the common convention), except 3MF (z-up by its
+specification) and COLLADA, whose ``<up_axis>`` is read (Y_UP when absent).
+CAD and 3D-printing STL files are often z-up: pass ``--up z``.
 """
 
 import argparse
 import glob
 import os
+import re
+import signal
+import stat
 import sys
+import threading
 import time
+import warnings
 
 SCENE_NAMES = ("spheres", "knot", "tree")
 MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf", ".dae", ".3mf")
 METHOD_NAMES = ("conservative", "paper", "single-axis")
+FILL_NAMES = ("parity", "vote", "winding", "flood")
+AXIS_NAMES = ("x", "y", "z")
+
+#: a temporary file of an atomic write that no process can be seen holding
+#: open is removed at once; where that cannot be told (no /proc, or a file
+#: of another user), only once it has not been written for this long
+STALE_SECONDS = 3600
 
 EXAMPLES = {
     "voxelize": """examples:
   hivox voxelize --scene knot -r 128 -o knot.npz
   hivox voxelize chair.obj -r 64 -o chair.binvox
+  hivox voxelize chair.obj -r 64 --fill flood -o chair_solid.npz
   hivox voxelize 'models/**/*.obj' --out-dir voxels --format binvox -r 128 --skip-existing
   hivox voxelize models/ --out-dir voxels --format vox --pitch 0.01""",
     "info": "example:\n  hivox info knot.npz",
@@ -31,14 +71,19 @@ EXAMPLES = {
     "render": """examples:
   hivox render knot.npz -o knot.png
   hivox render knot.npz -o knot_level3.png --level 3 --azimuth 30 --elevation 40 --size 800 600
-  hivox render knot.npz -o knot_ao.png --ao --ao-rays 32""",
+  hivox render knot.npz -o knot_ao.png --ao --ao-rays 32
+  hivox render chair.npz -o chair.png --up y       a grid voxelized from a y-up mesh""",
     "repair": """examples:
   hivox repair broken.obj fixed.obj -r 128
   hivox repair scan.ply closed.stl -r 256 --close 2 --offset mid --surface marching_cubes""",
     "slices": "example:\n  hivox slices knot.npz -o knot_slices.png --count 16",
     "shadows": """examples:
   hivox shadows --scene tree --spp 16 -o tree.png
-  hivox shadows chair.obj -r 256 --spp 64 --device cuda --size 1920 1080 -o chair.png""",
+  hivox shadows chair.obj -r 256 --spp 64 --device cuda --size 1920 1080 -o chair.png
+  hivox shadows part.stl --up z -o part.png        a z-up STL (CAD, 3D printing)""",
+    "warmup": """examples:
+  hivox warmup                  compile the CPU kernels (once per install; cached on disk)
+  hivox warmup --device all     the CPU, CUDA and OpenGL kernels that this machine can run""",
 }
 
 
@@ -46,9 +91,278 @@ class UsageError(Exception):
     """A command line that cannot run as given (exit code 2)."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that every cleanup runs as for
+    Ctrl-C (exit code 143)."""
+
+
 def _sub(sub, name, help_):
-    return sub.add_parser(name, help=help_, description=help_, epilog=EXAMPLES.get(name),
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(name, help=help_, description=help_, epilog=EXAMPLES.get(name),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.set_defaults(_parser=p)
+    return p
+
+
+# ------------------------------------------------------------ shared checks
+
+def _positive(flag, value, low=1, high=None):
+    """``value`` (or each of a list) is a number >= low (and <= high)."""
+    for v in (value if isinstance(value, (list, tuple)) else [value]):
+        if v is None:
+            continue
+        if not (v >= low and (high is None or v <= high)):     # NaN fails too
+            if high is not None:
+                raise UsageError(f"`{flag}` must be from {low} to {high}, got {v!r}")
+            word = "positive" if low == 1 else f"at least {low}"
+            raise UsageError(f"`{flag}` must be {word}, got {v!r}")
+    return value
+
+
+def _format_of(path, flag, format=None):
+    """The :class:`hivox.io.formats.Format` of an output (a usage error when
+    its extension or ``format`` names none)."""
+    from hivox.io.formats import format_for
+    try:
+        return format_for(path, format)
+    except ValueError as exc:
+        raise UsageError(f"`{flag}`: {exc}") from None
+
+
+def _path_key(path):
+    return os.path.normcase(os.path.realpath(os.fspath(path)))
+
+
+def refuse_overwriting_inputs(outputs, inputs, flag):
+    """A usage error when an output is the same file as an input: the same
+    inode for files that exist, the same normalized real path otherwise
+    (planned outputs of a batch).  ``outputs`` and ``inputs`` are paths."""
+    known = {}
+    for src in inputs:
+        if src is None:
+            continue
+        known.setdefault(_path_key(src), src)
+        try:
+            st = os.stat(src)
+        except OSError:
+            continue
+        known.setdefault((st.st_dev, st.st_ino), src)
+    if not known:
+        return
+    for out in outputs:
+        if out is None:
+            continue
+        hit = known.get(_path_key(out))
+        if hit is None:
+            try:
+                st = os.stat(out)
+                hit = known.get((st.st_dev, st.st_ino))
+            except OSError:
+                pass
+        if hit is not None:
+            raise UsageError(f"`{flag}` {out} is the input {hit}: hivox never writes over its "
+                             f"inputs; choose another output name or folder")
+
+
+# -------------------------------------------------------- stale temporaries
+
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp$")   # io.atomic's mkstemp names
+
+
+def _open_files(uid):
+    """(dev, inode) of every file held open by a process this one can
+    inspect, and whether some process of user ``uid`` could not be
+    inspected; None without /proc (not Linux)."""
+    if not os.path.isdir("/proc/self/fd"):
+        return None
+    held, hidden = set(), False
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        fd_dir = os.path.join("/proc", pid, "fd")
+        try:
+            fds = os.listdir(fd_dir)
+        except FileNotFoundError:          # it exited meanwhile
+            continue
+        except OSError:
+            try:
+                hidden |= os.stat(os.path.join("/proc", pid)).st_uid == uid
+            except OSError:
+                pass
+            continue
+        for fd in fds:
+            try:
+                st = os.stat(os.path.join(fd_dir, fd))
+            except OSError:
+                continue
+            held.add((st.st_dev, st.st_ino))
+    return held, hidden
+
+
+def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
+    """Remove the temporary files that interrupted atomic writes of
+    ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``, the pattern of
+    :func:`hivox.io.atomic.atomic_open`), and only those: a temporary that a
+    live process holds open (a concurrent writer) is never removed; on
+    Linux every other one is; where the writer cannot be told (no /proc, or
+    a process of the file's owner that this one may not inspect), only a
+    temporary last written ``max_age`` seconds ago or more.  Each folder is
+    listed once.  Returns the paths removed."""
+    by_folder = {}
+    for path in paths:
+        if path is None:
+            continue
+        folder, name = os.path.split(os.path.abspath(os.fspath(path)))
+        by_folder.setdefault(folder, set()).add(name)
+    candidates = []
+    for folder, names in by_folder.items():
+        try:
+            entries = os.listdir(folder)
+        except OSError:
+            continue
+        for entry in entries:
+            m = _TEMPORARY.match(entry)
+            if m and m.group("name") in names:
+                tmp = os.path.join(folder, entry)
+                try:
+                    st = os.lstat(tmp)
+                except OSError:
+                    continue
+                if stat.S_ISREG(st.st_mode):
+                    candidates.append((tmp, st))
+    removed = []
+    views = {}
+    for tmp, st in candidates:
+        if st.st_uid not in views:
+            views[st.st_uid] = _open_files(st.st_uid)
+        view = views[st.st_uid]
+        if view is not None and (st.st_dev, st.st_ino) in view[0]:
+            continue                                   # a live writer's
+        if (view is None or view[1]) and time.time() - st.st_mtime < max_age:
+            continue                                   # cannot tell: maybe live
+        try:
+            os.unlink(tmp)
+            removed.append(tmp)
+        except OSError:
+            pass
+    return removed
+
+
+def _prepare_output(path):
+    """Before writing ``path``: its folder exists, no stale temporary of it."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    remove_stale_temporaries([path])
+
+
+# ------------------------------------------------------------ timings, warnings
+
+def _duration(seconds):
+    return f"{seconds * 1e3:.1f} ms" if seconds < 1.0 else f"{seconds:.2f} s"
+
+
+class _Clock:
+    """Wall time of a step, less the seconds Numba spent compiling hivox's
+    kernels or loading them from the on-disk cache meanwhile (reported
+    apart: the first call of a kernel in a process does one or the other)."""
+
+    def __init__(self):
+        from hivox import _jit
+        self._jit = _jit
+        self.compile = self.load = 0.0
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        self.c0, self.j0 = self._jit.compile_seconds(), self._jit.jit_seconds()
+        return self
+
+    def __exit__(self, *exc):
+        compiled = self._jit.compile_seconds() - self.c0
+        jit = max(compiled, self._jit.jit_seconds() - self.j0)
+        if compiled > 0:
+            self.compile += jit      # with the cache writes and loads on the way
+        else:
+            self.load += jit
+        self.seconds = time.perf_counter() - self.t0 - jit
+        return False
+
+    def note(self):
+        if self.compile >= 0.05:
+            return f" (+ {self.compile + self.load:.1f} s compiling kernels)"
+        if self.load >= 0.05:
+            return f" (+ {self.load:.1f} s loading compiled kernels)"
+        return ""
+
+
+def _hivox_warnings(report):
+    """A context collecting hivox's warnings (NotWatertightWarning,
+    RepairWarning, ...) and handing each message once to ``report``; other
+    warnings go on as usual."""
+    class _Collect(warnings.catch_warnings):
+        def __enter__(self):
+            self.caught = super().__enter__()
+            warnings.simplefilter("always")
+            return self
+
+        def __exit__(self, *exc):
+            out = super().__exit__(*exc)
+            seen = set()
+            for w in self.caught:
+                module = getattr(w.category, "__module__", "") or ""
+                if module.startswith("hivox"):
+                    text = str(w.message)
+                    if text not in seen:
+                        seen.add(text)
+                        report(text)
+                else:
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+            return out
+
+    return _Collect(record=True)
+
+
+def _warn_line(command, text):
+    print(f"hivox {command}: warning: {text}", file=sys.stderr, flush=True)
+
+
+def _count(grid):
+    """Set voxels (NumPy on host grids: no kernel to compile for a count)."""
+    if grid.on_host:
+        from hivox.io._words import count
+        return count(grid.words)
+    return grid.count()
+
+
+# ----------------------------------------------------------------- up axis
+
+def _dae_up(path):
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16).decode("utf-8", "replace")
+    except OSError:
+        return "y"
+    m = re.search(r"<up_axis>\s*([XYZ])_UP\s*</up_axis>", head)
+    return m.group(1).lower() if m else "y"
+
+
+def default_up(source):
+    """The world axis a picture of ``source`` draws upward by default:
+    ``"z"`` for a built-in scene name or a grid file, else the mesh file's
+    convention (see the module docstring)."""
+    if source is None or source in SCENE_NAMES:
+        return "z"
+    ext = os.path.splitext(os.fspath(source))[1].lower()
+    if ext not in MESH_EXTENSIONS:
+        return "z"                  # a grid file keeps its world axes
+    if ext == ".3mf":
+        return "z"
+    if ext == ".dae":
+        return _dae_up(source)
+    return "y"
+
+
+def _add_up(p, default_text):
+    p.add_argument("--up", default=None, choices=AXIS_NAMES,
+                   help=f"world axis drawn upward (default: {default_text})")
 
 
 # ------------------------------------------------------------------ voxelize
@@ -73,6 +387,10 @@ def _add_voxelize(sub):
                    metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
                    help="world box to place every grid on (default: each mesh's bounding box)")
     v.add_argument("-m", "--method", default="conservative", choices=METHOD_NAMES)
+    v.add_argument("--fill", default=None, choices=FILL_NAMES,
+                   help="also set the voxels inside the mesh (a solid; see hivox.apps.fill): "
+                        "parity (closed meshes), vote (small cracks), winding (broken meshes, "
+                        "slow), flood (what the surface encloses)")
     v.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or gl (default cpu)")
     v.add_argument("--skip-existing", action="store_true",
                    help="leave inputs whose output file exists (resume a batch)")
@@ -89,19 +407,68 @@ def _add_voxelize(sub):
 def _resolution(values):
     if values is None:
         return None
-    if len(values) == 1:
-        return values[0]
-    if len(values) == 3:
-        return tuple(values)
-    raise UsageError("--resolution takes 1 or 3 integers")
+    if len(values) not in (1, 3):
+        raise UsageError(f"`--resolution` takes 1 or 3 integers, got {len(values)}")
+    _positive("--resolution", values)
+    return values[0] if len(values) == 1 else tuple(values)
 
 
 def _pitch(values):
     if values is None:
         return None
-    if len(values) in (1, 3):
-        return values[0] if len(values) == 1 else tuple(values)
-    raise UsageError("--pitch takes 1 or 3 numbers")
+    if len(values) not in (1, 3):
+        raise UsageError(f"`--pitch` takes 1 or 3 numbers, got {len(values)}")
+    for h in values:
+        if not (h > 0 and h != float("inf")):
+            raise UsageError(f"`--pitch` must be positive and finite, got {h!r}")
+    return values[0] if len(values) == 1 else tuple(values)
+
+
+def _bounds(values):
+    if values is None:
+        return None
+    import numpy as np
+    b = np.asarray(values, np.float64).reshape(2, 3)
+    if not np.all(np.isfinite(b)) or np.any(b[1] < b[0]):
+        raise UsageError(f"`--bounds` must be XMIN YMIN ZMIN XMAX YMAX ZMAX, finite, each max >= "
+                         f"its min, got {values}")
+    return b
+
+
+def _device(flag, device, feature=None, what=None):
+    """The backend of ``device``, resolved once before any input is read: an
+    unknown name or a feature the device lacks is a usage error; a missing
+    driver or library an error (exit 1)."""
+    from hivox import _devices
+    try:
+        _devices.parse(device)
+    except (TypeError, ValueError):
+        raise UsageError(f"`{flag}` must be cpu, cuda, cuda:N or gl, got {device!r}") from None
+    backend = _devices.backend(device)
+    if feature is not None and feature not in backend.features:
+        raise UsageError(f"`{flag}` {device} has no {what}; use cpu or cuda")
+    return backend
+
+
+def _voxelize_options(args):
+    """The keyword arguments of :func:`hivox.voxelize` for every input,
+    checked once, before any mesh is read: a bad value is reported once,
+    not once per input."""
+    import numpy as np
+    res, pitch, bounds = _resolution(args.resolution), _pitch(args.pitch), _bounds(args.bounds)
+    if res is not None and pitch is not None:
+        raise UsageError("give `--resolution` or `--pitch`, not both")
+    _device("--device", args.device, "apps" if args.fill else None, "solid fill (--fill)")
+    if pitch is None or bounds is not None:
+        # the grid's shape is known without the mesh: check its memory now
+        from hivox import place
+        try:
+            place(np.zeros((0, 3)), resolution=res, pitch=pitch,
+                  bounds=bounds if bounds is not None else [[0, 0, 0], [1, 1, 1]])
+        except (TypeError, ValueError) as exc:
+            raise UsageError(str(exc)) from None
+    return dict(resolution=res, pitch=pitch, bounds=bounds, method=args.method,
+                device=args.device, fill=args.fill)
 
 
 def _expand(inputs):
@@ -132,7 +499,6 @@ def _expand(inputs):
 def _jobs(args):
     """(label, source, output path, error) per input; source is a path or
     ("scene", name)."""
-    from hivox.io.formats import format_for
     entries = [(f"scene {s}" if args.inputs else s, ("scene", s), s, None) for s in args.scene]
     entries += _expand(args.inputs)
     if not entries:
@@ -143,16 +509,12 @@ def _jobs(args):
         if len(entries) != 1:
             raise UsageError(f"-o names one output file but there are {len(entries)} inputs; "
                              f"use --out-dir DIR --format FMT")
-        if args.format:
-            format_for(args.output, args.format)
-        else:
-            format_for(args.output)
+        _format_of(args.output, "--output", args.format)
         label, src, _, err = entries[0]
         return [(label, src, args.output, err)]
     if not args.out_dir:
         raise UsageError("give -o OUT for one input or --out-dir DIR for many")
-    fmt = format_for("x", args.format or "npz")
-    ext = fmt.extensions[0]
+    ext = _format_of("x", "--format", args.format or "npz").extensions[0]
     jobs = []
     for label, src, rel, err in entries:
         if isinstance(src, tuple):
@@ -163,6 +525,10 @@ def _jobs(args):
             stem = os.path.splitext(os.path.basename(src or label))[0]
         jobs.append((label, src, os.path.join(args.out_dir, stem + ext), err))
     return jobs
+
+
+def _mesh_inputs(jobs):
+    return [src for _, src, _, _ in jobs if isinstance(src, str)]
 
 
 class _Progress:
@@ -195,17 +561,35 @@ class _Progress:
             self.bar.close()
 
 
+def _load_triangles(src):
+    """(vertices, faces) of a job's source: a built-in scene or a mesh file
+    (a file without a single triangle, empty or unreadable, is an error)."""
+    import hivox
+    if isinstance(src, tuple):
+        return hivox.scenes.load(src[1])
+    from hivox.io.mesh import load_mesh
+    v, f = load_mesh(src)
+    if len(f) == 0:
+        raise ValueError(f"{src} holds no triangles (an empty or unreadable mesh file)")
+    return v, f
+
+
 def _cmd_voxelize(args):
     import hivox
-    if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+    if args.workers is not None or args.scheduler is not None:
         return _cmd_voxelize_dask(args)
-    res, pitch = _resolution(args.resolution), _pitch(args.pitch)
+    options = _voxelize_options(args)
     jobs = _jobs(args)
+    refuse_overwriting_inputs([out for _, _, out, _ in jobs], _mesh_inputs(jobs),
+                              "--output" if args.output else "--out-dir")
+    remove_stale_temporaries([out for _, src, out, _ in jobs if src is not None])
     progress = _Progress(len(jobs), not args.no_progress)
-    failures, written, skipped, voxels = [], 0, 0, 0
+    single = len(jobs) == 1
+    failures, written, skipped, voxels = 0, 0, 0, 0
     seen = {}
     t_all = time.perf_counter()
-    first = True
+    totals = dict(load=0.0, voxelize=0.0, write=0.0, compile=0.0)
+    kind = args.method + (f", {args.fill} fill" if args.fill else "")
     try:
         for label, src, out, err in jobs:
             try:
@@ -218,43 +602,50 @@ def _cmd_voxelize(args):
                     skipped += 1
                     progress.line(f"{label}: skipped, {out} exists")
                     continue
-                if isinstance(src, tuple):
-                    mesh, faces = hivox.scenes.load(src[1])
-                else:
-                    mesh, faces = src, None
-                t0 = time.perf_counter()
-                grid = hivox.voxelize(mesh, faces, resolution=res, pitch=pitch,
-                                      bounds=None if args.bounds is None else
-                                      [args.bounds[:3], args.bounds[3:]],
-                                      method=args.method, device=args.device)
-                seconds = time.perf_counter() - t0
-                folder = os.path.dirname(out)
-                if folder:
-                    os.makedirs(folder, exist_ok=True)
-                hivox.save(grid, out)
-                n = grid.count()
+                steps = dict(load=_Clock(), voxelize=_Clock(), write=_Clock())
+                with steps["load"]:
+                    vertices, faces = _load_triangles(src)
+                with steps["voxelize"], _hivox_warnings(
+                        lambda text, label=label: progress.line(f"{label}: warning: {text}",
+                                                                err=True)):
+                    grid = hivox.voxelize(vertices, faces, **options)
+                with steps["write"]:
+                    _prepare_output(out)
+                    hivox.save(grid, out)
+                n = _count(grid)
                 voxels += n
                 written += 1
+                for name, clock in steps.items():
+                    totals[name] += clock.seconds
+                    totals["compile"] += clock.compile + clock.load
                 nx, ny, nz = grid.shape
-                note = " (JIT compile included on a first run)" if first else ""
-                first = False
-                progress.line(f"{label}: {nx}x{ny}x{nz} {args.method} grid, {n} voxels set, "
-                              f"{seconds * 1e3:.1f} ms{note} -> {out}")
-            except (KeyboardInterrupt, SystemExit):
+                work = steps["voxelize"]
+                progress.line(f"{label}: {nx}x{ny}x{nz} {kind} grid, {n} voxels set; load "
+                              f"{_duration(steps['load'].seconds)}, voxelize "
+                              f"{_duration(work.seconds)}{work.note()}, write "
+                              f"{_duration(steps['write'].seconds)} -> {out}")
+            except KeyboardInterrupt:
+                remove_stale_temporaries([out])
                 raise
             except Exception as exc:  # noqa: BLE001 - report the input, go on with the batch
-                failures.append((label, f"{type(exc).__name__}: {exc}" if not isinstance(
-                    exc, (ValueError, OSError)) else str(exc)))
-                progress.line(f"{label}: FAILED: {failures[-1][1]}", err=True)
+                failures += 1
+                msg = str(exc) if isinstance(exc, (ValueError, OSError)) else \
+                    f"{type(exc).__name__}: {exc}"
+                if single:
+                    print(f"hivox voxelize: error: {label}: {msg}", file=sys.stderr, flush=True)
+                else:
+                    progress.line(f"{label}: FAILED: {msg}", err=True)
             finally:
                 progress.step()
     finally:
         progress.close()
-    if len(jobs) > 1 or failures:
-        print(f"{len(jobs)} inputs: {written} written, {skipped} skipped, {len(failures)} failed; "
-              f"{voxels} voxels set; {time.perf_counter() - t_all:.1f} s")
-        for label, msg in failures:
-            print(f"  failed: {label}: {msg}", file=sys.stderr)
+    if not single:
+        compiled = totals["compile"]
+        print(f"{len(jobs)} inputs: {written} written, {skipped} skipped, {failures} failed; "
+              f"{voxels} voxels set; {time.perf_counter() - t_all:.1f} s (load "
+              f"{totals['load']:.1f} s, voxelize {totals['voxelize']:.1f} s, write "
+              f"{totals['write']:.1f} s"
+              + (f", compiling or loading kernels {compiled:.1f} s)" if compiled >= 0.05 else ")"))
     return 1 if failures else 0
 
 
@@ -266,20 +657,25 @@ def _cmd_voxelize_dask(args):
     if args.workers is not None and args.scheduler is not None:
         raise UsageError("give --workers N or --scheduler ADDRESS, not both")
     if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+        raise UsageError(f"`--workers` must be at least 1, got {args.workers}")
     if args.scene:
         raise UsageError("--workers/--scheduler voxelize mesh files; --scene runs without them")
+    if args.fill:
+        raise UsageError("--fill runs without --workers/--scheduler (hivox.batch has no solid fill)")
+    options = _voxelize_options(args)
     jobs = _jobs(args)
+    refuse_overwriting_inputs([out for _, _, out, _ in jobs], _mesh_inputs(jobs),
+                              "--output" if args.output else "--out-dir")
     failures = [(label, err) for label, src, _, err in jobs if src is None]
     todo = [(src, out) for _, src, out, _ in jobs if src is not None]
+    remove_stale_temporaries([out for _, out in todo])
     rows = []
     if todo:
         rows = batch.voxelize_many(
             [src for src, _ in todo], args.out_dir or os.path.dirname(os.path.abspath(args.output)),
             outputs=[out for _, out in todo], format=args.format or "npz", workers=args.workers,
             scheduler=args.scheduler, skip_existing=args.skip_existing,
-            resolution=_resolution(args.resolution), pitch=_pitch(args.pitch),
-            bounds=None if args.bounds is None else [args.bounds[:3], args.bounds[3:]],
+            resolution=options["resolution"], pitch=options["pitch"], bounds=options["bounds"],
             method=args.method, device=args.device, progress=not args.no_progress,
             manifest="auto" if args.out_dir else None)
     failures += [(r["input"], r["error"]) for r in rows if r["status"] == "error"]
@@ -312,7 +708,7 @@ def _cmd_info(args):
         try:
             g = hivox.load(path)
         except (ValueError, OSError, MemoryError, ImportError) as exc:
-            print(f"hivox: error: {exc}", file=sys.stderr)
+            print(f"hivox info: error: {exc}", file=sys.stderr)
             status = 1
             continue
         nx, ny, nz = g.shape
@@ -345,9 +741,11 @@ def _add_convert(sub):
 
 def _cmd_convert(args):
     import hivox
-    from hivox.io.formats import format_for
-    format_for(args.output)              # fail on the output's extension before reading
-    g = hivox.load(args.input, origin=args.origin, pitch=_pitch(args.pitch))
+    _format_of(args.output, "OUT")          # the output's extension, before reading
+    pitch = _pitch(args.pitch)
+    refuse_overwriting_inputs([args.output], [args.input], "OUT")
+    g = hivox.load(args.input, origin=args.origin, pitch=pitch)
+    _prepare_output(args.output)
     hivox.save(g, args.output)
     nx, ny, nz = g.shape
     print(f"{args.input} -> {args.output} ({nx}x{ny}x{nz})")
@@ -365,6 +763,12 @@ def _add_picture_options(p):
                    help="which pyramid --level reads (default octree)")
 
 
+def _png_output(args):
+    if os.path.splitext(args.output)[1].lower() != ".png":
+        raise UsageError(f"`--output` must name a .png file, got {args.output}")
+    refuse_overwriting_inputs([args.output], [args.file], "--output")
+
+
 def _add_render(sub):
     r = _sub(sub, "render", "a shaded picture of a grid's voxels (PNG)")
     _add_picture_options(r)
@@ -374,7 +778,7 @@ def _add_render(sub):
                    "(default 25)")
     r.add_argument("--size", type=int, nargs="+", default=[512], metavar="PX",
                    help="image size: N, or WIDTH HEIGHT (default 512)")
-    r.add_argument("--up", default="z", choices=["x", "y", "z"], help="world axis drawn up")
+    _add_up(r, "z: a grid keeps its world axes; pass y for a grid of a y-up mesh")
     r.add_argument("--method", default="auto", choices=["auto", "trace", "project"],
                    help="trace: rays through hivox.first_hit; project: face splatting; "
                         "auto: trace when available")
@@ -393,23 +797,33 @@ def _cmd_render(args):
     from hivox.io.png import write_png
     from hivox.rendering.preview import DEFAULT_COLOR
     if len(args.size) not in (1, 2):
-        raise UsageError("--size takes 1 or 2 integers")
-    g = hivox.load(args.file)
-    t0 = time.perf_counter()
-    if getattr(args, "ao", False):  # hivox/ao.py: the traced picture, darkened by AO
-        from hivox.rendering.ao import render_grid_ao
-
-        def draw(g, method, **kw):
-            return render_grid_ao(g, rays=args.ao_rays, max_distance=args.ao_distance, **kw)
-    else:
-        from hivox.rendering.preview import render as draw
-    img = draw(g, azimuth=args.azimuth, elevation=args.elevation,
-               size=args.size[0] if len(args.size) == 1 else tuple(args.size), up=args.up,
-               level=args.level, pyramid=args.pyramid, method=args.method,
-               color=tuple(args.color) if args.color else DEFAULT_COLOR)
+        raise UsageError(f"`--size` takes 1 or 2 integers, got {len(args.size)}")
+    _positive("--size", args.size, 1, 16384)
+    _positive("--ao-rays", args.ao_rays, 1, 4096)
+    if args.ao_distance is not None and not args.ao_distance > 0:
+        raise UsageError(f"`--ao-distance` must be positive, got {args.ao_distance!r}")
+    if args.level is not None:
+        _positive("--level", args.level, 0)
+    _png_output(args)
+    up = args.up or default_up(args.file)
+    with _Clock() as load:
+        g = hivox.load(args.file)
+    size = args.size[0] if len(args.size) == 1 else tuple(args.size)
+    color = tuple(args.color) if args.color else DEFAULT_COLOR
+    with _Clock() as draw:
+        if args.ao:    # the traced picture, darkened by ambient occlusion
+            from hivox.rendering.ao import render_grid_ao
+            img = render_grid_ao(g, rays=args.ao_rays, max_distance=args.ao_distance,
+                                 azimuth=args.azimuth, elevation=args.elevation, size=size, up=up,
+                                 level=args.level, pyramid=args.pyramid, color=color)
+        else:
+            img = hivox.render(g, azimuth=args.azimuth, elevation=args.elevation, size=size,
+                               up=up, level=args.level, pyramid=args.pyramid, method=args.method,
+                               color=color)
+    _prepare_output(args.output)
     write_png(args.output, img)
-    print(f"{args.file} -> {args.output} ({img.shape[1]}x{img.shape[0]}, "
-          f"{time.perf_counter() - t0:.2f} s)")
+    print(f"{args.file} -> {args.output} ({img.shape[1]}x{img.shape[0]}, {up} up; load "
+          f"{_duration(load.seconds)}, render {_duration(draw.seconds)}{draw.note()})")
     return 0
 
 
@@ -417,7 +831,8 @@ def _add_slices(sub):
     s = _sub(sub, "slices", "a montage of evenly spaced slices of a grid (PNG)")
     _add_picture_options(s)
     s.add_argument("--count", type=int, default=16, help="number of slices (default 16)")
-    s.add_argument("--axis", default="z", choices=["x", "y", "z"], help="slice across this axis")
+    s.add_argument("--axis", default="z", choices=AXIS_NAMES, help="slice across this axis")
+    _add_up(s, "z, as grid files; slices across another axis show the up axis upward")
     s.add_argument("--columns", type=int, default=None, help="tiles per row (default: square)")
     s.add_argument("--width", type=int, default=1024, help="maximum montage width in pixels")
     s.add_argument("--all", action="store_true",
@@ -428,11 +843,18 @@ def _add_slices(sub):
 def _cmd_slices(args):
     import hivox
     from hivox.io.png import write_png
-    from hivox.rendering.preview import slices
+    _positive("--count", args.count)
+    _positive("--columns", args.columns)
+    _positive("--width", args.width)
+    if args.level is not None:
+        _positive("--level", args.level, 0)
+    _png_output(args)
+    up = args.up or default_up(args.file)
     g = hivox.load(args.file)
-    img = slices(g, count=args.count, axis=args.axis, columns=args.columns,
-                 max_width=args.width, level=args.level, pyramid=args.pyramid,
-                 occupied=not args.all)
+    img = hivox.slices(g, count=args.count, axis=args.axis, up=up, columns=args.columns,
+                       max_width=args.width, level=args.level, pyramid=args.pyramid,
+                       occupied=not args.all)
+    _prepare_output(args.output)
     write_png(args.output, img)
     print(f"{args.file} -> {args.output} ({img.shape[1]}x{img.shape[0]})")
     return 0
@@ -453,6 +875,7 @@ def _add_shadows(sub):
     s.add_argument("--bias", type=float, default=2.0,
                    help="shadow-ray start offset along the normal, in voxels (default 2)")
     s.add_argument("--size", type=int, nargs=2, default=[1024, 768], metavar=("W", "H"))
+    _add_up(s, "z for the scenes, y for mesh files (z for .3mf; a .dae file's own up_axis)")
     s.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--traversal", default="hierarchical", choices=["hierarchical", "flat"])
@@ -463,26 +886,40 @@ def _add_shadows(sub):
 
 def _cmd_shadows(args):
     import hivox
+    _positive("--spp", args.spp, 1, 4096)
+    _positive("--resolution", args.resolution)
+    _positive("--size", args.size)
+    if not (args.bias >= 0 and args.bias != float("inf")):
+        raise UsageError(f"`--bias` must be a finite number of voxels >= 0, got {args.bias!r}")
+    if os.path.splitext(args.output)[1].lower() != ".png":
+        raise UsageError(f"`--output` must name a .png file, got {args.output}")
+    refuse_overwriting_inputs([args.output], [args.input], "--output")
+    _device("--device", args.device, "render", "soft-shadow renderer")
     source = args.scene or args.input
-    try:
-        img, info = hivox.render_shadows(source, spp=args.spp, resolution=args.resolution,
+    up = args.up or default_up(source)
+    if args.input is not None:
+        with _Clock() as load:
+            mesh = _load_triangles(args.input)
+    else:
+        load, mesh = None, source
+    _prepare_output(args.output)
+    with _Clock() as clock:
+        img, info = hivox.render_shadows(mesh, spp=args.spp, resolution=args.resolution,
                                          method=args.method, bias=args.bias, device=args.device,
                                          image_size=tuple(args.size), seed=args.seed,
                                          ground=not args.no_ground, traversal=args.traversal,
-                                         output=args.output, return_info=True,
+                                         up=up, output=args.output, return_info=True,
                                          progress=not args.no_progress)
-    except RuntimeError as exc:          # no usable GPU
-        print(f"hivox shadows: error: {exc}", file=sys.stderr)
-        return 1
     sec = info["seconds"]
     rate = info["rays"] / sec["shadows"] / 1e6 if sec["shadows"] > 0 else float("inf")
+    steps = (f"load {_duration(load.seconds)}, " if load is not None else "") + \
+        f"voxelize {_duration(sec.get('voxelize', 0.0))}"
     print(f"{source}: {img.shape[1]}x{img.shape[0]}, {args.spp} spp, {args.resolution}^3 "
-          f"{args.method}: {info['rays']} shadow rays in {sec['shadows']:.2f} s "
-          f"({rate:.1f} M rays/s, JIT compile included on a first run) -> {args.output}")
+          f"{args.method}, {up} up: {info['rays']} shadow rays in {sec['shadows']:.2f} s "
+          f"({rate:.1f} M rays/s); {steps}; {clock.seconds:.2f} s in all{clock.note()} "
+          f"-> {args.output}")
     return 0
 
-
-# ---------------------------------------------------------------------- main
 
 # -------------------------------------------------------------------- repair
 
@@ -508,7 +945,6 @@ def _add_repair(sub):  # hivox/repair.py
 
 
 def _cmd_repair(args):
-    import os
     import hivox
     from hivox.io.atomic import atomic_open
     from hivox.io.mesh import require_trimesh
@@ -516,45 +952,116 @@ def _cmd_repair(args):
     ext = os.path.splitext(args.output)[1].lower().lstrip(".")
     if not ext:
         raise UsageError("OUT needs an extension naming the mesh format (.obj, .ply, .stl, ...)")
-    t0 = time.perf_counter()
-    v, f = hivox.repair(args.input, resolution=args.resolution, fill=args.fill, close=args.close,
-                        offset=args.offset, surface=args.surface, device=args.device)
+    _positive("--resolution", args.resolution)
+    _positive("--close", args.close, 0)
+    if args.close and args.fill != "flood":
+        raise UsageError("`--close` works with --fill flood only")
+    refuse_overwriting_inputs([args.output], [args.input], "OUT")
+    _device("--device", args.device, "apps", "solid fill")
+    with _Clock() as load:
+        v, f = _load_triangles(args.input)
+    with _Clock() as work, _hivox_warnings(lambda text: _warn_line("repair", text)):
+        v, f = hivox.repair(v, f, resolution=args.resolution, fill=args.fill, close=args.close,
+                            offset=args.offset, surface=args.surface, device=args.device)
     mesh = trimesh.Trimesh(v, f, process=False)
     data = mesh.export(file_type=ext)
+    _prepare_output(args.output)
     with atomic_open(args.output, "wb") as fh:
         fh.write(data if isinstance(data, bytes) else data.encode("utf-8"))
     print(f"{args.input} -> {args.output}: {len(f)} triangles, watertight={mesh.is_watertight}, "
-          f"volume {mesh.volume:.6g} ({time.perf_counter() - t0:.2f} s)")
+          f"volume {mesh.volume:.6g} (load {_duration(load.seconds)}, repair "
+          f"{_duration(work.seconds)}{work.note()})")
+    return 0
+
+
+# -------------------------------------------------------------------- warmup
+
+def _add_warmup(sub):
+    w = _sub(sub, "warmup", "compile every kernel family ahead of its first use (for images "
+                            "and CI); prints what it compiled and how long each family took")
+    w.add_argument("--device", default="cpu", choices=["cpu", "cuda", "gl", "all"],
+                   help="whose kernels: cpu (default), cuda, gl, or all that this machine has")
+    w.add_argument("--family", action="append", default=None, metavar="NAME",
+                   help="only this kernel family (repeatable; the names are those a plain "
+                        "`hivox warmup` prints)")
+    w.set_defaults(func=_cmd_warmup)
+
+
+def _cmd_warmup(args):
+    from hivox import _jit, warmup
+    from hivox._config import override
+    devices = list(warmup.DEVICES) if args.device == "all" else [args.device]
+    for name in args.family or ():
+        if name not in warmup.FAMILIES:
+            raise UsageError(f"`--family` must be one of {', '.join(map(repr, warmup.FAMILIES))}, "
+                             f"got {name!r}")
+    where = f"cached in {_jit.cache_dir()}" if _jit.CACHE else "not cached: HIVOX_JIT_CACHE=0"
+    print(f"hivox warmup: CPU kernels {where}")
+    t_all = time.perf_counter()
+    for device in devices:
+        def report(name, seconds, compiled_s, compiled, device=device):
+            what = f"{device:4s} {name:10s} {warmup.FAMILIES[name][0]:28s}"
+            if seconds is None:
+                print(f"{what} skipped ({compiled})")
+            elif compiled:     # (Numba's CPU functions; GPU code is in the wall time)
+                print(f"{what} {seconds:6.2f} s ({compiled} CPU functions compiled in "
+                      f"{compiled_s:.2f} s)", flush=True)
+            else:
+                print(f"{what} {seconds:6.2f} s (CPU functions loaded from the cache)",
+                      flush=True)
+
+        try:
+            _device("--device", device)
+            with override(compile_notice=False):
+                warmup.warmup(device, families=args.family, report=report)
+        except (ImportError, RuntimeError, OSError, ValueError) as exc:
+            if args.device != "all":
+                raise
+            print(f"{device:4s} skipped: {exc}", flush=True)
+    print(f"hivox warmup: done in {time.perf_counter() - t_all:.1f} s")
     return 0
 
 
 COMMANDS = [_add_voxelize, _add_info, _add_convert, _add_render, _add_slices, _add_shadows,
-            _add_repair, _add_view]
+            _add_repair, _add_view, _add_warmup]
 
 
 def _parser():
+    from hivox._version import __version__
     p = argparse.ArgumentParser(prog="hivox", description="Hierarchical binary voxelization.")
+    p.add_argument("--version", action="version", version=f"hivox {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in COMMANDS:
         add(sub)
     return p
 
 
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None):
     parser = _parser()
     args = parser.parse_args(argv)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
     try:
         return args.func(args)
     except UsageError as exc:
-        parser.print_usage(sys.stderr)
+        getattr(args, "_parser", parser).print_usage(sys.stderr)
         print(f"hivox {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("hivox: interrupted", file=sys.stderr)
-        return 130
-    except (ValueError, TypeError, OSError, MemoryError, ImportError) as exc:
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        print(f"hivox {args.command}: {'terminated' if terminated else 'interrupted'}",
+              file=sys.stderr)
+        return 143 if terminated else 130
+    except (ValueError, TypeError, OSError, MemoryError, ImportError, RuntimeError) as exc:
         print(f"hivox {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
