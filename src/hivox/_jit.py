@@ -134,7 +134,7 @@ def _entry():
 
 class _CompileWatch(event.Listener):
     """Adds up the seconds of hivox's real compiles (``numba:compile``, the
-    outermost ones) and counts the functions compiled; prints the notice
+    outermost ones) and counts the functions compiled; the notice goes out
     before the first."""
 
     def __init__(self):
@@ -143,19 +143,18 @@ class _CompileWatch(event.Listener):
         self.started = 0.0
         self.seconds = 0.0
         self.compiles = 0
-        self.noticed = False
 
     def on_start(self, ev):
         if not _is_hivox(ev.data.get("dispatcher")):
             return
         with self.lock:
             self.compiles += 1
-            if self.depth == 0:
+            first = self.depth == 0
+            if first:
                 self.started = time.perf_counter()
-                if not self.noticed and config.compile_notice:
-                    self.noticed = True
-                    _print_notice(*_entry())
             self.depth += 1
+        if first:
+            notice(*_entry())
 
     def on_end(self, ev):
         if not _is_hivox(ev.data.get("dispatcher")):
@@ -188,16 +187,28 @@ class _LockWatch(event.Listener):
                 self.seconds += time.perf_counter() - self.local.started
 
 
-def _print_notice(what, seconds):
-    if CACHE:
-        when = "once; cached afterwards"
-    else:
-        when = "in every process: the on-disk cache is off, HIVOX_JIT_CACHE=0"
+def notice(what=None, seconds=15, target="CPU", cached=None):
+    """Print the compile notice (once per process, unless
+    ``config.compile_notice`` is off): hivox is about to compile the
+    ``target`` kernels of ``what`` (about ``seconds``).  The CPU watch below
+    calls it; a backend whose compiles Numba does not announce (CUDA
+    kernels) may call it before its first uncached build.  Returns whether
+    it printed."""
+    with _NOTICE_LOCK:
+        if _NOTICE["printed"] or not config.compile_notice:
+            return False
+        _NOTICE["printed"] = True
+    cached = CACHE if cached is None else cached
+    when = ("once; cached afterwards" if cached else
+            "in every process: the on-disk cache is off, HIVOX_JIT_CACHE=0")
     of = f" of {what}" if what else ""
-    print(f"hivox: compiling the CPU kernels{of} (about {seconds} s, {when}; `hivox warmup` "
+    print(f"hivox: compiling the {target} kernels{of} (about {seconds} s, {when}; `hivox warmup` "
           f"compiles them all ahead)", file=sys.stderr, flush=True)
+    return True
 
 
+_NOTICE = {"printed": False}
+_NOTICE_LOCK = threading.Lock()
 _WATCH = _CompileWatch()
 _LOCK = _LockWatch()
 event.register("numba:compile", _WATCH)

@@ -38,6 +38,7 @@ CAD and 3D-printing STL files are often z-up: pass ``--up z``.
 """
 
 import argparse
+import contextlib
 import glob
 import os
 import re
@@ -293,31 +294,26 @@ class _Clock:
         return ""
 
 
+@contextlib.contextmanager
 def _hivox_warnings(report):
-    """A context collecting hivox's warnings (NotWatertightWarning,
-    RepairWarning, ...) and handing each message once to ``report``; other
+    """Collect hivox's warnings (NotWatertightWarning, RepairWarning, ...)
+    raised in the block and hand each message once to ``report``; other
     warnings go on as usual."""
-    class _Collect(warnings.catch_warnings):
-        def __enter__(self):
-            self.caught = super().__enter__()
+    caught = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            return self
-
-        def __exit__(self, *exc):
-            out = super().__exit__(*exc)
-            seen = set()
-            for w in self.caught:
-                module = getattr(w.category, "__module__", "") or ""
-                if module.startswith("hivox"):
-                    text = str(w.message)
-                    if text not in seen:
-                        seen.add(text)
-                        report(text)
-                else:
-                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-            return out
-
-    return _Collect(record=True)
+            yield
+    finally:
+        messages = []
+        for w in caught:
+            if (getattr(w.category, "__module__", "") or "").startswith("hivox"):
+                if str(w.message) not in messages:
+                    messages.append(str(w.message))
+            else:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        for text in messages:
+            report(text)
 
 
 def _warn_line(command, text):
@@ -661,7 +657,8 @@ def _cmd_voxelize_dask(args):
     if args.scene:
         raise UsageError("--workers/--scheduler voxelize mesh files; --scene runs without them")
     if args.fill:
-        raise UsageError("--fill runs without --workers/--scheduler (hivox.batch has no solid fill)")
+        raise UsageError("--fill runs without --workers/--scheduler (hivox.batch has no solid "
+                         "fill)")
     options = _voxelize_options(args)
     jobs = _jobs(args)
     refuse_overwriting_inputs([out for _, _, out, _ in jobs], _mesh_inputs(jobs),
