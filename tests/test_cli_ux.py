@@ -163,7 +163,8 @@ def test_an_empty_mesh_file_is_an_error(tmp_path):
     r = hivox_cli("voxelize", tmp_path / "e.obj", "-o", tmp_path / "e.npz")
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "e.obj holds no triangles" in lines[0], r.stderr
+    assert len(lines) == 1 and "e.obj: the mesh file holds no triangles" in lines[0], r.stderr
+    assert lines[0].count("e.obj") == 1, r.stderr         # the file named once
     assert not (tmp_path / "e.npz").exists()
 
 

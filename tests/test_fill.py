@@ -154,7 +154,8 @@ def test_vote_is_the_majority_of_three_parities_and_fixes_cracks():
     args = (like.shape, like.origin, like.pitch)
     with pytest.warns(F.NotWatertightWarning):
         parity = F.interior(v, f, like=like).to_dense()
-    vote = F.interior(v, f, like=like, fill="vote").to_dense()
+    with pytest.warns(F.NotWatertightWarning, match="fill='vote' is wrong where"):
+        vote = F.interior(v, f, like=like, fill="vote").to_dense()
     np.testing.assert_array_equal(vote, majority_vote(v, f, *args))
     intact = parity_inside(*small_knot(), *args)
     assert (vote != intact).sum() < (parity != intact).sum()

@@ -564,10 +564,7 @@ def _load_triangles(src):
     if isinstance(src, tuple):
         return hivox.scenes.load(src[1])
     from hivox.io.mesh import load_mesh
-    v, f = load_mesh(src)
-    if len(f) == 0:
-        raise ValueError(f"{src} holds no triangles (an empty or unreadable mesh file)")
-    return v, f
+    return load_mesh(src)          # load_mesh_file refuses a file without triangles
 
 
 def _cmd_voxelize(args):
@@ -627,8 +624,9 @@ def _cmd_voxelize(args):
                 failures += 1
                 msg = str(exc) if isinstance(exc, (ValueError, OSError)) else \
                     f"{type(exc).__name__}: {exc}"
+                about = "" if str(label) in msg else f"{label}: "   # named once
                 if single:
-                    print(f"hivox voxelize: error: {label}: {msg}", file=sys.stderr, flush=True)
+                    print(f"hivox voxelize: error: {about}{msg}", file=sys.stderr, flush=True)
                 else:
                     progress.line(f"{label}: FAILED: {msg}", err=True)
             finally:
