@@ -14,6 +14,8 @@ from ..._kernels import fill as KF
 from ..._kernels import ops as KO
 from ..._kernels import distance as KD
 from ..._kernels import collide as KC
+from ..._kernels import winding as KW
+from ..._kernels.atomics import atomic_or
 from .voxelize import expand_items
 
 PARITY_ROWS = 8      # pixel rows per parity work item
@@ -110,11 +112,74 @@ def _winding(verts, faces, words, nz, threshold):
             KF.winding_word(verts, faces, words, i, j, w, nz, threshold)
 
 
-def winding(verts, faces, shape, device="cpu", threshold=0.5):
+def winding_exact(verts, faces, shape, threshold=0.5):
+    """Words of the voxels whose centre has ``|w| >= threshold``, by the
+    exact O(voxels x triangles) sum at every centre: the reference of the
+    fast path (:func:`winding`)."""
     nx, ny, nz = shape
     words = np.zeros((nx, ny, -(-nz // 32)), np.uint32)
     if faces.shape[0]:
         _winding(verts, faces, words, nz, threshold)
+    return words
+
+
+@pjit
+def _winding_fast(words, amb, c0, c1, lanes, nz, col_start, rec_d, rec_s, rec_lo, rec_hi, nodes,
+                  links, tris, beta, threshold, margin):
+    """Columns c0 .. c1-1, interleaved over ``lanes`` (columns near the
+    cap cost more than the others: interleaving spreads them)."""
+    ny, nw = words.shape[1], words.shape[2]
+    for lane in prange(lanes):
+        for col in range(c0 + lane, c1, lanes):
+            i = col // ny
+            j = col % ny
+            for w in range(nw):
+                KW.winding_word_fast(words, amb, i, j, w, col, nz, col_start, rec_d, rec_s,
+                                     rec_lo, rec_hi, nodes, links, tris, beta, threshold, margin)
+
+
+@pjit
+def _winding_voxels(verts, faces, idx, words, threshold):
+    """The exact sum at the voxels ``idx`` (K, 3), set where ``|w| >= threshold``."""
+    for p in prange(idx.shape[0]):
+        i, j, k = idx[p, 0], idx[p, 1], idx[p, 2]
+        if abs(KF.winding_number(verts, faces, i + 0.5, j + 0.5, k + 0.5)) >= threshold:
+            atomic_or(words, i, j, k >> 5, 1 << (k & 31))
+
+
+WINDING_CHUNKS = 64      # progress reports per fast fill
+
+
+def winding(verts, faces, shape, device="cpu", threshold=0.5, beta=2.0, progress=None):
+    """Words of the voxels whose centre has ``|w| >= threshold``: the exact
+    kernel's decision at every voxel, by the crossing count, the cap's tree
+    and certified bounds (``_kernels/winding.py``); the voxels the bounds do
+    not decide are summed exactly.  ``progress(done, total)`` is called
+    between chunks of columns (and once more with the voxels left to the
+    exact sum: ``progress(total, total, exact=n)``)."""
+    from .winding import winding_setup
+    from .words import indices
+    nx, ny, nz = shape
+    words = np.zeros((nx, ny, -(-nz // 32)), np.uint32)
+    if faces.shape[0] == 0:
+        return words
+    ws = winding_setup(verts, faces, shape)
+    cr = ws.crossings
+    amb = np.zeros_like(words)
+    total = nx * ny
+    step = max(1, -(-total // WINDING_CHUNKS))
+    lanes = max(1, min(total, 8 * numba.get_num_threads()))
+    for c0 in range(0, total, step):
+        c1 = min(total, c0 + step)
+        _winding_fast(words, amb, c0, c1, lanes, nz, cr.col_start, cr.d, cr.s, cr.lo, cr.hi,
+                      ws.nodes, ws.links, ws.tris, float(beta), float(threshold), ws.margin)
+        if progress is not None:
+            progress(c1, total)
+    left = indices(amb)
+    if left.shape[0]:
+        _winding_voxels(verts, faces, left, words, float(threshold))
+    if progress is not None:
+        progress(total, total, exact=int(left.shape[0]))
     return words
 
 
