@@ -23,9 +23,19 @@ Fill modes (``fill=``)
     breaks one line leaves the other two right (for meshes with small holes).
 ``"winding"``
     The generalized winding number (Jacobson et al. 2013) at every voxel
-    centre, inside where ``|w| >= 0.5``: robust to holes, duplicated faces and
-    self-intersections, but O(voxels x triangles): much slower, meant for
-    small grids or small broken meshes.
+    centre, inside where ``|w| >= 0.5``: robust to holes, duplicated faces,
+    open sheets and self-intersecting soups.  Every voxel gets the decision
+    of the exact sum of the triangles' solid angles, without summing them
+    all at every centre: the mesh is closed by small caps over its boundary
+    loops, the closed part is an exact signed crossing count along the
+    columns, and the caps' winding number is the fast winding number of
+    Barill et al. (2018) with a proven error bound; the few voxels the bound
+    leaves undecided, and those within 1e-4 voxel of the mesh, are summed
+    exactly (see :mod:`hivox._kernels.winding`).  A closed mesh costs about
+    what parity does; holes add the caps' tree walk near them; a soup of
+    loose triangles is all cap, hence the slowest case.  Runs expected to
+    take more than a few seconds show a progress bar (with tqdm installed;
+    otherwise one line with the estimate).
 ``"flood"``
     Everything the conservative surface encloses: the voxels not reachable
     from outside the grid through unset voxels (6-connected).  Also fills
@@ -36,11 +46,14 @@ A voxel centre exactly on the mesh is classified by a fixed perturbation
 (``voxelize(fill=...)``) such voxels are set anyway.
 """
 
+import sys
+import time
 import warnings
 
 import numpy as np
 
 from .. import _devices
+from .._optional import require
 from .._inputs import as_faces, as_points, check_out_placement, is_gpu_array, place
 from ..io.mesh import load_mesh
 from ..grid import BitGrid
@@ -110,9 +123,54 @@ def interior_words(grid, verts_gu, faces, fill):
         votes = [apps.parity(verts_gu, faces, shape, axis, grid.device)[0] for axis in (0, 1, 2)]
         return apps.majority(*votes)
     if fill == "winding":
-        return apps.winding(verts_gu, faces, shape, grid.device)
+        return apps.winding(verts_gu, faces, shape, grid.device, progress=Progress(shape))
     outside, _ = apps.exterior(grid.words, shape[2])
     return apps.enclosed(grid.words, outside, shape[2])
+
+
+class Progress:
+    """Progress of a long solid fill, ``progress(done, total)`` after each
+    chunk of columns: silent while the run is expected to be short; once the
+    rate of the chunks after the first (which carries any JIT compile) puts
+    the whole run above :attr:`after` seconds, a tqdm bar on stderr (when
+    tqdm is installed) or one line with the estimate."""
+
+    after = 3.0
+
+    def __init__(self, shape, what="fill='winding'"):
+        self.label = f"{what} on {shape[0]}x{shape[1]}x{shape[2]}"
+        self.start = time.perf_counter()
+        self.first = None
+        self.bar = None
+        self.told = False
+
+    def __call__(self, done, total, exact=None):
+        now = time.perf_counter()
+        if exact is not None:
+            if self.bar is not None:
+                self.bar.close()
+            return
+        if self.first is None:
+            self.first = (now, done)
+            return
+        t1, d1 = self.first
+        if self.bar is None and not self.told and done > d1 and now > t1:
+            left = (total - done) * (now - t1) / (done - d1)
+            if now - self.start + left > self.after:
+                self._open(done, total, left)
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+
+    def _open(self, done, total, left):
+        try:
+            tqdm = require("tqdm", "the progress bar").tqdm
+        except ImportError as exc:
+            print(f"hivox: {self.label}: about {left:.0f} s left ({str(exc).split(': ', 1)[1]} "
+                  "for a progress bar)", file=sys.stderr)
+            self.told = True
+            return
+        self.bar = tqdm(total=total, initial=done, unit="column", desc=self.label,
+                        file=sys.stderr, leave=False, dynamic_ncols=True)
 
 
 def _grid_units(vertices, grid):

@@ -21,6 +21,8 @@ from ..._kernels import collide as KC
 from ..._kernels import distance as KD
 from ..._kernels import fill as KF
 from ..._kernels import ops as KO
+from ..._kernels import winding as KW
+from ..._kernels.atomics import atomic_or
 from .compile import blocks, kernel_jit
 from .words import DeviceWords
 
@@ -150,7 +152,9 @@ def _winding(verts, faces, words, nz, threshold):
         KF.winding_word(verts, faces, words, c // ny, c % ny, w, nz, threshold)
 
 
-def winding(verts, faces, shape, device, threshold=0.5):
+def winding_exact(verts, faces, shape, device, threshold=0.5):
+    """The exact O(voxels x triangles) sum at every centre (the reference
+    of :func:`winding`)."""
     index = _index(device)
     dev = rt.get_device(index)
     nx, ny, nz = shape
@@ -160,6 +164,83 @@ def winding(verts, faces, shape, device, threshold=0.5):
             _winding[_blocks(words.size), BLOCK](cuda.to_device(np.ascontiguousarray(verts)),
                                                  cuda.to_device(np.ascontiguousarray(faces)),
                                                  words, nz, threshold)
+    return _wrap(words, index)
+
+
+@kernel_jit
+def _winding_fast(words, amb, c0, c1, nz, col_start, rec_d, rec_s, rec_lo, rec_hi, nodes, links,
+                  tris, beta, threshold, margin):
+    """One thread per word of the columns c0 .. c1-1 (the CPU's body)."""
+    ny, nw = words.shape[1], words.shape[2]
+    for t in range(cuda.grid(1), (c1 - c0) * nw, cuda.gridsize(1)):
+        col = c0 + t // nw
+        KW.winding_word_fast(words, amb, col // ny, col % ny, t % nw, col, nz, col_start, rec_d,
+                             rec_s, rec_lo, rec_hi, nodes, links, tris, beta, threshold, margin)
+
+
+@kernel_jit
+def _winding_voxels(verts, faces, idx, words, threshold):
+    for p in range(cuda.grid(1), idx.shape[0], cuda.gridsize(1)):
+        i, j, k = idx[p, 0], idx[p, 1], idx[p, 2]
+        if abs(KF.winding_number(verts, faces, i + 0.5, j + 0.5, k + 0.5)) >= threshold:
+            atomic_or(words, i, j, k >> 5, 1 << (k & 31))
+
+
+WINDING_CHUNKS = 8       # launches (progress reports) per fast fill
+
+
+def _at_least_one_row(a, fill=0):
+    """``a`` itself, or one row of ``fill`` when it is empty: kernels get no
+    zero-size arrays (an empty tree is a single node with no area, far
+    away, that adds 0 to every walk)."""
+    if a.shape[0]:
+        return np.ascontiguousarray(a)
+    return np.full((1,) + a.shape[1:], fill, a.dtype)
+
+
+def winding(verts, faces, shape, device, threshold=0.5, beta=2.0, progress=None):
+    """The fast fill of ``backends/cpu/apps.py``'s ``winding`` (same host
+    preparation, the same per-word body on the GPU, the same exact sum for
+    the voxels the bounds leave): the same words."""
+    from ..cpu.winding import winding_setup
+    from ..cpu.words import indices
+    index = _index(device)
+    dev = rt.get_device(index)
+    nx, ny, nz = shape
+    ws = winding_setup(verts, faces, shape) if faces.shape[0] else None
+    total = nx * ny
+    with dev.gpu, dev.lock:
+        words = _zeros(dev, (nx, ny, -(-nz // 32)))
+        if ws is None:
+            return _wrap(words, index)
+        amb = _zeros(dev, (nx, ny, -(-nz // 32)))
+        cr = ws.crossings
+        nodes = ws.nodes
+        if nodes.shape[0] == 0:
+            nodes = np.zeros((1, KW.NODE_FIELDS))
+            nodes[0, KW.N_P:KW.N_P + 3] = -1e30
+        args = [cuda.to_device(np.ascontiguousarray(a)) for a in (
+            cr.col_start, _at_least_one_row(cr.d, np.inf), _at_least_one_row(cr.s),
+            _at_least_one_row(cr.lo, 1.0), _at_least_one_row(cr.hi, 0.0), nodes,
+            _at_least_one_row(ws.links, 1), _at_least_one_row(ws.tris))]
+        nw = words.shape[2]
+        step = max(1, -(-total // WINDING_CHUNKS))
+        for c0 in range(0, total, step):
+            c1 = min(total, c0 + step)
+            _winding_fast[_blocks((c1 - c0) * nw), BLOCK](words, amb, c0, c1, nz, *args,
+                                                          float(beta), float(threshold),
+                                                          ws.margin)
+            if progress is not None:
+                cuda.synchronize()
+                progress(c1, total)
+        left = indices(amb.copy_to_host())
+        if left.shape[0]:
+            _winding_voxels[_blocks(left.shape[0]), BLOCK](
+                cuda.to_device(np.ascontiguousarray(verts)),
+                cuda.to_device(np.ascontiguousarray(faces)), cuda.to_device(left), words,
+                float(threshold))
+    if progress is not None:
+        progress(total, total, exact=int(left.shape[0]))
     return _wrap(words, index)
 
 
@@ -580,14 +661,20 @@ __all__ = ["parity", "majority", "winding", "exterior", "enclosed", "combine", "
 
 
 def ptx_signatures(everything=False):
-    """The collision kernels for the PTX lint (``lint.py``): their
-    depth-first stacks are local arrays ("local")."""
+    """The winding-number fill's and the collision kernels for the PTX lint
+    (``lint.py``): the collision's depth-first stacks are local arrays
+    ("local"); the winding walk needs no stack."""
     from numba import types as T
     u1, i2, i1, f1 = T.uint32[::1], T.int64[:, ::1], T.int64[::1], T.float64[::1]
     u3, i32 = T.uint32[:, :, ::1], T.int32[::1]
     octree = (u1, u1, i2, f1, f1)              # level 0, levels 1+, table, origin, pitch
     rigid = octree + octree + (T.float64[:, ::1], f1, T.float64)
+    f2, words3 = T.float64[:, ::1], T.uint32[:, :, ::1]
     return [
+        ("winding_fast", _winding_fast,
+         (words3, words3, T.int64, T.int64, T.int64, i1, f1, i1, f1, f1, f2, i2, f2, T.float64,
+          T.float64, T.float64), None),
+        ("winding_voxels", _winding_voxels, (f2, i2, i2, words3, T.float64), "atomics"),
         ("collide_same", _collide_same,
          (u1, u1, u1, u1, i2, T.int64, T.int64, i1, i1, T.boolean, u3), "local"),
         ("rigid_frontier", _rigid_frontier,
