@@ -11,6 +11,10 @@ ambient occlusion).  Nothing here shares code with ``hivox._kernels``.
     Every pair of set voxels (one of each grid, b's boxes moved by a rigid
     transform) whose closed boxes intersect, by the 15-axis separating-axis
     test evaluated densely in float64.
+``winding_numbers``, ``mesh_distance``
+    The generalized winding number at points (the triangles' solid angles by
+    Van Oosterom and Strackee, summed in float64) and the Euclidean distance
+    from points to the nearest triangle (closest point on each triangle).
 ``torus``, ``uv_sphere``
     Watertight outward-oriented meshes with vertices on the analytic surface,
     and ``chord_error`` the largest distance of the mesh from it (sampled).
@@ -119,6 +123,53 @@ def rigid(seed, translation_scale=1.0):
     T[:3, :3] = R
     T[:3, 3] = rng.normal(size=3) * translation_scale
     return T
+
+
+# ----------------------------------------------------------- winding numbers
+
+def winding_numbers(vertices, faces, points, chunk=512):
+    """(P,) float64 generalized winding numbers of the triangles at the points."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    out = np.zeros(len(pts))
+    for s in range(0, len(pts), chunk):
+        p = pts[s:s + chunk, None, :]
+        a, b, c = tri[None, :, 0] - p, tri[None, :, 1] - p, tri[None, :, 2] - p
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
+        dot = lambda x, y: np.einsum("ptk,ptk->pt", x, y)  # noqa: E731
+        den = la * lb * lc + dot(a, b) * lc + dot(a, c) * lb + dot(b, c) * la
+        out[s:s + chunk] = (2.0 * np.arctan2(det, den)).sum(axis=1) / (4.0 * np.pi)
+    return out
+
+
+def _segment_distance(p, a, b):
+    ab = b - a
+    t = np.einsum("ptk,ptk->pt", p - a, ab) / np.maximum(np.einsum("ptk,ptk->pt", ab, ab), 1e-300)
+    t = np.clip(t, 0.0, 1.0)[..., None]
+    return np.linalg.norm(p - (a + t * ab), axis=-1)
+
+
+def mesh_distance(vertices, faces, points, chunk=256):
+    """(P,) distance from each point to the nearest triangle (inf without any)."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    out = np.full(len(pts), np.inf)
+    if len(tri) == 0:
+        return out
+    A, B, C = tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]
+    n = np.cross(B - A, C - A)
+    nn = np.einsum("ptk,ptk->pt", n, n)
+    for s in range(0, len(pts), chunk):
+        p = np.broadcast_to(pts[s:s + chunk, None, :], (min(chunk, len(pts) - s), len(tri), 3))
+        side = [np.einsum("ptk,ptk->pt", np.cross(Q - P, p - P), n) for P, Q in
+                ((A, B), (B, C), (C, A))]
+        inside = (side[0] >= 0) & (side[1] >= 0) & (side[2] >= 0) & (nn > 0)
+        plane = np.abs(np.einsum("ptk,ptk->pt", p - A, n)) / np.sqrt(np.maximum(nn, 1e-300))
+        edge = np.minimum(np.minimum(_segment_distance(p, A, B), _segment_distance(p, B, C)),
+                          _segment_distance(p, C, A))
+        out[s:s + chunk] = np.where(inside, plane, edge).min(axis=1)
+    return out
 
 
 # ----------------------------------------------------------- analytic shapes
