@@ -120,7 +120,7 @@ def as_bounds(bounds, points):
     return b
 
 
-def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True):
+def place(points, *, resolution=None, pitch=None, bounds=None, lattice=None, check_memory=True):
     """Grid placement ``(shape, origin, pitch)`` for the voxelizers.
 
     - ``resolution=N``: N^3 cubic voxels over the cube enclosing ``bounds``,
@@ -131,9 +131,35 @@ def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True
     - ``pitch=h`` (or 3 values): shape ``ceil(extent / h)`` per axis (at
       least 1), origin at the ``bounds`` min.
     ``bounds`` defaults to the bounding box of ``points``.
+
+    ``lattice`` picks where the voxel boxes lie, so that a grid lines up
+    with another tool's voxels (it needs ``pitch``, the other tool's voxel
+    size, and takes no ``resolution``):
+
+    - ``None`` or ``"hivox"``: the placements above (the default).
+    - ``"open3d"``: Open3D's ``VoxelGrid.create_from_triangle_mesh(mesh,
+      voxel_size)`` and ``create_from_point_cloud``: origin at ``min -
+      pitch / 2``, ``round((max + pitch/2 - (min - pitch/2)) / pitch)``
+      voxels per axis (C++ ``std::round``), the same float arithmetic, so
+      hivox's voxel ``(i, j, k)`` is Open3D's grid index ``(i, j, k)`` with
+      the same ``origin`` and ``voxel_size``.
+    - ``"trimesh"``: ``trimesh``'s ``mesh.voxelized(pitch)``: voxel centres on
+      the integer multiples of ``pitch``, from ``round(min / pitch)`` to
+      ``round(max / pitch)`` (NumPy's rounding), so ``grid.transform`` is the
+      transform of trimesh's ``VoxelGrid`` (to the last bit where a float
+      origin allows it, else one ulp off; the index of the centre ``m *
+      pitch`` is ``m - round(min / pitch)``).
+    - a point ``(x, y, z)``: voxel corners on ``point + Z^3 * pitch``; the
+      grid is the fewest such voxels whose union covers ``bounds`` (grids
+      placed with the same point and pitch share one lattice).
+
+    On a lattice the grid is never nudged: ``bounds`` a hair outside it (at
+    most rounding) clip as any geometry outside a grid does.
     ``check_memory=False`` skips the check that the words fit in memory
     (:func:`hivox.voxelize_tiled` places grids it never holds whole).
     """
+    if lattice is not None and not (isinstance(lattice, str) and lattice == "hivox"):
+        return _place_on_lattice(points, resolution, pitch, bounds, lattice, check_memory)
     if resolution is not None and pitch is not None:
         raise ValueError("give `resolution` or `pitch`, not both")
     b = as_bounds(bounds, points)
@@ -202,6 +228,84 @@ def _cover(lo, hi, shape, origin, pitch):
                 pitch[a] += step * np.spacing(pitch[a])
             step *= 2.0
     return origin, pitch
+
+
+LATTICES = ("hivox", "open3d", "trimesh")
+
+
+def _lattice_pitch(pitch):
+    p = np.asarray(pitch, dtype=np.float64)
+    if p.ndim == 0:
+        p = np.full(3, float(p))
+    if p.shape != (3,) or not np.all(np.isfinite(p)) or np.any(p <= 0):
+        raise ValueError(f"`pitch` must be a positive number or 3 positive numbers, got {pitch!r}")
+    return p
+
+
+def _std_round(x):
+    """C++ ``std::round`` of a non-negative float: halves away from zero."""
+    f = math.floor(x)
+    return int(f) + (1 if x - f >= 0.5 else 0)
+
+
+def _origin_for_centre(centre, half):
+    """An origin o, within a few ulps of ``centre - half``, with ``o + half
+    == centre`` exactly where one exists (so ``BitGrid.transform``, which
+    adds half a pitch, gives ``centre`` to the last bit; where o's ulp is
+    coarser than the centre's, every other centre has no such o)."""
+    o = centre - half
+    for _ in range(4):
+        if o + half == centre:
+            return o
+        o = np.nextafter(o, np.inf if o + half < centre else -np.inf)
+    return centre - half
+
+
+def _place_on_lattice(points, resolution, pitch, bounds, lattice, check_memory):
+    """``place`` for ``lattice="open3d"``, ``"trimesh"`` or an anchor point."""
+    if isinstance(lattice, str):
+        if lattice not in LATTICES:
+            raise ValueError(f"`lattice` must be one of {', '.join(map(repr, LATTICES))} or a "
+                             f"point (x, y, z), got {lattice!r}")
+        anchor = None
+    else:
+        try:
+            anchor = np.asarray(lattice, dtype=np.float64)
+        except (TypeError, ValueError):
+            anchor = None
+        if anchor is None or anchor.shape != (3,) or not np.all(np.isfinite(anchor)):
+            raise ValueError(f"`lattice` must be one of {', '.join(map(repr, LATTICES))} or a "
+                             f"finite point (x, y, z), got {lattice!r}")
+    if resolution is not None:
+        raise ValueError(f"lattice={lattice!r} is set by `pitch` (the voxel size): leave "
+                         "`resolution` unset")
+    if pitch is None:
+        raise ValueError(f"lattice={lattice!r} needs `pitch` (the voxel size"
+                         + (", Open3D's voxel_size)" if lattice == "open3d" else ")"))
+    h = _lattice_pitch(pitch)
+    lo, hi = as_bounds(bounds, points)
+    if anchor is None and lattice == "open3d":
+        origin = lo - h * 0.5
+        size = (hi + h * 0.5) - origin
+        shape = tuple(max(1, _std_round(size[a] / h[a])) for a in range(3))
+    elif anchor is None:                                     # trimesh
+        first = np.round(lo / h)
+        last = np.round(hi / h)
+        shape = tuple(int(n) for n in last - first + 1)
+        origin = np.array([_origin_for_centre(first[a] * h[a], 0.5 * h[a]) for a in range(3)])
+    else:
+        k = np.floor((lo - anchor) / h)
+        origin = anchor + k * h
+        for a in range(3):      # the fewest lattice voxels whose union covers [lo, hi]
+            while (lo[a] - origin[a]) / h[a] < 0.0:
+                k[a] -= 1
+                origin[a] = anchor[a] + k[a] * h[a]
+            while (lo[a] - (anchor[a] + (k[a] + 1) * h[a])) / h[a] >= 0.0:
+                k[a] += 1
+                origin[a] = anchor[a] + k[a] * h[a]
+        shape = tuple(max(1, int(math.ceil((hi[a] - origin[a]) / h[a]))) for a in range(3))
+    shape = check_shape(shape, "pitch", check_memory)
+    return shape, np.asarray(origin, dtype=np.float64), h
 
 
 def alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):

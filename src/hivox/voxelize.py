@@ -32,21 +32,24 @@ from .io.mesh import load_mesh
 from .grid import BitGrid
 
 
-def _target(backend, out, points, resolution, pitch, bounds):
+def _target(backend, out, points, resolution, pitch, bounds, lattice):
     """The grid to write: ``out`` cleared, or a new grid placed on ``points``."""
     if out is None:
-        shape, origin, p = place(points, resolution=resolution, pitch=pitch, bounds=bounds)
+        shape, origin, p = place(points, resolution=resolution, pitch=pitch, bounds=bounds,
+                                 lattice=lattice)
         return BitGrid.empty(shape, origin, p, device=backend.grid_device)
-    _check_out(backend, out, resolution, pitch, bounds)
+    _check_out(backend, out, resolution, pitch, bounds, lattice)
     _devices.backend(out.device).clear(out.words)
     out.invalidate()
     return out
 
 
-def _check_out(backend, out, resolution, pitch, bounds):
+def _check_out(backend, out, resolution, pitch, bounds, lattice=None):
     if not isinstance(out, BitGrid):
         raise TypeError(f"`out` must be a hivox.BitGrid, got {type(out).__name__}")
     check_out_placement(resolution, pitch, bounds)
+    if lattice is not None:
+        raise ValueError("`out` fixes the placement: leave `lattice` unset")
     if out.device != backend.grid_device:
         raise ValueError(f"`out` lives on {out.device!r} but `device` is {backend.name!r}")
 
@@ -55,16 +58,16 @@ def _grid_units(backend, points, grid):
     return backend.to_grid_units(points, grid.origin, grid.pitch)
 
 
-def _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, method, uv, texture,
-                         alpha_threshold, out):
+def _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, lattice, method, uv,
+                         texture, alpha_threshold, out):
     """GPU vertex / face arrays, read in place: checked on the GPU (one small
     reduction, one small copy back) before the grid is placed or written."""
     if out is not None:
-        _check_out(backend, out, resolution, pitch, bounds)
+        _check_out(backend, out, resolution, pitch, bounds, lattice)
         known = (out.origin, out.pitch)
     elif bounds is not None:
         shape, origin, p = place(np.empty((0, 3)), resolution=resolution, pitch=pitch,
-                                 bounds=bounds)
+                                 bounds=bounds, lattice=lattice)
         known = (origin, p)
     else:
         known = None
@@ -77,7 +80,7 @@ def _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, me
     else:
         if known is None:
             shape, origin, p = place(np.empty((0, 3)), resolution=resolution, pitch=pitch,
-                                     bounds=mesh.bounds)
+                                     bounds=mesh.bounds, lattice=lattice)
         grid = BitGrid.empty(shape, origin, p, device=backend.grid_device)
     backend.voxelize_device_mesh(grid, mesh)
     return grid
@@ -87,7 +90,7 @@ def _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, me
 
 def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bounds=None,
              method="conservative", device="cpu", uv=None, texture=None, alpha_threshold=0.5,
-             out=None, fill=None):
+             out=None, fill=None, lattice=None):
     """Voxelize a triangle mesh into a :class:`hivox.BitGrid`.
 
     Parameters
@@ -104,6 +107,16 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     bounds : (2, 3) array, optional
         World box to place the grid on; default the mesh's bounding box.
         Pass the same ``bounds`` to align grids across meshes.
+    lattice : {None, "hivox", "open3d", "trimesh"} or (3,) point, optional
+        Where the voxels lie (needs ``pitch``; see :func:`hivox.place`):
+        ``"open3d"`` gives Open3D's grid for ``voxel_size=pitch`` (origin
+        ``min - pitch / 2``; with the default ``method`` the voxel set equals
+        ``VoxelGrid.create_from_triangle_mesh``'s, index for index),
+        ``"trimesh"`` trimesh's (centres on multiples of ``pitch``;
+        ``mesh.voxelized(pitch)`` samples the surface, so its voxels are a
+        subset of the conservative set on the same lattice), a point puts
+        voxel corners on ``point + Z^3 * pitch`` (grids of different meshes
+        line up).  Default: today's placement.
     method : {"conservative", "paper", "single-axis"}
         See the module docstring.
     device : {"cpu", "cuda", "cuda:N", "gl"}
@@ -130,34 +143,39 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     backend = _devices.backend(device)
     vertices, faces = load_mesh(mesh_or_vertices, faces)
     if is_gpu_array(vertices) or is_gpu_array(faces):
-        return _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, method,
-                                    uv, texture, alpha_threshold, out)
+        return _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, lattice,
+                                    method, uv, texture, alpha_threshold, out)
     vertices = as_points(vertices, "vertices")
     faces = as_faces(faces, vertices.shape[0])
     uv_c, alpha = alpha_inputs(uv, texture, faces, vertices.shape[0], alpha_threshold, method)
-    grid = _target(backend, out, vertices, resolution, pitch, bounds)
+    grid = _target(backend, out, vertices, resolution, pitch, bounds, lattice)
     backend.voxelize_triangles_into(grid, _grid_units(backend, vertices, grid), faces, code,
                                     uv_c, alpha, float(alpha_threshold))
     return fill_into(grid, vertices, faces, fill)
 
 
-def voxelize_points(points, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None):
+def voxelize_points(points, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None,
+                    lattice=None):
     """Set the voxel containing each point (floor rule, closed max face).
 
-    Placement arguments as in :func:`voxelize`; points outside are dropped.
+    Placement arguments (``lattice`` too) as in :func:`voxelize`; points
+    outside are dropped.  ``lattice="open3d"`` gives the voxels of Open3D's
+    ``VoxelGrid.create_from_point_cloud(pcd, voxel_size=pitch)`` (the same
+    ``floor((p - origin) / voxel_size)``).
     """
     backend = _devices.backend(device)
     pts = as_points(points, "points")
-    grid = _target(backend, out, pts, resolution, pitch, bounds)
+    grid = _target(backend, out, pts, resolution, pitch, bounds, lattice)
     backend.voxelize_points_into(grid, _grid_units(backend, pts, grid))
     return grid
 
 
-def voxelize_lines(segments, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None):
+def voxelize_lines(segments, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None,
+                   lattice=None):
     """Set every voxel whose closed box meets a closed segment.
 
     ``segments`` is (S, 2, 3): start and end of each segment.  Placement
-    arguments as in :func:`voxelize`.  A segment is voxelized as the
+    arguments (``lattice`` too) as in :func:`voxelize`.  A segment is voxelized as the
     degenerate triangle (a, b, b) by the conservative method: one formula.
     """
     backend = _devices.backend(device)
@@ -165,7 +183,7 @@ def voxelize_lines(segments, *, resolution=None, pitch=None, bounds=None, device
     if s.ndim != 3 or s.shape[1:] != (2, 3):
         raise ValueError(f"`segments` must have shape (S, 2, 3), got {s.shape}")
     pts = as_points(s.reshape(-1, 3), "segments")
-    grid = _target(backend, out, pts, resolution, pitch, bounds)
+    grid = _target(backend, out, pts, resolution, pitch, bounds, lattice)
     backend.voxelize_lines_into(grid, _grid_units(backend, pts, grid).reshape(s.shape[0], 2, 3))
     return grid
 

@@ -190,7 +190,7 @@ def fill_into(grid, vertices, faces, fill):
 
 
 def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resolution=None,
-             pitch=None, bounds=None, device="cpu"):
+             pitch=None, bounds=None, device="cpu", lattice=None):
     """The voxels whose centre lies inside the mesh, without the surface.
 
     Parameters
@@ -202,8 +202,8 @@ def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resoluti
         first and returns what it encloses, minus the surface).
     like : BitGrid, optional
         Use this grid's placement (and device) instead of ``resolution`` /
-        ``pitch`` / ``bounds``.
-    resolution, pitch, bounds, device
+        ``pitch`` / ``bounds`` / ``lattice``.
+    resolution, pitch, bounds, device, lattice
         As in :func:`hivox.voxelize`.
 
     Returns
@@ -219,10 +219,13 @@ def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resoluti
         if not isinstance(like, BitGrid):
             raise TypeError(f"`like` must be a hivox.BitGrid, got {type(like).__name__}")
         check_out_placement(resolution, pitch, bounds, "like")
+        if lattice is not None:
+            raise ValueError("`like` fixes the placement: leave `lattice` unset")
         shape, origin, p, device = like.shape, like.origin, like.pitch, like.device
     else:
         device = _devices.backend(device).require("apps", "solid fill").name
-        shape, origin, p = place(vertices, resolution=resolution, pitch=pitch, bounds=bounds)
+        shape, origin, p = place(vertices, resolution=resolution, pitch=pitch, bounds=bounds,
+                                 lattice=lattice)
     grid = BitGrid.empty(shape, origin, p, device=device)
     if fill == "flood":         # the conservative surface first: what it encloses
         _devices.backend(device).voxelize_triangles_into(
