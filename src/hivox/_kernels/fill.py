@@ -202,6 +202,56 @@ def majority3(a, b, c):
 
 # ------------------------------------------------------------ winding number
 
+# atan on [0, 0.66] after Cephes' reduction (Moshier's rational approximation,
+# about 1 ulp): plain arithmetic, so the CPU and the GPU (no FMA, no libdevice
+# atan2, whose code differs from the C library's) give the same bits
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)
+_T3P8 = 2.41421356237309504880       # tan(3 pi / 8)
+_MOREBITS = 6.123233995736765886130e-17   # pi / 2 - float(pi / 2)
+_PI = 3.141592653589793
+
+
+@jit
+def _atan(x):
+    """atan of x >= 0 (inf included)."""
+    y = 0.0
+    more = 0.0
+    if x > _T3P8:
+        y = 0.5 * _PI
+        more = _MOREBITS
+        x = -(1.0 / x)
+    elif x > 0.66:
+        y = 0.25 * _PI
+        more = 0.5 * _MOREBITS
+        x = (x - 1.0) / (x + 1.0)
+    z = x * x
+    p = (((_ATAN_P[0] * z + _ATAN_P[1]) * z + _ATAN_P[2]) * z + _ATAN_P[3]) * z + _ATAN_P[4]
+    q = ((((z + _ATAN_Q[0]) * z + _ATAN_Q[1]) * z + _ATAN_Q[2]) * z + _ATAN_Q[3]) * z + _ATAN_Q[4]
+    z = z * p / q
+    return y + ((x * z + x) + more)
+
+
+@jit
+def atan2(y, x):
+    """``math.atan2`` (signed zeros included) in plain arithmetic, within
+    about 2 ulps of it: the one arctangent of the solid angle, identical on
+    every target."""
+    ax = abs(x)
+    ay = abs(y)
+    if ax == 0.0 and ay == 0.0:
+        a = 0.0
+    elif ax == 0.0:
+        a = 0.5 * _PI
+    else:
+        a = _atan(ay / ax)
+    if math.copysign(1.0, x) < 0.0:
+        a = (_PI - a) + 2.0 * _MOREBITS
+    return math.copysign(a, y)
+
+
 @jit
 def solid_angle(ax, ay, az, bx, by, bz, cx, cy, cz):
     """Signed solid angle of the triangle seen from the origin (Van Oosterom
@@ -213,7 +263,7 @@ def solid_angle(ax, ay, az, bx, by, bz, cx, cy, cz):
     det = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
     den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
            + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
-    return 2.0 * math.atan2(det, den)
+    return 2.0 * atan2(det, den)
 
 
 @jit
