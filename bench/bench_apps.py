@@ -12,7 +12,19 @@ distance   ``distance_field`` of the knot's solid at 256^3 and 1024^3
            (unsigned and signed), and scipy's ``distance_transform_edt`` on
            the dense grid at 256^3 on the CPU (same numbers, the baseline).
 fill       ``voxelize(knot, fill=...)`` at 256^3 per fill mode (winding at
-           32^3: it is O(voxels x triangles)), beside the surface alone.
+           32^3), beside the surface alone.
+winding    ``interior(mesh, fill="winding")`` at 128^3 (``--winding-sizes``):
+           the fast path on the closed knot (52,992 triangles), a closed UV
+           sphere of 69,696 triangles, the knot with every 37th face removed
+           (1,433 holes), its first half (an open tube) and the knot as a soup
+           of loose triangles (every triangle shrunk 1% about its centroid:
+           no shared edge, so the caps are the whole mesh); the exact
+           O(voxels x triangles) sum (the path before) at 32^3 on the knot,
+           and at 128^3 on 1/256 of the columns, scaled up.  Wall time and
+           process CPU time (all threads; on a shared machine the CPU time /
+           threads is the closer measure of an idle machine's wall time), the
+           voxels left to the exact sum, and agreement with the exact sum on
+           the 32^3 grid.
 
 Every timing: one warm-up call (JIT compile, reported as ``first_ms``), then
 the median of ``--repeat`` runs (CUDA: synchronized).  ``--quick``: small
@@ -28,6 +40,7 @@ import statistics
 import sys
 import time
 
+import numba
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
@@ -36,8 +49,9 @@ from _common import machine, write_json  # noqa: E402
 import hivox  # noqa: E402
 from hivox.apps.collide import collide  # noqa: E402
 from hivox.apps.distance import distance_field  # noqa: E402
+from hivox._kernels import fill as KF  # noqa: E402
 
-SECTIONS = ("collision", "distance", "fill")
+SECTIONS = ("collision", "distance", "fill", "winding")
 
 
 def log(*a):
@@ -211,6 +225,102 @@ def bench_fill(devices, res, winding_res, repeat, out):
                 f"{row['voxels']} voxels")
 
 
+def winding_meshes():
+    v, f = hivox.scenes.knot()
+    sv, sf = hivox.scenes.uv_sphere(1.0, 264, 133)
+    tri = v[f]
+    c = tri.mean(axis=1, keepdims=True)
+    soup = (c + 0.99 * (tri - c)).reshape(-1, 3)
+    return [("knot (closed)", v, f), (f"sphere {len(sf)} (closed)", sv, sf),
+            ("knot, 1/37 faces removed", v, f[np.arange(len(f)) % 37 != 0]),
+            ("knot, first half (open)", v, f[: len(f) // 2]),
+            ("knot as a loose soup", soup, np.arange(len(soup)).reshape(-1, 3))]
+
+
+def bench_winding(devices, sizes, out):
+    from hivox import _devices
+    from hivox.apps.fill import interior
+    from hivox.grid import BitGrid
+    meshes = winding_meshes()
+    kv, kf = meshes[0][1], meshes[0][2]
+    for device in devices:
+        apps = _devices.apps(device)
+        # compile: the walk, and the exact sum of the voxels on a box's faces
+        interior(kv, kf[::97], fill="winding", resolution=8, device=device)
+        box = np.array([[x, y, z] for x in (1.5, 4.5) for y in (1.5, 4.5) for z in (1.5, 4.5)])
+        quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
+                 (1, 5, 7, 3)]
+        bf = np.array([q[:3] for q in quads] + [(q[0], q[2], q[3]) for q in quads])
+        interior(box, bf, fill="winding", like=BitGrid.empty((6, 6, 6), 0.0, 1.0, device=device))
+        for n in sizes:
+            for name, v, f in meshes:
+                t, c = time.perf_counter(), time.process_time()
+                g = interior(v, f, fill="winding", resolution=n, device=device)
+                sync(device)
+                wall, cpu = time.perf_counter() - t, time.process_time() - c
+                left = {}
+
+                def progress(done, total, exact=None):
+                    if exact is not None:
+                        left["exact"] = exact
+
+                apps.winding((v - g.origin) / g.pitch, f, g.shape, device, progress=progress)
+                row = dict(section="winding", device=device, mesh=name, triangles=len(f),
+                           resolution=n, path="fast", ms=wall * 1e3, cpu_ms=cpu * 1e3,
+                           voxels=g.count(), exact_voxels=left.get("exact"))
+                out.append(row)
+                log(f"winding {device} {name} {n}^3: {wall:.2f} s wall, {cpu:.2f} s CPU, "
+                    f"{row['voxels']} voxels inside, {row['exact_voxels']} summed exactly")
+    # the path before: the exact sum at every centre (CPU), 32^3 whole and, for each
+    # size, 1/256 of the columns scaled up
+    from hivox.backends.cpu import apps as cpu_apps
+    shape, origin, pitch = hivox.place(kv, resolution=32)
+    gu = (kv - origin) / pitch
+    cpu_apps.winding_exact(gu, kf[:4], (4, 4, 4))                             # compile
+    t, c = time.perf_counter(), time.process_time()
+    exact = BitGrid(cpu_apps.winding_exact(gu, kf, shape), shape).to_dense()
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    same = bool(np.array_equal(exact, interior(kv, kf, fill="winding", resolution=32).to_dense()))
+    out.append(dict(section="winding", device="cpu", mesh=meshes[0][0], triangles=len(kf),
+                    resolution=32, path="exact", ms=wall * 1e3, cpu_ms=cpu * 1e3,
+                    fast_equals_exact=same))
+    log(f"winding exact cpu {meshes[0][0]} 32^3: {wall:.2f} s wall, {cpu:.2f} s CPU "
+        f"(the fast path's voxels equal: {same})")
+    for n in sizes:
+        shape, origin, pitch = hivox.place(kv, resolution=n)
+        gu = (kv - origin) / pitch
+        sample = 256
+        cols = np.arange(0, n * n, sample)
+        t, c = time.perf_counter(), time.process_time()
+        _exact_columns(gu, kf, cols, n)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        out.append(dict(section="winding", device="cpu", mesh=meshes[0][0], triangles=len(kf),
+                        resolution=n, path=f"exact, 1/{sample} of the columns scaled",
+                        ms=wall * sample * 1e3, cpu_ms=cpu * sample * 1e3))
+        log(f"winding exact cpu {meshes[0][0]} {n}^3: about {wall * sample:.0f} s wall, "
+            f"{cpu * sample:.0f} s CPU (1/{sample} of the columns, scaled)")
+
+
+@numba.njit(parallel=True)
+def _exact_column_words(verts, faces, cols, n, words):
+    for c in numba.prange(cols.shape[0]):
+        i, j = cols[c] // n, cols[c] % n
+        for w in range(words.shape[1]):
+            bits = 0
+            for b in range(min(32, n - 32 * w)):
+                if abs(KF.winding_number(verts, faces, i + 0.5, j + 0.5, 32 * w + b + 0.5)) >= 0.5:
+                    bits |= 1 << b
+            words[c, w] = bits
+
+
+def _exact_columns(gu, f, cols, n):
+    """The exact kernel on the columns ``cols`` of an n^3 grid."""
+    words = np.zeros((len(cols), -(-n // 32)), np.uint32)
+    _exact_column_words(gu, f[:4], cols[:2], n, words[:2])                # compile
+    _exact_column_words(gu, f, cols, n, words)
+    return words
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description="hivox applications benchmark")
     ap.add_argument("--quick", action="store_true", help="small sizes, few repeats")
@@ -218,6 +328,8 @@ def main(argv=None):
     ap.add_argument("--devices", default=None, help="comma list (default: cpu, and cuda if there)")
     ap.add_argument("--sections", default=",".join(SECTIONS))
     ap.add_argument("--repeat", type=int, default=None)
+    ap.add_argument("--winding-sizes", default=None,
+                    help="comma list of N for the N^3 winding fills (default 128)")
     ap.add_argument("--distance-sizes", default=None,
                     help="comma list of N for the N^3 distance fields (default 256,1024)")
     a = ap.parse_args(argv)
@@ -244,6 +356,10 @@ def main(argv=None):
         bench_distance(devices, sizes, repeat, out)
     if "fill" in sections:
         bench_fill(devices, 64 if a.quick else 256, 16 if a.quick else 32, repeat, out)
+    if "winding" in sections:
+        sizes = ([int(x) for x in a.winding_sizes.split(",")] if a.winding_sizes
+                 else [48] if a.quick else [128])
+        bench_winding(devices, sizes, out)
     if a.json:
         write_json(a.json, dict(machine=info, results=out))
         log(f"-> {a.json}")

@@ -41,8 +41,14 @@ exactly or with a proven error bound.
 
 Certified decisions
 -------------------
-Every far node adds a rigorous bound of its truncation error to an error
-sum E: the Lagrange remainder of the expansion is a fourth derivative of
+Most voxels need no expansion at all: ``|w_K|`` is at most the sum over a
+cut of the tree of ``area / (4 pi D^2)`` (D the distance to the node's box;
+no triangle is nearer), and when that bound is below ``| |C| - threshold |``
+the count alone decides.  :func:`tree_bound` makes that walk once for the
+whole segment of a word's 32 centres (the distances to the segment bound
+those to every centre), and again per voxel for the words it does not
+decide.  The others take the expansion walk, where every far node adds a
+rigorous bound of its truncation error to an error sum E: the Lagrange remainder of the expansion is a fourth derivative of
 ``1/|y|``, whose norm is ``4! / |y|^5`` (the Legendre bound ``|P_4| <= 1``),
 so a node's error is at most ``mu3 / (pi D^5)``, with ``mu3`` the sum over its
 triangles of ``area * (largest vertex distance from the centre)^3`` and D a

@@ -131,15 +131,15 @@ def interior_words(grid, verts_gu, faces, fill):
 class Progress:
     """Progress of a long solid fill, ``progress(done, total)`` after each
     chunk of columns: silent while the run is expected to be short; once the
-    rate of the chunks after the first (which carries any JIT compile) puts
-    the whole run above :attr:`after` seconds, a tqdm bar on stderr (when
-    tqdm is installed) or one line with the estimate."""
+    rate of the chunks after the first (which carries any JIT compile, left
+    out of the estimate) puts the rest of the run above :attr:`after`
+    seconds, a tqdm bar on stderr (when tqdm is installed) or one line with
+    the estimate."""
 
     after = 3.0
 
     def __init__(self, shape, what="fill='winding'"):
         self.label = f"{what} on {shape[0]}x{shape[1]}x{shape[2]}"
-        self.start = time.perf_counter()
         self.first = None
         self.bar = None
         self.told = False
@@ -156,7 +156,7 @@ class Progress:
         t1, d1 = self.first
         if self.bar is None and not self.told and done > d1 and now > t1:
             left = (total - done) * (now - t1) / (done - d1)
-            if now - self.start + left > self.after:
+            if now - t1 + left > self.after:
                 self._open(done, total, left)
         if self.bar is not None:
             self.bar.update(done - self.bar.n)
