@@ -374,20 +374,22 @@ def tree_bound(nodes, links, tris, x, y, z0, z1, budget):
 # ------------------------------------------------------------ per word
 
 @jit
-def _voxel_decision(nodes, links, tris, x, y, z, count, beta, threshold, margin):
-    """1 inside, 0 outside, -1 undecided: ``|count + w_K| >= threshold`` at
-    the voxel centre, certified by the bound walk or the expansion walks."""
+def _voxel_decision(nodes, links, tris, x, y, z, count, beta, beta_max, threshold, margin):
+    """``(1 inside, 0 outside or -1 undecided, beta)``: ``|count + w_K| >=
+    threshold`` at the voxel centre, certified by the bound walk or by the
+    expansion walks from ``beta`` up to ``beta_max`` (x 1.5 a time), and the
+    beta that decided it."""
     gap = abs(abs(count) - threshold) - margin
     if gap > 0.0 and tree_bound(nodes, links, tris, x, y, z, z, gap) < gap:
-        return 1 if abs(count) >= threshold else 0
+        return (1 if abs(count) >= threshold else 0), beta
     bt = beta
-    for _ in range(RETRIES + 1):
+    while bt <= beta_max:
         wk, err = tree_winding(nodes, links, tris, x, y, z, bt)
         total = abs(count + wk)
         if abs(total - threshold) > err + margin:
-            return 1 if total >= threshold else 0
+            return (1 if total >= threshold else 0), bt
         bt *= 1.5
-    return -1
+    return -1, beta
 
 
 @jit
@@ -427,6 +429,10 @@ def winding_word_fast(words, amb, i, j, w, col, nz, col_start, rec_d, rec_s, rec
         amb[i, j, w] = left
         return
     out = 0
+    # a voxel that needed a larger beta starts its neighbours up the column there
+    # (the decisions are certified whatever beta decides them)
+    bt = beta
+    beta_max = beta * 1.5 ** RETRIES * 1.000001
     for b in range(nb):
         if (left >> b) & 1:
             continue
@@ -435,7 +441,8 @@ def winding_word_fast(words, amb, i, j, w, col, nz, col_start, rec_d, rec_s, rec
         for r in range(r0, r1):
             if rec_d[r] < z:
                 count += rec_s[r]
-        k = _voxel_decision(nodes, links, tris, x, y, z, count, beta, threshold, margin)
+        k, bt = _voxel_decision(nodes, links, tris, x, y, z, count, bt, beta_max, threshold,
+                                margin)
         if k > 0:
             out |= 1 << b
         elif k < 0:
