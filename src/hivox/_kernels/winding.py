@@ -48,15 +48,18 @@ the count alone decides.  :func:`tree_bound` makes that walk once for the
 whole segment of a word's 32 centres (the distances to the segment bound
 those to every centre), and again per voxel for the words it does not
 decide.  The others take the expansion walk, where every far node adds a
-rigorous bound of its truncation error to an error sum E: the Lagrange remainder of the expansion is a fourth derivative of
-``1/|y|``, whose norm is ``4! / |y|^5`` (the Legendre bound ``|P_4| <= 1``),
-so a node's error is at most ``mu3 / (pi D^5)``, with ``mu3`` the sum over its
-triangles of ``area * (largest vertex distance from the centre)^3`` and D a
-lower bound of the distance from q to the node (its box and its ball).  A
-voxel is decided when ``| |C + w_K| - threshold | > E + margin``; otherwise the
-walk is redone with beta x 1.5 (twice), and a voxel still undecided is
-left to the exact reference sum.  ``margin`` covers rounding, both ours and
-the reference's.
+rigorous bound of its truncation error to an error sum E: the Lagrange
+remainder of the expansion is a fourth derivative of ``1/|y|``, whose norm
+is ``4! / |y|^5`` (the Legendre bound ``|P_4| <= 1``), so a node's error is
+at most ``mu3 / (pi D^5)``, with ``mu3`` the sum over its triangles of ``area
+* (largest vertex distance from the centre)^3`` and D a lower bound of the
+distance from q to the node (its box and its ball).  A voxel is decided
+when ``| |C + w_K| - threshold | > E + margin``; otherwise the walk is redone
+with beta x 1.5 (twice; the next voxel up the column starts at the beta
+that decided this one), and a voxel still undecided is left to the exact
+reference sum.  ``margin`` covers rounding, both ours and the reference's.
+At beta = 2 the bound is loose for dense clusters (a soup: about half its
+voxels need beta = 3), tight enough for the small caps of holed meshes.
 
 Voxel centres near the surface
 ------------------------------
