@@ -175,7 +175,7 @@ def test_skip_existing_resumes_to_the_uninterrupted_result(client, meshes, tmp_p
     lost = batch.output_paths(inputs, part, "npz")[2]
     os.unlink(lost)
     kept = batch.output_paths(inputs, part, "npz")[0]
-    stale = os.path.join(os.path.dirname(kept), "." + os.path.basename(kept) + ".abc123.tmp")
+    stale = os.path.join(os.path.dirname(kept), "." + os.path.basename(kept) + ".abcd1234.tmp")  # mkstemp's pattern
     open(stale, "wb").write(b"partial")
     before = os.stat(kept).st_mtime_ns
 
@@ -220,7 +220,24 @@ def test_bad_arguments_fail_before_running(tmp_path):
         batch.voxelize_many(["a.obj"], tmp_path, resources={"GPU": 1})
     with pytest.raises(ValueError, match="`device`"):
         batch.voxelize_many(["a.obj"], tmp_path, device="tpu")
+    with pytest.raises(ValueError, match="`fill`"):
+        batch.voxelize_many(["a.obj"], tmp_path, fill="solid")
+    with pytest.raises(ValueError, match="`lattice`"):
+        batch.voxelize_many(["a.obj"], tmp_path, lattice="blender")
     assert not os.listdir(tmp_path)
+
+
+def test_fill_and_lattice_reach_every_input(meshes, tmp_path):
+    """In this process (no cluster): each output is hivox.voxelize's grid with
+    the same fill and lattice, a solid (more voxels than the surface)."""
+    good = meshes[0][:3]
+    rows = batch.voxelize_many(good, tmp_path, pitch=0.15, fill="flood", lattice="open3d",
+                               progress=False, manifest=None)
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    for path, row in zip(good, rows):
+        solid = hivox.voxelize(path, pitch=0.15, fill="flood", lattice="open3d")
+        assert load_npz(row["output"]) == solid
+        assert solid.count() > hivox.voxelize(path, pitch=0.15, lattice="open3d").count()
 
 
 def test_cuda_batch_on_cpu_workers_is_refused(client, tmp_path):

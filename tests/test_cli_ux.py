@@ -25,6 +25,7 @@ import pytest
 
 import hivox
 from hivox import cli
+from hivox.io import atomic
 from hivox.cli import main
 
 trimesh = pytest.importorskip("trimesh")
@@ -278,18 +279,18 @@ def test_the_stale_rule_where_writers_cannot_be_seen(tmp_path, monkeypatch):
               tmp_path / ".x.npz.x.abcd1234.tmp"]
     for p in [old, recent, *others]:
         p.write_bytes(b"partial")
-    hour_ago = time.time() - cli.STALE_SECONDS - 60
+    hour_ago = time.time() - atomic.STALE_SECONDS - 60
     os.utime(old, (hour_ago, hour_ago))
-    monkeypatch.setattr(cli, "_open_files", lambda uid: None)
-    assert cli.remove_stale_temporaries([out]) == [str(old)]
+    monkeypatch.setattr(atomic, "_open_files", lambda uid: None)
+    assert atomic.remove_stale_temporaries([out]) == [str(old)]
     assert recent.exists() and all(p.exists() for p in others)
     monkeypatch.undo()
     if not os.path.isdir("/proc/self/fd"):
         return
     os.utime(recent, (hour_ago, hour_ago))
     with open(recent, "rb"):                                # held open: a live writer's
-        assert cli.remove_stale_temporaries([out]) == []
-    assert cli.remove_stale_temporaries([out]) == [str(recent)]
+        assert atomic.remove_stale_temporaries([out]) == []
+    assert atomic.remove_stale_temporaries([out]) == [str(recent)]
 
 
 # ------------------------------------------------------------------ warnings where results are doubtful

@@ -20,9 +20,10 @@ Outputs
 - Every file is written atomically (:mod:`hivox.io.atomic`: a temporary
   ``.NAME.XXXXXXXX.tmp`` beside it, renamed into place).  A process killed
   outright (``kill -9``, a crash) leaves its temporary behind; the next
-  command that writes NAME removes it (:func:`remove_stale_temporaries`:
-  only temporaries of NAME that no process holds open, or, where that cannot
-  be told, that were last written :data:`STALE_SECONDS` ago or more).  An
+  command that writes NAME removes it
+  (:func:`hivox.io.atomic.remove_stale_temporaries`: only temporaries of NAME
+  that no process holds open, or, where that cannot be told, that were last
+  written :data:`hivox.io.atomic.STALE_SECONDS` ago or more).  An
   interrupted command (Ctrl-C, SIGTERM) removes its own on the way out.
 
 Which way is up
@@ -43,7 +44,6 @@ import glob
 import os
 import re
 import signal
-import stat
 import sys
 import threading
 import time
@@ -55,10 +55,6 @@ METHOD_NAMES = ("conservative", "paper", "single-axis")
 FILL_NAMES = ("parity", "vote", "winding", "flood")
 AXIS_NAMES = ("x", "y", "z")
 
-#: a temporary file of an atomic write that no process can be seen holding
-#: open is removed at once; where that cannot be told (no /proc, or a file
-#: of another user), only once it has not been written for this long
-STALE_SECONDS = 3600
 
 EXAMPLES = {
     "voxelize": """examples:
@@ -164,88 +160,11 @@ def refuse_overwriting_inputs(outputs, inputs, flag):
                              f"inputs; choose another output name or folder")
 
 
-# -------------------------------------------------------- stale temporaries
-
-_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp$")   # io.atomic's mkstemp names
-
-
-def _open_files(uid):
-    """(dev, inode) of every file held open by a process this one can
-    inspect, and whether some process of user ``uid`` could not be
-    inspected; None without /proc (not Linux)."""
-    if not os.path.isdir("/proc/self/fd"):
-        return None
-    held, hidden = set(), False
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        fd_dir = os.path.join("/proc", pid, "fd")
-        try:
-            fds = os.listdir(fd_dir)
-        except FileNotFoundError:          # it exited meanwhile
-            continue
-        except OSError:
-            try:
-                hidden |= os.stat(os.path.join("/proc", pid)).st_uid == uid
-            except OSError:
-                pass
-            continue
-        for fd in fds:
-            try:
-                st = os.stat(os.path.join(fd_dir, fd))
-            except OSError:
-                continue
-            held.add((st.st_dev, st.st_ino))
-    return held, hidden
-
-
-def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
-    """Remove the temporary files that interrupted atomic writes of
-    ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``, the pattern of
-    :func:`hivox.io.atomic.atomic_open`), and only those: a temporary that a
-    live process holds open (a concurrent writer) is never removed; on
-    Linux every other one is; where the writer cannot be told (no /proc, or
-    a process of the file's owner that this one may not inspect), only a
-    temporary last written ``max_age`` seconds ago or more.  Each folder is
-    listed once.  Returns the paths removed."""
-    by_folder = {}
-    for path in paths:
-        if path is None:
-            continue
-        folder, name = os.path.split(os.path.abspath(os.fspath(path)))
-        by_folder.setdefault(folder, set()).add(name)
-    candidates = []
-    for folder, names in by_folder.items():
-        try:
-            entries = os.listdir(folder)
-        except OSError:
-            continue
-        for entry in entries:
-            m = _TEMPORARY.match(entry)
-            if m and m.group("name") in names:
-                tmp = os.path.join(folder, entry)
-                try:
-                    st = os.lstat(tmp)
-                except OSError:
-                    continue
-                if stat.S_ISREG(st.st_mode):
-                    candidates.append((tmp, st))
-    removed = []
-    views = {}
-    for tmp, st in candidates:
-        if st.st_uid not in views:
-            views[st.st_uid] = _open_files(st.st_uid)
-        view = views[st.st_uid]
-        if view is not None and (st.st_dev, st.st_ino) in view[0]:
-            continue                                   # a live writer's
-        if (view is None or view[1]) and time.time() - st.st_mtime < max_age:
-            continue                                   # cannot tell: maybe live
-        try:
-            os.unlink(tmp)
-            removed.append(tmp)
-        except OSError:
-            pass
-    return removed
+def remove_stale_temporaries(paths):
+    """:func:`hivox.io.atomic.remove_stale_temporaries`, imported when called
+    (``hivox --help`` imports nothing heavy)."""
+    from hivox.io.atomic import remove_stale_temporaries as remove
+    return remove(paths)
 
 
 def _prepare_output(path):
@@ -654,9 +573,6 @@ def _cmd_voxelize_dask(args):
         raise UsageError(f"`--workers` must be at least 1, got {args.workers}")
     if args.scene:
         raise UsageError("--workers/--scheduler voxelize mesh files; --scene runs without them")
-    if args.fill:
-        raise UsageError("--fill runs without --workers/--scheduler (hivox.batch has no solid "
-                         "fill)")
     options = _voxelize_options(args)
     jobs = _jobs(args)
     refuse_overwriting_inputs([out for _, _, out, _ in jobs], _mesh_inputs(jobs),
@@ -671,8 +587,8 @@ def _cmd_voxelize_dask(args):
             outputs=[out for _, out in todo], format=args.format or "npz", workers=args.workers,
             scheduler=args.scheduler, skip_existing=args.skip_existing,
             resolution=options["resolution"], pitch=options["pitch"], bounds=options["bounds"],
-            method=args.method, device=args.device, progress=not args.no_progress,
-            manifest="auto" if args.out_dir else None)
+            method=args.method, device=args.device, fill=args.fill,
+            progress=not args.no_progress, manifest="auto" if args.out_dir else None)
     failures += [(r["input"], r["error"]) for r in rows if r["status"] == "error"]
     print(batch.summary(rows) + (f"; {len(jobs) - len(todo)} inputs not found" if len(todo) < len(jobs) else ""))
     for label, msg in failures:

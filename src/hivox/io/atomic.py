@@ -1,9 +1,21 @@
 """Atomic writes: a temporary file in the target folder, renamed into place,
-so an interrupted save never leaves a truncated file where a good one was."""
+so an interrupted save never leaves a truncated file where a good one was.
+
+A process killed outright (``kill -9``, a crash) leaves its temporary
+``.NAME.XXXXXXXX.tmp`` behind; :func:`remove_stale_temporaries` removes those
+of given outputs, never one that a live writer holds open."""
 
 import contextlib
 import os
+import re
+import stat
 import tempfile
+import time
+
+#: a temporary file of an atomic write that no process can be seen holding
+#: open is removed at once; where that cannot be told (no /proc, or a file
+#: of another user), only once it has not been written for this long
+STALE_SECONDS = 3600
 
 
 @contextlib.contextmanager
@@ -35,3 +47,85 @@ def _file_mode(path):
         umask = os.umask(0)
         os.umask(umask)
         return 0o666 & ~umask
+
+
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp$")   # atomic_open's mkstemp names
+
+
+def _open_files(uid):
+    """(dev, inode) of every file held open by a process this one can
+    inspect, and whether some process of user ``uid`` could not be
+    inspected; None without /proc (not Linux)."""
+    if not os.path.isdir("/proc/self/fd"):
+        return None
+    held, hidden = set(), False
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        fd_dir = os.path.join("/proc", pid, "fd")
+        try:
+            fds = os.listdir(fd_dir)
+        except FileNotFoundError:          # it exited meanwhile
+            continue
+        except OSError:
+            try:
+                hidden |= os.stat(os.path.join("/proc", pid)).st_uid == uid
+            except OSError:
+                pass
+            continue
+        for fd in fds:
+            try:
+                st = os.stat(os.path.join(fd_dir, fd))
+            except OSError:
+                continue
+            held.add((st.st_dev, st.st_ino))
+    return held, hidden
+
+
+def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
+    """Remove the temporary files that interrupted atomic writes of
+    ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``, the pattern of
+    :func:`atomic_open`), and only those: a temporary that a
+    live process holds open (a concurrent writer) is never removed; on
+    Linux every other one is; where the writer cannot be told (no /proc, or
+    a process of the file's owner that this one may not inspect), only a
+    temporary last written ``max_age`` seconds ago or more.  Each folder is
+    listed once.  Returns the paths removed."""
+    by_folder = {}
+    for path in paths:
+        if path is None:
+            continue
+        folder, name = os.path.split(os.path.abspath(os.fspath(path)))
+        by_folder.setdefault(folder, set()).add(name)
+    candidates = []
+    for folder, names in by_folder.items():
+        try:
+            entries = os.listdir(folder)
+        except OSError:
+            continue
+        for entry in entries:
+            m = _TEMPORARY.match(entry)
+            if m and m.group("name") in names:
+                tmp = os.path.join(folder, entry)
+                try:
+                    st = os.lstat(tmp)
+                except OSError:
+                    continue
+                if stat.S_ISREG(st.st_mode):
+                    candidates.append((tmp, st))
+    removed = []
+    views = {}
+    for tmp, st in candidates:
+        if st.st_uid not in views:
+            views[st.st_uid] = _open_files(st.st_uid)
+        view = views[st.st_uid]
+        if view is not None and (st.st_dev, st.st_ino) in view[0]:
+            continue                                   # a live writer's
+        if (view is None or view[1]) and time.time() - st.st_mtime < max_age:
+            continue                                   # cannot tell: maybe live
+        try:
+            os.unlink(tmp)
+            removed.append(tmp)
+        except OSError:
+            pass
+    return removed

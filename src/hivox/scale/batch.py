@@ -56,11 +56,12 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import glob
 import os
 import sys
 import time
 import uuid
+
+from ..io.atomic import remove_stale_temporaries
 
 MANIFEST_COLUMNS = ("input", "output", "status", "error", "triangles", "voxels", "seconds",
                     "worker", "gpu")
@@ -243,7 +244,7 @@ def _as_format(format):
     return fmt, format_for("x", fmt).extensions[0]
 
 
-def _voxelize_options(resolution, pitch, bounds, method, device):
+def _voxelize_options(resolution, pitch, bounds, method, device, fill=None, lattice=None):
     """Check the options once, before any task runs, and return them as the
     sorted pairs a Job carries."""
     import numpy as np
@@ -253,8 +254,15 @@ def _voxelize_options(resolution, pitch, bounds, method, device):
     check_method(method)
     device = _devices.normalize(device)
     probe = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
-    place(probe, resolution=resolution, pitch=pitch, bounds=bounds)   # raises naming the argument
+    place(probe, resolution=resolution, pitch=pitch, bounds=bounds,
+          lattice=lattice)                                  # raises naming the argument
     opts = dict(method=method, device=device)
+    if fill is not None:
+        from ..apps.fill import check_fill
+        check_fill(fill)
+        opts["fill"] = fill
+    if lattice is not None:
+        opts["lattice"] = lattice if isinstance(lattice, str) else tuple(float(v) for v in lattice)
     if resolution is not None:
         opts["resolution"] = resolution if np.ndim(resolution) == 0 else tuple(int(r) for r in resolution)
     if pitch is not None:
@@ -352,15 +360,9 @@ def _previous_rows(path):
 
 
 def _remove_stale_temporaries(outputs):
-    """Temporary files that atomic_open left behind in a killed process."""
-    removed = 0
-    for out in outputs:
-        folder, name = os.path.split(out)
-        for tmp in glob.glob(os.path.join(glob.escape(folder or "."), glob.escape("." + name) + ".*.tmp")):
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-                removed += 1
-    return removed
+    """Temporary files that atomic_open left behind in a killed process (never
+    one a live writer holds open: a concurrent batch on the same folder)."""
+    return len(remove_stale_temporaries(outputs))
 
 
 # --------------------------------------------------------------------- the batch
@@ -368,7 +370,7 @@ def _remove_stale_temporaries(outputs):
 def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, scheduler=None,
                   skip_existing=False, resolution=None, pitch=None, bounds=None,
                   method="conservative", device="cpu", chunk=1, manifest="auto",
-                  progress=True, resources=None, outputs=None):
+                  progress=True, resources=None, outputs=None, fill=None, lattice=None):
     """Voxelize every mesh file of ``inputs`` into its own grid file in ``out_dir``.
 
     Parameters
@@ -408,6 +410,9 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
     outputs : list of paths, optional
         The output path of each input, instead of the mirrored names (the
         extension of each picks its format).
+    fill, lattice
+        As in :func:`hivox.voxelize` (``fill``: the solid, surface and
+        interior), the same for every input.
 
     Returns
     -------
@@ -416,7 +421,7 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
     """
     paths = _as_inputs(inputs)
     fmt, ext = _as_format(format)
-    options = _voxelize_options(resolution, pitch, bounds, method, device)
+    options = _voxelize_options(resolution, pitch, bounds, method, device, fill, lattice)
     device = dict(options)["device"]
     if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
         raise ValueError(f"`chunk` must be a positive integer, got {chunk!r}")
