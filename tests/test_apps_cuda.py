@@ -53,7 +53,7 @@ def test_fill_interior_matches_cpu():
     f_open = f[1:]
     for fill in ("parity", "vote", "winding", "flood"):
         if fill == "winding" and SIM:
-            f_use = f[:100]               # the sphere alone: O(voxels x faces) in Python
+            f_use = f[:100]               # the sphere alone: the tree walk runs as Python here
         else:
             f_use = f
         cpu = F.interior(v, f_use, like=like("cpu"), fill=fill)
