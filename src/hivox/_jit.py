@@ -86,8 +86,52 @@ def jit(fn=None, **kw):
 
 
 def pjit(fn):
-    """A parallel (``prange``) CPU driver."""
-    return _compile(fn, parallel=True)
+    """A parallel (``prange``) CPU driver, safe to call from several Python
+    threads at once (:class:`ParallelDriver`)."""
+    return ParallelDriver(_compile(fn, parallel=True))
+
+
+class _Serial:
+    """Whether Numba's threading layer needs hivox's parallel drivers run one
+    at a time: None until the first parallel region has run (the layer is
+    chosen then), then True for ``workqueue``, False for ``omp``/``tbb``."""
+
+    lock = threading.RLock()
+    needed = None
+
+
+class ParallelDriver:
+    """A parallel driver's dispatcher, called through a guard.
+
+    Guarantee: hivox's CPU functions may be called from any number of Python
+    threads at once, whatever threading layer Numba picked.  Numba's
+    ``workqueue`` layer (where neither OpenMP nor TBB is installed, e.g. a
+    plain macOS install) aborts the whole process when two threads enter
+    parallel regions at once; under it the drivers run one at a time (each
+    still uses every core).  Under ``omp`` and ``tbb`` they run concurrently
+    and the guard costs one attribute read per call.  Only Python calls the
+    drivers (never jitted code), so the wrapper is never typed by Numba.
+    """
+
+    __slots__ = ("dispatcher",)
+
+    def __init__(self, dispatcher):
+        self.dispatcher = dispatcher
+
+    def __call__(self, *args, **kwargs):
+        if _Serial.needed is False:
+            return self.dispatcher(*args, **kwargs)
+        with _Serial.lock:
+            out = self.dispatcher(*args, **kwargs)
+            if _Serial.needed is None:
+                try:
+                    _Serial.needed = numba.threading_layer() == "workqueue"
+                except ValueError:          # no parallel region ran yet
+                    pass
+            return out
+
+    def __getattr__(self, name):            # py_func, signatures, ...
+        return getattr(self.dispatcher, name)
 
 
 # ------------------------------------------------------------------ compile watch
