@@ -224,6 +224,19 @@ def test_bad_arguments_fail_before_running(tmp_path):
         batch.voxelize_many(["a.obj"], tmp_path, fill="solid")
     with pytest.raises(ValueError, match="`lattice`"):
         batch.voxelize_many(["a.obj"], tmp_path, lattice="blender")
+    # outputs that would replace an input: planned names and existing files
+    mesh = tmp_path / "in" / "m.obj"
+    with pytest.raises(ValueError, match="`out_dir`: the output .*m.obj is the input"):
+        batch.voxelize_many([mesh], tmp_path / "in", format="obj")
+    mesh.parent.mkdir()
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    os.link(mesh, tmp_path / "in" / "hard.npz")
+    with pytest.raises(ValueError, match="`outputs`: the output .*hard.npz is the input"):
+        batch.voxelize_many([mesh], tmp_path, outputs=[tmp_path / "in" / "hard.npz"])
+    assert mesh.read_text().startswith("v 0 0 0")
+    os.unlink(tmp_path / "in" / "hard.npz")
+    os.unlink(mesh)
+    os.rmdir(mesh.parent)
     assert not os.listdir(tmp_path)
 
 

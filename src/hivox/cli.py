@@ -125,39 +125,15 @@ def _format_of(path, flag, format=None):
         raise UsageError(f"`{flag}`: {exc}") from None
 
 
-def _path_key(path):
-    return os.path.normcase(os.path.realpath(os.fspath(path)))
-
-
 def refuse_overwriting_inputs(outputs, inputs, flag):
-    """A usage error when an output is the same file as an input: the same
-    inode for files that exist, the same normalized real path otherwise
-    (planned outputs of a batch).  ``outputs`` and ``inputs`` are paths."""
-    known = {}
-    for src in inputs:
-        if src is None:
-            continue
-        known.setdefault(_path_key(src), src)
-        try:
-            st = os.stat(src)
-        except OSError:
-            continue
-        known.setdefault((st.st_dev, st.st_ino), src)
-    if not known:
-        return
-    for out in outputs:
-        if out is None:
-            continue
-        hit = known.get(_path_key(out))
-        if hit is None:
-            try:
-                st = os.stat(out)
-                hit = known.get((st.st_dev, st.st_ino))
-            except OSError:
-                pass
-        if hit is not None:
-            raise UsageError(f"`{flag}` {out} is the input {hit}: hivox never writes over its "
-                             f"inputs; choose another output name or folder")
+    """A usage error when an output is the same file as an input
+    (:func:`hivox.io.atomic.input_overwritten`)."""
+    from hivox.io.atomic import input_overwritten
+    hit = input_overwritten(outputs, inputs)
+    if hit is not None:
+        out, src = hit
+        raise UsageError(f"`{flag}` {out} is the input {src}: hivox never writes over its "
+                         f"inputs; choose another output name or folder")
 
 
 def remove_stale_temporaries(paths):

@@ -129,3 +129,41 @@ def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
         except OSError:
             pass
     return removed
+
+
+def _path_key(path):
+    return os.path.normcase(os.path.realpath(os.fspath(path)))
+
+
+def input_overwritten(outputs, inputs):
+    """``(output, input)`` of the first output that is the same file as an
+    input, else None: the same inode for files that exist, the same
+    normalized real path otherwise (the planned outputs of a batch, not yet
+    written).  ``None`` entries are skipped.  The writers that take inputs
+    (the ``hivox`` command, :func:`hivox.batch.voxelize_many`) refuse such an
+    output before anything runs."""
+    known = {}
+    for src in inputs:
+        if src is None:
+            continue
+        known.setdefault(_path_key(src), src)
+        try:
+            st = os.stat(src)
+        except OSError:
+            continue
+        known.setdefault((st.st_dev, st.st_ino), src)
+    if not known:
+        return None
+    for out in outputs:
+        if out is None:
+            continue
+        hit = known.get(_path_key(out))
+        if hit is None:
+            try:
+                st = os.stat(out)
+                hit = known.get((st.st_dev, st.st_ino))
+            except OSError:
+                pass
+        if hit is not None:
+            return os.fspath(out), os.fspath(hit)
+    return None

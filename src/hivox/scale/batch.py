@@ -61,7 +61,7 @@ import sys
 import time
 import uuid
 
-from ..io.atomic import remove_stale_temporaries
+from ..io.atomic import input_overwritten, remove_stale_temporaries
 
 MANIFEST_COLUMNS = ("input", "output", "status", "error", "triangles", "voxels", "seconds",
                     "worker", "gpu")
@@ -434,6 +434,7 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
     if resources is not None and not given:
         raise ValueError("`resources` needs a Dask cluster (`client`, `workers` or `scheduler`)")
     res = task_resources(device, resources)
+    given_outputs = outputs is not None
     if outputs is None:
         outputs = output_paths(paths, out_dir, ext)
     else:
@@ -442,6 +443,10 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
             raise ValueError(f"`outputs` must name one file per input: {len(outputs)} outputs for "
                              f"{len(paths)} inputs")
         _check_distinct(paths, outputs)
+    hit = input_overwritten(outputs, paths)
+    if hit is not None:
+        raise ValueError(f"`{'outputs' if given_outputs else 'out_dir'}`: the output {hit[0]} is the "
+                         f"input {hit[1]}; hivox never writes over its inputs")
     manifest_path = _manifest_path(manifest, out_dir)
     os.makedirs(os.fspath(out_dir), exist_ok=True)
 
