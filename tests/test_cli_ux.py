@@ -407,3 +407,26 @@ def test_shadows_orbit_the_up_axis_of_the_source(first_run, tmp_path):
                   env=first_run.env)
     assert r.returncode == 0 and ", z up:" in r.stdout, r.stderr
     assert not np.array_equal(read_png(tmp_path / "y.png"), read_png(tmp_path / "z.png"))
+
+
+# ------------------------------------------------------------------ other tools' lattices
+
+def test_lattice_flag_gives_the_api_grid(first_run):
+    """``--lattice open3d --pitch h`` writes exactly ``hivox.voxelize(...,
+    pitch=h, lattice="open3d")``; without --pitch it is a usage error; the
+    flag's choices are the library's lattices."""
+    from hivox._inputs import LATTICES
+    assert cli.LATTICE_NAMES == LATTICES
+    mesh = knot_file(first_run.dir / "lattice_knot.obj")
+    for lattice in ("open3d", "trimesh"):
+        out = first_run.dir / f"{lattice}.npz"
+        r = hivox_cli("voxelize", mesh, "--pitch", "0.17", "--lattice", lattice, "-o", out,
+                      env=first_run.env)
+        assert r.returncode == 0, r.stderr
+        from hivox.io.mesh import load_mesh
+        v, f = load_mesh(mesh)
+        assert hivox.load(out) == hivox.voxelize(v, f, pitch=0.17, lattice=lattice)
+    r = hivox_cli("voxelize", mesh, "-r", "12", "--lattice", "open3d", "-o",
+                  first_run.dir / "x.npz", env=first_run.env)
+    assert r.returncode == 2 and "`--lattice open3d` needs `--pitch`" in r.stderr, r.stderr
+    assert not (first_run.dir / "x.npz").exists()

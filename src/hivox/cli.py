@@ -53,6 +53,7 @@ SCENE_NAMES = ("spheres", "knot", "tree")
 MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf", ".dae", ".3mf")
 METHOD_NAMES = ("conservative", "paper", "single-axis")
 FILL_NAMES = ("parity", "vote", "winding", "flood")
+LATTICE_NAMES = ("hivox", "open3d", "trimesh")   # hivox._inputs.LATTICES (a test keeps them equal)
 AXIS_NAMES = ("x", "y", "z")
 
 
@@ -61,6 +62,7 @@ EXAMPLES = {
   hivox voxelize --scene knot -r 128 -o knot.npz
   hivox voxelize chair.obj -r 64 -o chair.binvox
   hivox voxelize chair.obj -r 64 --fill flood -o chair_solid.npz
+  hivox voxelize chair.obj --pitch 0.02 --lattice open3d -o chair.npz
   hivox voxelize 'models/**/*.obj' --out-dir voxels --format binvox -r 128 --skip-existing
   hivox voxelize models/ --out-dir voxels --format vox --pitch 0.01""",
     "info": "example:\n  hivox info knot.npz",
@@ -282,6 +284,11 @@ def _add_voxelize(sub):
                    help="also set the voxels inside the mesh (a solid; see hivox.apps.fill): "
                         "parity (closed meshes), vote (small cracks), winding (broken meshes, "
                         "slow), flood (what the surface encloses)")
+    v.add_argument("--lattice", default=None, choices=LATTICE_NAMES,
+                   help="the voxel lattice of another tool, with --pitch: open3d (Open3D's "
+                        "VoxelGrid.create_from_triangle_mesh, voxel_size = pitch) or trimesh "
+                        "(voxel centres on multiples of the pitch); default hivox (the grid "
+                        "starts at the mesh's bounds)")
     v.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or gl (default cpu)")
     v.add_argument("--skip-existing", action="store_true",
                    help="leave inputs whose output file exists (resume a batch)")
@@ -349,17 +356,21 @@ def _voxelize_options(args):
     res, pitch, bounds = _resolution(args.resolution), _pitch(args.pitch), _bounds(args.bounds)
     if res is not None and pitch is not None:
         raise UsageError("give `--resolution` or `--pitch`, not both")
+    lattice = None if args.lattice in (None, "hivox") else args.lattice
+    if lattice is not None and pitch is None:
+        raise UsageError(f"`--lattice {lattice}` needs `--pitch` (the voxel size"
+                         + (", Open3D's voxel_size)" if lattice == "open3d" else ")"))
     _device("--device", args.device, "apps" if args.fill else None, "solid fill (--fill)")
     if pitch is None or bounds is not None:
         # the grid's shape is known without the mesh: check its memory now
         from hivox import place
         try:
-            place(np.zeros((0, 3)), resolution=res, pitch=pitch,
+            place(np.zeros((0, 3)), resolution=res, pitch=pitch, lattice=lattice,
                   bounds=bounds if bounds is not None else [[0, 0, 0], [1, 1, 1]])
         except (TypeError, ValueError) as exc:
             raise UsageError(str(exc)) from None
     return dict(resolution=res, pitch=pitch, bounds=bounds, method=args.method,
-                device=args.device, fill=args.fill)
+                device=args.device, fill=args.fill, lattice=lattice)
 
 
 def _expand(inputs):
@@ -563,7 +574,7 @@ def _cmd_voxelize_dask(args):
             outputs=[out for _, out in todo], format=args.format or "npz", workers=args.workers,
             scheduler=args.scheduler, skip_existing=args.skip_existing,
             resolution=options["resolution"], pitch=options["pitch"], bounds=options["bounds"],
-            method=args.method, device=args.device, fill=args.fill,
+            method=args.method, device=args.device, fill=args.fill, lattice=options["lattice"],
             progress=not args.no_progress, manifest="auto" if args.out_dir else None)
     failures += [(r["input"], r["error"]) for r in rows if r["status"] == "error"]
     print(batch.summary(rows) + (f"; {len(jobs) - len(todo)} inputs not found" if len(todo) < len(jobs) else ""))
