@@ -87,7 +87,8 @@ def binvox(path):
 def vox(path):
     """MagicaVoxel: chunks (id, n, m, content, children); models are SIZE +
     XYZI pairs; each shape node reached from node 0 places its model at the
-    summed translations ``t``, local voxel v landing at v - floor(s/2) + t."""
+    summed translations ``t``, local voxel v landing at v - floor(s/2) + t;
+    without a scene graph, local voxel v lands at v."""
     with open(path, "rb") as fh:
         data = fh.read()
     assert data[:4] == b"VOX "
@@ -168,10 +169,11 @@ def vox(path):
             else:
                 assert 0 <= ref < len(models)
                 placed.append((ref, t))
-    else:
+        lows = [[t[a] - sizes[m][a] // 2 for a in range(3)] for m, t in placed]
+    else:                   # no scene graph: each model's voxels at their own coordinates
         placed = [(m, (0, 0, 0)) for m in range(len(models))]
+        lows = [[0, 0, 0] for _ in placed]
     assert placed
-    lows = [[t[a] - sizes[m][a] // 2 for a in range(3)] for m, t in placed]
     lo = [min(low[a] for low in lows) for a in range(3)]
     hi = [max(low[a] + sizes[m][a] for low, (m, _) in zip(lows, placed)) for a in range(3)]
     shape = tuple(h - v for h, v in zip(hi, lo))

@@ -181,9 +181,8 @@ def test_vox_layout_and_palette(tmp_path):
     dense[2, 1, 3] = True
     hivox.save(hivox.BitGrid.from_dense(dense), tmp_path / "g.vox", color=(10, 20, 30))
     chunks = _vox_chunks((tmp_path / "g.vox").read_bytes())
-    ids = [c for c, _ in chunks]
-    assert ids[:2] == [b"SIZE", b"XYZI"] and b"nTRN" in ids and b"nGRP" in ids and b"nSHP" in ids
-    assert ids[-1] == b"RGBA"
+    # one plain model: no scene graph for a grid that fits one
+    assert [c for c, _ in chunks] == [b"SIZE", b"XYZI", b"RGBA"]
     assert struct.unpack("<iii", chunks[0][1]) == (3, 2, 4)
     assert chunks[1][1] == struct.pack("<i", 1) + bytes([2, 1, 3, 1])
     assert chunks[-1][1][:4] == bytes([10, 20, 30, 255]) and len(chunks[-1][1]) == 1024
@@ -226,6 +225,76 @@ def test_vox_reader_places_models_by_their_centre(tmp_path):
     np.testing.assert_array_equal(g.origin, [0, -1, -1])
     assert g.shape == (12, 3, 3)
     np.testing.assert_array_equal(g.indices(), [[0, 1, 1], [9, 0, 0]])
+
+
+def _plain_vox(path):
+    """The voxels of a plain .vox file read the way readers that predate the
+    scene graph do (py-vox-io: every chunk must be PACK, SIZE, XYZI, RGBA or
+    MATT, models first, the palette last): (size, xyz, palette or None)."""
+    chunks = _vox_chunks(path.read_bytes())
+    ids = [c for c, _ in chunks]
+    assert set(ids) <= {b"PACK", b"SIZE", b"XYZI", b"RGBA", b"MATT"}, ids
+    assert ids[:2] == [b"SIZE", b"XYZI"] and b"RGBA" not in ids[:-1]
+    size = struct.unpack("<iii", chunks[0][1])
+    (k,) = struct.unpack_from("<i", chunks[1][1])
+    xyzi = np.frombuffer(chunks[1][1], np.uint8, count=4 * k, offset=4).reshape(k, 4)
+    return size, xyzi[:, :3], chunks[-1][1] if ids[-1] == b"RGBA" else None
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 33), (256, 2, 3), (2, 256, 256)])
+def test_vox_grids_that_fit_one_model_are_plain_files(tmp_path, rng, shape):
+    dense = rng.random(shape) < 0.3
+    g = hivox.BitGrid.from_dense(dense)
+    hivox.save(g, tmp_path / "g.vox")
+    size, xyz, palette = _plain_vox(tmp_path / "g.vox")
+    assert size == shape and len(palette) == 1024
+    want = np.zeros(shape, bool)
+    want[tuple(xyz.T.astype(np.int64))] = True
+    np.testing.assert_array_equal(want, dense)
+    back = hivox.load(tmp_path / "g.vox")
+    assert back == g                          # origin 0, pitch 1: a plain model at its own coordinates
+
+
+def test_vox_without_a_palette(tmp_path):
+    g = hivox.BitGrid.from_dense(np.ones((2, 2, 2), bool))
+    hivox.save(g, tmp_path / "g.vox", color=None)
+    assert [c for c, _ in _vox_chunks((tmp_path / "g.vox").read_bytes())] == [b"SIZE", b"XYZI"]
+    assert hivox.load(tmp_path / "g.vox") == g
+
+
+@pytest.mark.parametrize("shape", [(257, 1, 1), (1, 1, 300), (2, 600, 2)])
+def test_vox_splits_only_grids_past_256(tmp_path, shape):
+    dense = np.zeros(shape, bool)
+    dense[0, 0, 0] = dense[-1, -1, -1] = True
+    hivox.save(hivox.BitGrid.from_dense(dense), tmp_path / "g.vox")
+    ids = [c for c, _ in _vox_chunks((tmp_path / "g.vox").read_bytes())]
+    assert ids.count(b"SIZE") == np.prod([-(-s // 256) for s in shape])
+    assert b"nTRN" in ids and b"nSHP" in ids and b"nGRP" in ids
+    back = hivox.load(tmp_path / "g.vox")
+    assert back.shape == shape and back.count() == 2
+    np.testing.assert_array_equal(back.origin, 0.0)
+    np.testing.assert_array_equal(back.to_dense(), dense)
+
+
+def test_vox_plain_file_reads_in_py_vox_io(tmp_path, rng):
+    pyvox = pytest.importorskip("pyvox.parser")
+    dense = rng.random((7, 4, 40)) < 0.4
+    hivox.save(hivox.BitGrid.from_dense(dense), tmp_path / "g.vox", color=(10, 20, 30))
+    vox = pyvox.VoxParser(str(tmp_path / "g.vox")).parse()
+    (model,) = vox.models
+    assert tuple(model.size) == dense.shape
+    assert sorted((v.x, v.y, v.z) for v in model.voxels) == sorted(map(tuple, np.argwhere(dense)))
+    assert {v.c for v in model.voxels} == {1} and tuple(vox.palette[0]) == (10, 20, 30, 255)
+
+
+def test_vox_bad_color_is_refused_before_writing(tmp_path):
+    g = hivox.BitGrid.from_dense(np.ones((2, 2, 2), bool))
+    for color in [(1, 2), (0, 0, 300), "red", 5]:
+        with pytest.raises(ValueError, match="`color`"):
+            hivox.save(g, tmp_path / "g.vox", color=color)
+    with pytest.raises(FileNotFoundError, match="`path`"):
+        hivox.save(g, tmp_path / "missing" / "g.vox")
+    assert os.listdir(tmp_path) == []
 
 
 # --------------------------------------------------------------------- registry

@@ -77,6 +77,13 @@ def _valid_files():
                 hivox.save(grid, p, **options)
                 with open(p, "rb") as fh:
                     out.setdefault(ext, []).append(fh.read())
+        # a grid past 256 voxels: models placed by a scene graph
+        big = np.zeros((258, 2, 3), bool)
+        big[[0, 1, 256, 257], [0, 1, 0, 1], [0, 2, 1, 2]] = True
+        p = os.path.join(d, "c.vox")
+        hivox.save(hivox.BitGrid.from_dense(big), p)
+        with open(p, "rb") as fh:
+            out["vox"].append(fh.read())
     return out
 
 
@@ -315,7 +322,8 @@ def _vox_case(which, edits):
 
 
 @examples(400)
-@given(which=st.integers(0, 1), edits=st.lists(chunk_edit, min_size=1, max_size=4))
+@given(which=st.integers(0, len(VALID["vox"]) - 1),
+       edits=st.lists(chunk_edit, min_size=1, max_size=4))
 def test_vox_with_edited_chunks_gives_an_error_or_the_reference_grid(worker, scratch, which,
                                                                       edits):
     _check(worker, scratch, "vox", _vox_case(which, edits))

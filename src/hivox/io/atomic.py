@@ -35,3 +35,16 @@ def _file_mode(path):
         umask = os.umask(0)
         os.umask(umask)
         return 0o666 & ~umask
+
+
+def check_target(path, name="path"):
+    """Raise before any work when ``path`` cannot be written: its folder is
+    missing (``FileNotFoundError``) or it is a folder (``IsADirectoryError``),
+    naming the argument ``name``."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"`{name}` {path!r}: no such folder {folder!r}")
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"`{name}` {path!r} is a folder, not a file")
+    return path

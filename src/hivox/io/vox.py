@@ -1,27 +1,38 @@
 """MagicaVoxel ``.vox`` (https://github.com/ephtracy/voxel-model).
 
-Layout written (RIFF-style chunks: id, content bytes N, children bytes M)::
+Two layouts are written (RIFF-style chunks: id, content bytes N, children
+bytes M).  A grid of at most 256 voxels on every axis is one plain model,
+the form every reader takes (MagicaVoxel of any version, py-vox-io and the
+other readers that predate the scene graph)::
 
     'VOX ' 150
     MAIN
-      SIZE, XYZI          one pair per model (at most 256 voxels per axis)
+      SIZE, XYZI          the model: the grid's shape, its set voxels
+      RGBA                256-colour palette; voxels use colour index 1
+
+A larger grid must be split into tiles of at most 256 voxels, one model
+each (empty tiles included, so the grid's shape survives), and placed by a
+scene graph::
+
+    'VOX ' 150
+    MAIN
+      SIZE, XYZI          one pair per model
       nTRN 0 -> nGRP 1    the scene root and its group
       nTRN 2m+2 -> nSHP 2m+3 -> model m      one transform + shape per model
       LAYR 0
-      RGBA                256-colour palette; voxels use colour index 1
+      RGBA
 
-A grid larger than 256 on an axis is split into tiles of at most 256 voxels,
-one model each (empty tiles included, so the grid's shape survives), placed
-by the translation ``_t`` of its transform node.  MagicaVoxel places a model
-by its centre: local voxel ``v`` of a model of size ``s`` lands at
-``v - floor(s / 2) + _t``; the writer sets ``_t = tile offset + floor(s / 2)``.
+MagicaVoxel places a model of the scene graph by its centre: local voxel
+``v`` of a model of size ``s`` lands at ``v - floor(s / 2) + _t``; the writer
+sets ``_t = tile offset + floor(s / 2)``.  A file without a scene graph
+places each model's voxel ``v`` at ``v`` (all models at the origin: the
+frames of an old animation file are read as their union).
 
 Axes map directly: hivox x, y, z are MagicaVoxel x, y, z (z is "up" there).
 The format stores no placement: the reader returns pitch 1 and the origin at
 the min corner of the models' union (0 for hivox's own files); pass
-``hivox.load(path, origin=..., pitch=...)`` to place it.  The reader accepts
-files without a scene graph (each model at the origin) and rejects rotated
-transforms (``_r`` other than the identity).
+``hivox.load(path, origin=..., pitch=...)`` to place it.  The reader rejects
+rotated transforms (``_r`` other than the identity).
 
 Reading a hostile file: every chunk's content and children sizes are checked
 against its parent's bytes, a SIZE against 1..256, an XYZI count against its
@@ -41,7 +52,7 @@ import numpy as np
 from . import FormatError
 from ._limits import allocating, check_grid
 from ._words import host_words, indices, or_indices
-from .atomic import atomic_open
+from .atomic import atomic_open, check_target
 
 MAX_MODEL = 256
 VERSION = 150
@@ -68,31 +79,80 @@ def _tiles(n):
     return [(o, min(MAX_MODEL, n - o)) for o in range(0, n, MAX_MODEL)]
 
 
-def write_vox(grid, path, *, color=DEFAULT_COLOR):
-    """Write ``grid`` as a MagicaVoxel .vox file (see the module docstring).
+def _model(size, local):
+    xyzi = np.empty((len(local), 4), np.uint8)
+    xyzi[:, :3] = local
+    xyzi[:, 3] = 1
+    return (_chunk(b"SIZE", struct.pack("<iii", *size))
+            + _chunk(b"XYZI", struct.pack("<i", len(local)) + xyzi.tobytes()))
 
-    ``color`` is the (r, g, b) or (r, g, b, a) of every voxel.
+
+def _palette(rgba):
+    palette = np.zeros((256, 4), np.uint8)
+    palette[:, :3] = np.arange(256)[:, None]   # a grey ramp for the unused entries
+    palette[:, 3] = 255
+    palette[0] = rgba                          # palette entry 0 is colour index 1
+    return _chunk(b"RGBA", palette.tobytes())
+
+
+def write_vox(grid, path, *, color=DEFAULT_COLOR):
+    """Write ``grid`` as a MagicaVoxel .vox file (see the module docstring):
+    one plain model when every side is at most 256 voxels, else models
+    placed by a scene graph.
+
+    Parameters
+    ----------
+    grid : BitGrid
+    path : str or os.PathLike
+        Written atomically.
+    color : 3 or 4 ints in 0..255, or None
+        The (r, g, b) or (r, g, b, a) of every voxel (palette colour 1).
+        None writes no palette (RGBA chunk): readers use MagicaVoxel's
+        default palette.
     """
-    rgba = tuple(int(c) for c in color) + ((255,) if len(color) == 3 else ())
-    if len(rgba) != 4 or min(rgba) < 0 or max(rgba) > 255:
-        raise ValueError(f"`color` must be 3 or 4 integers in 0..255, got {color!r}")
+    from ..grid import BitGrid
+    if not isinstance(grid, BitGrid):
+        raise TypeError(f"`grid` must be a hivox.BitGrid, got {type(grid).__name__}")
+    rgba = None
+    if color is not None:
+        try:
+            rgba = tuple(int(c) for c in color)
+        except (TypeError, ValueError):
+            rgba = ()
+        rgba += (255,) if len(rgba) == 3 else ()
+        if len(rgba) != 4 or min(rgba) < 0 or max(rgba) > 255:
+            raise ValueError(f"`color` must be 3 or 4 integers in 0..255 (or None), got {color!r}")
+    check_target(path)
     words = host_words(grid)
     idx = indices(words, grid.shape)
+    palette = _palette(rgba) if rgba is not None else b""
+    if max(grid.shape) <= MAX_MODEL:
+        body = _model(grid.shape, idx) + palette
+    else:
+        body = _scene(idx, grid.shape) + palette
+    with atomic_open(path) as fh:
+        fh.write(b"VOX " + struct.pack("<i", VERSION))
+        fh.write(_chunk(b"MAIN", b"", body))
+
+
+def _scene(idx, shape):
+    """Tiles of at most 256^3, one model each, and the scene graph placing them."""
+    tiles = [_tiles(n) for n in shape]
+    counts = [len(t) for t in tiles]
+    # the voxels sorted by tile (C order of the tile index, as the models are written)
+    tile = idx // MAX_MODEL
+    tid = (tile[:, 0] * counts[1] + tile[:, 1]) * counts[2] + tile[:, 2]
+    order = np.argsort(tid, kind="stable")
+    bounds = np.searchsorted(tid[order], np.arange(counts[0] * counts[1] * counts[2] + 1))
     models, placements = [], []
-    nx, ny, nz = grid.shape
-    for ox, sx in _tiles(nx):
-        for oy, sy in _tiles(ny):
-            for oz, sz in _tiles(nz):
-                sel = ((idx[:, 0] >= ox) & (idx[:, 0] < ox + sx) & (idx[:, 1] >= oy)
-                       & (idx[:, 1] < oy + sy) & (idx[:, 2] >= oz) & (idx[:, 2] < oz + sz))
-                local = idx[sel] - (ox, oy, oz)
-                xyzi = np.empty((local.shape[0], 4), np.uint8)
-                xyzi[:, :3] = local
-                xyzi[:, 3] = 1
-                models.append(_chunk(b"SIZE", struct.pack("<iii", sx, sy, sz))
-                              + _chunk(b"XYZI", struct.pack("<i", local.shape[0]) + xyzi.tobytes()))
+    m = 0
+    for ox, sx in tiles[0]:
+        for oy, sy in tiles[1]:
+            for oz, sz in tiles[2]:
+                local = idx[order[bounds[m]:bounds[m + 1]]] - (ox, oy, oz)
+                models.append(_model((sx, sy, sz), local))
                 placements.append((ox + sx // 2, oy + sy // 2, oz + sz // 2))
-    m = len(models)
+                m += 1
     graph = [_chunk(b"nTRN", struct.pack("<i", 0) + _dict({}) + struct.pack("<iiii", 1, -1, -1, 1)
                     + _dict({})),
              _chunk(b"nGRP", struct.pack("<i", 1) + _dict({}) + struct.pack("<i", m)
@@ -104,14 +164,7 @@ def write_vox(grid, path, *, color=DEFAULT_COLOR):
         graph.append(_chunk(b"nSHP", struct.pack("<i", 2 * i + 3) + _dict({})
                             + struct.pack("<ii", 1, i) + _dict({})))
     graph.append(_chunk(b"LAYR", struct.pack("<i", 0) + _dict({}) + struct.pack("<i", -1)))
-    palette = np.zeros((256, 4), np.uint8)
-    palette[:, :3] = np.arange(256)[:, None]   # a grey ramp for the unused entries
-    palette[:, 3] = 255
-    palette[0] = rgba                          # palette entry 0 is colour index 1
-    body = b"".join(models) + b"".join(graph) + _chunk(b"RGBA", palette.tobytes())
-    with atomic_open(path) as fh:
-        fh.write(b"VOX " + struct.pack("<i", VERSION))
-        fh.write(_chunk(b"MAIN", b"", body))
+    return b"".join(models) + b"".join(graph)
 
 
 # ------------------------------------------------------------------ reading
@@ -162,8 +215,16 @@ def _chunks(data, start, end, path):
 
 
 def read_vox(path):
-    """Read a MagicaVoxel .vox file into a :class:`BitGrid` (pitch 1; see the
-    module docstring for placement)."""
+    """Read a MagicaVoxel .vox file (plain models or a scene graph) into a
+    :class:`BitGrid`.
+
+    Returns
+    -------
+    BitGrid
+        Pitch 1, origin at the min corner of the models' union (see the
+        module docstring); every set voxel of every placed model is set,
+        whatever its colour.
+    """
     path = os.fspath(path)
     with open(path, "rb") as fh:
         data = memoryview(fh.read())
@@ -225,9 +286,14 @@ def read_vox(path):
         raise FormatError(f"{path}: {len(sizes)} SIZE chunks but {len(voxels)} XYZI chunks")
     if not sizes:
         raise FormatError(f"{path}: MagicaVoxel file holds no model")
-    placed = _placements(nodes, len(sizes), path) if nodes else [(m, (0, 0, 0)) for m in range(len(sizes))]
-    # world box of model m placed at t: [t - floor(s/2), t - floor(s/2) + s)
-    lows = [np.asarray(t) - np.asarray(sizes[m]) // 2 for m, t in placed]
+    if nodes:
+        placed = _placements(nodes, len(sizes), path)
+        # world box of model m placed at t: [t - floor(s/2), t - floor(s/2) + s)
+        lows = [np.asarray(t) - np.asarray(sizes[m]) // 2 for m, t in placed]
+    else:
+        # no scene graph: every model's voxels at their own coordinates
+        placed = [(m, (0, 0, 0)) for m in range(len(sizes))]
+        lows = [np.zeros(3, np.int64) for _ in placed]
     lo = np.min(lows, axis=0)
     hi = np.max([low + sizes[m] for low, (m, _) in zip(lows, placed)], axis=0)
     dims = tuple(int(v) for v in hi - lo)
