@@ -19,11 +19,10 @@ from ref_io import exposed_face_count
 HAVE = {m: importlib.util.find_spec(m) is not None for m in ("trimesh", "tifffile", "nrrd", "PIL")}
 NEEDS = {"obj": "trimesh", "glb": "trimesh", "stl": "trimesh", "tif": "tifffile", "nrrd": "nrrd"}
 
-# placement kept exactly / to float32 / not at all
-EXACT = {"npz", "ply", "obj", "tif", "nrrd"}
-FLOAT32 = {"glb", "stl"}
+# placement kept exactly / not at all (the voxel meshes store theirs: the
+# obj and ply comments, the glb scene extras, the stl header)
+EXACT = {"npz", "ply", "obj", "glb", "stl", "tif", "nrrd"}
 NO_PLACEMENT = {"vox", "npy"}
-CROPPED = {"glb", "stl"}      # placement inferred from the mesh: the set voxels' box
 
 
 def _formats():
@@ -54,29 +53,19 @@ def test_round_trip(tmp_path, rng, name):
         path = tmp_path / f"{label}.{name}"
         hivox.save(g, path)
         back = hivox.load(path)
-        if name in CROPPED:
-            lo = np.argwhere(dense).min(axis=0)
-            hi = np.argwhere(dense).max(axis=0) + 1
-            dense = dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
-            origin = g.origin + lo * g.pitch
-        else:
-            origin = g.origin
         assert back.shape == dense.shape, label
         np.testing.assert_array_equal(back.to_dense(), dense, err_msg=label)
         if name in EXACT:
-            np.testing.assert_array_equal(back.origin, origin)
+            np.testing.assert_array_equal(back.origin, g.origin)
             np.testing.assert_array_equal(back.pitch, g.pitch)
         elif name == "binvox":                    # pitch = (pitch * d) / d: one rounding
-            np.testing.assert_array_equal(back.origin, origin)
+            np.testing.assert_array_equal(back.origin, g.origin)
             np.testing.assert_allclose(back.pitch, g.pitch, rtol=1e-15)
-        elif name in FLOAT32:
-            np.testing.assert_allclose(back.origin, origin, rtol=0, atol=1e-6)
-            np.testing.assert_allclose(back.pitch, g.pitch, rtol=1e-5)
         else:
             np.testing.assert_array_equal(back.pitch, 1.0)
 
 
-@pytest.mark.parametrize("name", [p for p in _formats() if p.values[0] not in CROPPED])
+@pytest.mark.parametrize("name", _formats())
 def test_empty_grid_round_trip(tmp_path, name):
     g = hivox.BitGrid.empty((4, 4, 4) if name == "binvox" else (3, 5, 2), origin=(1, 2, 3), pitch=0.5)
     path = tmp_path / f"empty.{name}"
@@ -118,10 +107,16 @@ def test_voxel_faces_closed_outward_and_counted(rng, shape, p):
     dense = rng.random(shape) < p
     g = hivox.BitGrid.from_dense(dense, origin=(1.0, -1.0, 2.0), pitch=(0.5, 0.25, 2.0))
     v, f = voxel_faces(g)
-    assert len(f) == 2 * exposed_face_count(dense)
     if not len(f):
+        assert exposed_face_count(dense) == 0
         return
     tri = v[f]
+    # the triangles cover the exposed faces, each once (two triangles a face,
+    # more for the faces split at a pinched edge: tests/test_io_meshes.py)
+    tg = (tri - g.origin) / g.pitch
+    area = 0.5 * np.linalg.norm(np.cross(tg[:, 1] - tg[:, 0], tg[:, 2] - tg[:, 0]), axis=1)
+    np.testing.assert_allclose(area.sum(), exposed_face_count(dense), rtol=1e-12)
+    assert len(f) >= 2 * exposed_face_count(dense)
     # signed volume (divergence theorem) = set voxels x voxel volume: closed, wound outward
     vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
     np.testing.assert_allclose(vol, dense.sum() * np.prod(g.pitch), rtol=1e-12)

@@ -107,7 +107,9 @@ def critical_c2_complement():
 @pytest.mark.parametrize("make", [critical_c1, critical_c2, critical_c2_complement])
 def test_critical_configurations_become_manifold(make):
     a = make()
-    raw = trimesh.Trimesh(*voxel_faces(BitGrid.from_dense(a)), process=False)
+    # voxel_faces splits the vertices of the contact; merged by position, as a
+    # point set, the surface has an edge of four faces (c1) or a pinched vertex
+    raw = trimesh.Trimesh(*voxel_faces(BitGrid.from_dense(a)))
     assert not raw.is_watertight or make is critical_c2 or make is critical_c2_complement
     fixed, added = well_composed(a)
     assert added > 0 and not (a & ~fixed).any()

@@ -5,11 +5,15 @@ extension  read    write  what
 =========  ======  =====  ============================================================
 .npz       yes     yes    hivox's own: packed words + shape, origin, pitch (lossless)
 .binvox    yes     yes    Patrick Min's binvox (ShapeNet); cubic grids only
-.vox       yes     yes    MagicaVoxel; > 256 per axis split into scene-graph models
-.ply       yes     yes    voxel centres as a point cloud (placement in comments)
-.obj       yes     yes    voxel-face surface mesh, interior faces removed (trimesh)
-.glb       yes     yes    the same mesh as binary glTF (trimesh)
-.stl       yes     yes    the same mesh as binary STL (trimesh)
+.vox       yes     yes    MagicaVoxel; one plain model up to 256 per axis, larger grids
+                          split into models placed by a scene graph
+.ply       yes     yes    voxel centres as a point cloud (placement in comments);
+                          ``surface=True``: the voxel-face mesh below
+.obj       yes     yes    voxel-face surface mesh: closed, outward, 2-manifold (vertices
+                          split where voxels touch only along an edge or at a corner);
+                          placement in comments
+.glb       yes     yes    the same mesh as binary glTF; placement in the scene extras
+.stl       yes     yes    the same mesh as binary STL; placement in the 80-byte header
 .npy       yes     yes    dense bool (nx, ny, nz) array
 .tif       yes     yes    dense uint8 z-stack (tifffile, optional)
 .nrrd      yes     yes    dense uint8 volume with placement (pynrrd, optional)
@@ -66,12 +70,12 @@ register(Format("npz", (".npz",), "npz:load_npz", "npz:save_npz",
 register(Format("binvox", (".binvox",), "binvox:read_binvox", "binvox:write_binvox",
                 "binvox (Patrick Min); cubic grids"))
 register(Format("vox", (".vox",), "vox:read_vox", "vox:write_vox",
-                "MagicaVoxel .vox", lossless=False))
+                "MagicaVoxel .vox (plain up to 256 per axis, else a scene graph)", lossless=False))
 register(Format("ply", (".ply",), "ply:read_ply", "ply:write_ply",
-                "voxel centres as a point cloud"))
+                "voxel centres as a point cloud (surface=True: the voxel-face mesh)"))
 for _ext in (".obj", ".glb", ".stl"):
     register(Format(_ext[1:], (_ext,), "meshes:read_voxel_mesh", "meshes:write_voxel_mesh",
-                    f"voxel-face surface mesh ({_ext[1:]}, through trimesh)", needs=("trimesh",)))
+                    f"closed, manifold voxel-face surface mesh ({_ext[1:]})", needs=("trimesh",)))
 register(Format("npy", (".npy",), "dense:read_npy", "dense:write_npy",
                 "dense bool (nx, ny, nz) array", lossless=False))
 register(Format("tif", (".tif", ".tiff"), "dense:read_tif", "dense:write_tif",
@@ -110,7 +114,8 @@ def save(grid, path, *, format=None, **options):
     """Write ``grid`` to ``path`` in the format its extension names (or
     ``format``), atomically: an interrupted save never leaves a truncated file
     where a good one was.  ``options`` go to the format's writer (for example
-    ``compress=False`` for .npz, ``color=(r, g, b)`` for .vox).
+    ``compress=False`` for .npz, ``color=(r, g, b)`` for .vox, ``surface=True``
+    for the voxel-face mesh as .ply).
 
     Returns the path written.
     """

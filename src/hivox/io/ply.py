@@ -11,6 +11,11 @@ so that :func:`read_ply` gives the same grid back.  A PLY file from elsewhere
 (no such comments) needs ``pitch=``: its points are voxelized with
 :func:`hivox.voxelize_points` (origin half a voxel below the lowest point, so
 points on a lattice of that pitch land on voxel centres).
+
+``surface=True`` writes the voxel-face surface mesh instead (the closed,
+manifold mesh of :mod:`hivox.io.meshes`), marked by a ``comment hivox
+surface`` line; :func:`read_ply` reads such a file back through
+:func:`hivox.io.meshes.read_voxel_mesh`.
 """
 
 import io
@@ -32,14 +37,33 @@ MAX_HEADER = 1 << 16
 _CONTROL = re.compile(rb"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
-def write_ply(grid, path, *, dtype="float32", ascii=False):
-    """Write the centres of the set voxels of ``grid`` as a PLY point cloud.
+def write_ply(grid, path, *, dtype=None, ascii=False, surface=False):
+    """Write the centres of the set voxels of ``grid`` as a PLY point cloud
+    (or, with ``surface=True``, its voxel-face surface as a PLY mesh).
 
-    ``dtype`` "float32" (default, what viewers expect) or "float64";
-    ``ascii=True`` writes a text PLY.
+    Parameters
+    ----------
+    grid : BitGrid
+    path : str or os.PathLike
+        Written atomically.
+    dtype : {"float32", "float64"}, optional
+        The vertex coordinates: default "float32" for the point cloud (what
+        viewers expect), "float64" for the surface.
+    ascii : bool
+        A text PLY (point clouds only).
+    surface : bool
+        Write the closed, manifold voxel-face mesh of
+        :func:`hivox.io.meshes.voxel_faces` instead of the points.
     """
-    if dtype not in ("float32", "float64"):
+    if dtype not in (None, "float32", "float64"):
         raise ValueError(f"`dtype` must be 'float32' or 'float64', got {dtype!r}")
+    if surface:
+        if ascii:
+            raise ValueError("`ascii` must be False with `surface=True` (the surface is written "
+                             "as binary PLY)")
+        from .meshes import write_ply_surface
+        return write_ply_surface(grid, path, dtype=dtype or "float64")
+    dtype = dtype or "float32"
     words = host_words(grid)
     pts = (grid.origin + (indices(words, grid.shape) + 0.5) * grid.pitch).astype(dtype)
     prop = "float" if dtype == "float32" else "double"
@@ -132,11 +156,17 @@ def _placement(comments, path):
 
 def read_ply(path, *, pitch=None):
     """Read a PLY point cloud into a :class:`BitGrid`: the placement in its
-    hivox comments, or (for other files) voxelized at ``pitch``."""
+    hivox comments, or (for other files) voxelized at ``pitch``.  A voxel
+    surface written with ``surface=True`` is read back as the grid it was
+    written from, by :func:`hivox.io.meshes.read_voxel_mesh` (``pitch``, if
+    given, then replaces the stored pitch of the lattice)."""
     path = os.fspath(path)
     with open(path, "rb") as fh:
         data = fh.read()
     fmt, comments, (_, count, props), alone, offset = _header(data, path)
+    if "surface" in comments:
+        from .meshes import read_voxel_mesh
+        return read_voxel_mesh(path, pitch=pitch)
     placement = None
     if pitch is None:
         if not {"shape", "origin", "pitch"} <= set(comments):
