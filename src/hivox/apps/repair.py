@@ -38,7 +38,7 @@ SURFACES = ("faces", "marching_cubes")
 class RepairWarning(UserWarning):
     """The repaired solid is probably not what was meant: nothing is
     enclosed, or a closing (``close=K``) left holes open (see
-    :data:`CLOSED_FRACTION`)."""
+    ``CLOSED_FRACTION``)."""
 
 
 PAD = 2           # empty voxels around the mesh (plus ``close``), so the outside is connected
@@ -153,7 +153,7 @@ def _exterior(shell):
 
 def _check_closing(vertices, faces, grid, shell, inner, close):
     """Warn (RepairWarning) when the closing enclosed far less than a parity
-    vote of the input finds inside (the rule of :data:`CLOSED_FRACTION`)."""
+    vote of the input finds inside (the rule of ``CLOSED_FRACTION``)."""
     import warnings
 
     from .fill import NotWatertightWarning, interior
@@ -190,7 +190,7 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         (a morphological closing of radius ``close`` voxels: the shell is
         dilated before the flood, the outside dilated back after it; also
         fills concave gaps narrower than that).  Warns (``RepairWarning``)
-        when the closing left holes open (:data:`CLOSED_FRACTION`).
+        when the closing left holes open (``CLOSED_FRACTION``).
     offset : {"outer", "mid"}
         ``"outer"``: keep the whole shell of surface voxels (the output
         contains the input; volume error up to ``area * 2 * sqrt(3) *

@@ -12,7 +12,7 @@ the bounds are in :mod:`hivox.io._limits`; each reader's docstring lists its
 checks).  A bad file raises :class:`FormatError` naming the file and the
 field, a file claiming more than memory raises ``MemoryError`` naming the
 file, and no reader ever returns a partial grid.  Mesh files
-(:func:`hivox.io.mesh.load_mesh_file`) that hold no triangles are a
+(``hivox.io.mesh.load_mesh_file``) that hold no triangles are a
 :class:`FormatError` too.
 """
 

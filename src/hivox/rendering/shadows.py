@@ -454,7 +454,7 @@ def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution
     up : {"z", "y", "x"}
         World axis pointing up: the default camera and light orbit it, the
         ground lies across it (the paper scenes are z-up, most mesh files
-        y-up; ``hivox shadows`` picks by the file, see :mod:`hivox.cli`).
+        y-up; ``hivox shadows`` picks by the file, see ``hivox.cli``).
     progress : bool
         Show a tqdm progress bar on the CPU (when tqdm is installed).
     return_info : bool
