@@ -9,8 +9,11 @@ optional dependency (numba-cuda, moderngl) fails at the call that needs it,
 with an install hint, and ``import hivox`` never pulls them in.
 """
 
+from __future__ import annotations
+
 import importlib
 import threading
+from typing import Any
 
 VOXELIZE_DEVICES = ("cpu", "cuda", "cuda:N", "gl")
 
@@ -21,11 +24,13 @@ REGISTRY = {
     "gl": "hivox.backends.gl:backend",
 }
 
-_cache = {}
+# (kind, index) -> its backend object (a hivox.backends.Backend: the protocol is
+# informal, hence Any for the callers)
+_cache: dict[tuple[str, int | None], Any] = {}
 _lock = threading.Lock()
 
 
-def parse(device):
+def parse(device: str) -> tuple[str, int | None]:
     """``(kind, index)`` of a device string; raises for an unknown one."""
     if not isinstance(device, str):
         raise TypeError(f"`device` must be a string such as 'cpu' or 'cuda:0', got {device!r}")
@@ -39,13 +44,13 @@ def parse(device):
     raise ValueError(f"`device` must be one of {', '.join(VOXELIZE_DEVICES)}, got {device!r}")
 
 
-def normalize(device):
+def normalize(device: str) -> str:
     """Canonical device string (``"cuda"`` -> ``"cuda:0"``)."""
     kind, index = parse(device)
     return kind if index is None else f"{kind}:{index}"
 
 
-def backend(device):
+def backend(device: str) -> Any:
     """The backend object of ``device`` (cached; imported on first use)."""
     key = parse(device)
     b = _cache.get(key)
@@ -59,23 +64,23 @@ def backend(device):
     return b
 
 
-def apps(device):
+def apps(device: str) -> Any:
     """The applications' drivers (fill, operators, collision, distance) of
     ``device``'s backend."""
     return backend(device).require("apps", "solid fill or grid operators").apps
 
 
-def kind(device):
+def kind(device: str) -> str:
     """``"cpu"``, ``"cuda"`` or ``"gl"`` (no backend is imported)."""
     return parse(device)[0]
 
 
-def index(device):
+def index(device: str) -> int | None:
     """The GPU index of a CUDA device string, else None."""
     return parse(device)[1]
 
 
-def is_cuda(device):
+def is_cuda(device: str) -> bool:
     """Whether ``device`` is a CUDA device (a task on it pins one GPU)."""
     return parse(device)[0] == "cuda"
 

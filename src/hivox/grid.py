@@ -196,7 +196,7 @@ class BitGrid:
         return self.same_placement(other) and np.array_equal(
             np.asarray(self._host().words), np.asarray(other._host().words))
 
-    __hash__ = None
+    __hash__ = None  # type: ignore[assignment]  # unhashable: mutable, and == compares contents
 
     # boolean operators (same placement, same device): hivox/apps/ops.py
     def __or__(self, other):

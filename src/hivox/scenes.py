@@ -45,6 +45,8 @@ the valid range.  See :func:`tree` for the texture layout.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 __all__ = [
@@ -539,7 +541,7 @@ def tree(
         tng = _normalize(di[:, None, :] + 2.0 * be[:, None, :] * s)
         return pts, tng
 
-    twigs = None
+    twigs: tuple[np.ndarray, ...] | None = None   # the last level's branches
     for level, (children, sides, segs, lratio, rratio, alo, ahi) in enumerate(_TREE_LEVELS):
         if level > 0:
             # ---- spawn `children` children on each parent (vectorised)
@@ -609,6 +611,7 @@ def tree(
     n_leaves = (target_triangles - branch_tris) // 2
 
     # ---- leaves around the twigs (fully vectorised)
+    assert twigs is not None   # _TREE_LEVELS is not empty
     t_start, t_dir, t_len, t_bend, _ = twigs
     n_twig = len(t_start)
     counts = np.full(n_twig, n_leaves // n_twig)
@@ -658,7 +661,8 @@ def tree(
 # --------------------------------------------------------------------------
 
 #: The scene generators by name: what :func:`load` builds.
-SCENES = {"spheres": spheres, "knot": knot, "tree": tree}
+SCENES: dict[str, Callable[[], tuple[np.ndarray, ...]]] = {"spheres": spheres, "knot": knot,
+                                                          "tree": tree}
 
 
 def load(name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -51,15 +51,17 @@ Layers above voxelization, as modules loaded on first use
 :meth:`require` raises the one error for a feature a device lacks.
 """
 
+from __future__ import annotations
+
 
 class Backend:
     """Shared behaviour of every backend (subclassed per device)."""
 
     name = kind = ""
-    index = None
+    index: int | None = None
     grid_device = "cpu"
     host_words = True
-    features = frozenset()
+    features: frozenset[str] = frozenset()
 
     def require(self, feature, what):
         """Raise ValueError when this device lacks ``feature`` (one of

@@ -51,7 +51,7 @@ class Format:
         return self._resolve(self.writer)(grid, path, **options)
 
 
-FORMATS = {}
+FORMATS: dict[str, Format] = {}   # extension (lower case, with the dot) -> its format
 
 
 def register(fmt):

@@ -12,6 +12,8 @@ tests so that small inputs span several blocks), built by ``kernel_jit``
 CUDA grid is used.
 """
 
+from __future__ import annotations
+
 import numpy as np
 from numba import cuda, int32, int64
 
@@ -589,7 +591,7 @@ class _Query:
         self.no_contacts = rt.alloc(dev, (1, 1, 1), np.uint32, what="a dummy")
 
 
-_QUERIES = {}
+_QUERIES: dict[tuple[int, int], _Query] = {}   # (GPU, frontier) -> its buffers
 
 
 def _query(dev):

@@ -14,8 +14,11 @@ the capsule is destroyed unconsumed (its destructor then calls the deleter,
 as the protocol asks).
 """
 
+from __future__ import annotations
+
 import ctypes
 import threading
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +70,7 @@ _raw_get = ctypes.PYFUNCTYPE(ctypes.c_void_p, ctypes.c_void_p, ctypes.c_char_p)(
     ("PyCapsule_GetPointer", _api))
 
 # every live export: address of its DLManagedTensor -> what it keeps alive
-_ALIVE = {}
+_ALIVE: dict[int, tuple[Any, ...]] = {}
 _LOCK = threading.Lock()
 
 

@@ -8,6 +8,8 @@ and read nothing back to the host, except the one small copy that checks
 GPU inputs before any kernel writes a grid.
 """
 
+from __future__ import annotations
+
 import collections
 import threading
 import warnings
@@ -92,7 +94,7 @@ def _device_name(gpu):
     return name.decode() if isinstance(name, bytes) else str(name)
 
 
-_DEVICES = {}
+_DEVICES: dict[int, Device] = {}
 _DEVICES_LOCK = threading.Lock()
 
 
@@ -283,7 +285,7 @@ def _same(refs, args):
     return all(r() is a for r, a in zip(refs, args) if r is not None)
 
 
-_LAUNCHERS = {}
+_LAUNCHERS: dict[int, _Launcher] = {}   # id(kernel) -> its prepared launches
 
 
 def launch(dev, kernel, griddim, blockdim, *args):

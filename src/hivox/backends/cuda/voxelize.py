@@ -52,7 +52,10 @@ Queue
     (its reserved slots are published empty).
 """
 
+from __future__ import annotations
+
 import math
+from typing import Any
 
 import numpy as np
 from numba import cuda, float64, int32
@@ -90,7 +93,7 @@ def big_units():
 
 # ------------------------------------------------------------------ the kernel
 
-_PIPELINES = {}
+_PIPELINES: dict[tuple[int, bool, int, int, int, bool, int], Any] = {}   # key -> compiled kernel
 
 
 def pipeline(method, use_alpha):
