@@ -4,8 +4,8 @@ parsed, and the layers of DEVELOPERS.md must hold.
 
 Layers, bottom up (an arrow may only point down or sideways within a layer):
 
-1. ``_config``, ``_optional``, ``_jit``, ``_inputs``, ``_kernels/*``: the
-   foundations; they import nothing above them (``_kernels`` only
+1. ``_config``, ``_optional``, ``_jit``, ``_inputs``, ``_typing``, ``_kernels/*``:
+   the foundations; they import nothing above them (``_kernels`` only
    ``_kernels`` and ``_jit``).
 2. ``backends/*``: import only layer 1 and their own backend folder (the
    CPU's drivers are shared by the GL backend, which voxelizes into host
@@ -27,7 +27,8 @@ import os
 import pytest
 
 SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src", "hivox")
-FOUNDATIONS = ("hivox._config", "hivox._optional", "hivox._jit", "hivox._inputs", "hivox._version")
+FOUNDATIONS = ("hivox._config", "hivox._optional", "hivox._jit", "hivox._inputs", "hivox._typing",
+               "hivox._version")
 CONVENIENCES = {
     ("hivox.grid", "hivox.apps.ops"), ("hivox.grid", "hivox.io.formats"),
     ("hivox.grid", "hivox.io.convert"), ("hivox.grid", "hivox.hierarchy"),

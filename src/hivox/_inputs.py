@@ -12,27 +12,31 @@ Method codes
 0 conservative, 1 paper, 2 single-axis (see :mod:`hivox.voxelize`).
 """
 
+from __future__ import annotations
+
 import math
+from typing import Any
 
 import numpy as np
 
 from numba import prange
 
 from ._jit import pjit
+from ._typing import ArrayLike, LatticeLike, NDArray, Resolution, Shape, ShapeLike, Vec3
 
 METHODS = {"conservative": 0, "paper": 1, "single-axis": 2}
 SAMPLING_METHODS = ("paper", "single-axis")
 DEFAULT_RESOLUTION = 128
 
 
-def check_method(method, name="method"):
+def check_method(method: str, name: str = "method") -> int:
     """The kernel code of voxelization method ``method``."""
     if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"`{name}` must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
     return METHODS[method]
 
 
-def is_gpu_array(a):
+def is_gpu_array(a: object) -> bool:
     """Whether ``a`` is a GPU array rather than host memory: it exports
     ``__cuda_array_interface__``, is a numba device array (the numba-cuda
     simulator's too), or says through DLPack that it lives on a CUDA device."""
@@ -49,7 +53,7 @@ def is_gpu_array(a):
     return False
 
 
-def as_points(points, name, width=3):
+def as_points(points: ArrayLike, name: str, width: int = 3) -> NDArray[np.float64]:
     """Validate an (N, width) finite float array (host arrays only)."""
     try:
         a = np.asarray(points)
@@ -66,7 +70,7 @@ def as_points(points, name, width=3):
     return a
 
 
-def finite_bounds(a, name):
+def finite_bounds(a: NDArray[np.float64], name: str) -> NDArray[np.float64] | None:
     """Bounding box (2, 3) of the (N, 3) float64 array ``a``, computed in the
     same parallel pass that checks every value is finite (ValueError naming
     ``name`` and the first bad row otherwise); None when ``a`` is empty."""
@@ -83,7 +87,7 @@ def finite_bounds(a, name):
     return np.stack([lo, hi])
 
 
-def as_faces(faces, n_vertices, name="faces"):
+def as_faces(faces: ArrayLike, n_vertices: int, name: str = "faces") -> NDArray[np.int64]:
     a = np.asarray(faces)
     if a.size == 0 and (a.ndim == 1 or (a.ndim == 2 and a.shape[1] == 3)):
         return np.zeros((0, 3), np.int64)    # no triangles (an empty list has dtype float)
@@ -120,7 +124,10 @@ def as_bounds(bounds, points):
     return b
 
 
-def place(points, *, resolution=None, pitch=None, bounds=None, lattice=None, check_memory=True):
+def place(points: NDArray[np.float64], *, resolution: Resolution | None = None,
+          pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+          lattice: LatticeLike | None = None,
+          check_memory: bool = True) -> tuple[Shape, Vec3, Vec3]:
     """Grid placement ``(shape, origin, pitch)`` for the voxelizers.
 
     - ``resolution=N``: N^3 cubic voxels over the cube enclosing ``bounds``,
@@ -309,7 +316,9 @@ def _place_on_lattice(points, resolution, pitch, bounds, lattice, check_memory):
     return shape, np.asarray(origin, dtype=np.float64), h
 
 
-def alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):
+def alpha_inputs(uv: ArrayLike | None, texture: ArrayLike | None, faces: NDArray[np.int64],
+                 n_vertices: int, alpha_threshold: float, method: str
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float32]] | tuple[None, None]:
     """Per-corner (F, 3, 2) float64 texture coordinates and the (H, W) float32
     alpha image of alpha-tested triangles, or (None, None) without them."""
     if uv is None and texture is None:
@@ -341,7 +350,7 @@ def alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):
     return np.ascontiguousarray(u), np.ascontiguousarray(alpha)
 
 
-def check_out_placement(resolution, pitch, bounds, name="out"):
+def check_out_placement(resolution: object, pitch: object, bounds: object, name: str = "out") -> None:
     """A given ``out`` (or ``like``) grid fixes the placement: the placement
     arguments must then be left unset."""
     if resolution is not None or pitch is not None or bounds is not None:
@@ -354,18 +363,18 @@ def check_out_placement(resolution, pitch, bounds, name="out"):
 WORD_BITS = 32
 
 
-def words_shape(shape):
+def words_shape(shape: Shape) -> Shape:
     """Shape ``(nx, ny, ceil(nz / 32))`` of the words of a grid of ``shape``."""
     nx, ny, nz = shape
     return (nx, ny, -(-nz // WORD_BITS))
 
 
-def words_nbytes(shape):
+def words_nbytes(shape: Shape) -> int:
     s = words_shape(shape)
     return 4 * s[0] * s[1] * s[2]
 
 
-def available_memory():
+def available_memory() -> int | None:
     """Bytes of memory available to allocate, from /proc/meminfo where the OS
     has it, else total physical memory (None when unknown)."""
     import os
@@ -393,7 +402,7 @@ def human_bytes(n):
         n /= 1024.0
 
 
-def check_shape(shape, name="shape", check_memory=True):
+def check_shape(shape: ShapeLike, name: str = "shape", check_memory: bool = True) -> Shape:
     """Validate a grid shape and (unless ``check_memory=False``, for tiled
     grids that never hold all their words) that its words fit in memory."""
     try:
@@ -439,7 +448,8 @@ def _bounds_rows(points, lo, hi, bad):
         bad[c] = first
 
 
-def bounds_and_first_bad(points):
+def bounds_and_first_bad(points: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
     """(lo, hi, first non-finite row or -1) of an (N, 3) float64 array, in
     one parallel pass."""
     chunks = max(1, min(64, points.shape[0] // 4096))
@@ -453,12 +463,12 @@ def bounds_and_first_bad(points):
 
 # ------------------------------------------------------------ level storage
 
-def levels_size(shapes):
+def levels_size(shapes: list[Shape]) -> int:
     """Words of arrays of ``shapes`` stored back to back (see level_views)."""
     return sum(int(np.prod(s)) for s in shapes)
 
 
-def level_views(flat, shapes):
+def level_views(flat: Any, shapes: list[Shape]) -> list[Any]:
     """Views of the 1-D word array ``flat`` as arrays of ``shapes``, back to
     back from its start (the storage of a hierarchy's levels)."""
     views, lo = [], 0
@@ -469,7 +479,7 @@ def level_views(flat, shapes):
     return views
 
 
-def levels_shapes(shape):
+def levels_shapes(shape: Shape) -> list[tuple[int, int, int]]:
     """Shapes of the xy-mip pyramid's levels 0..K (see :mod:`hivox.hierarchy`)."""
     nx, ny, nz = shape
     out = [(nx, ny, nz)]
@@ -479,7 +489,7 @@ def levels_shapes(shape):
     return out
 
 
-def octree_shapes(shape):
+def octree_shapes(shape: Shape) -> list[Shape]:
     """Shapes of the octree's levels 0.. until 1 x 1 x 1."""
     out = [tuple(shape)]
     while max(out[-1]) > 1:

@@ -19,13 +19,23 @@ The grid convention (the one place it is defined; everything else links here)
   the last voxel (the grid is closed).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from . import _devices
 from ._inputs import WORD_BITS, as_points, check_shape, words_nbytes, words_shape  # noqa: F401
+from ._typing import ArrayLike, Device, NDArray, PathLike, Shape, ShapeLike, Vec3, Words
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from .hierarchy import Hierarchy
 
 
-def _vec3(value, name, positive=False):
+def _vec3(value: ArrayLike, name: str, positive: bool = False) -> Vec3:
     # a copy: a grid never shares its placement with the caller's array
     a = np.array(value, dtype=np.float64)
     if a.ndim == 0:
@@ -57,7 +67,16 @@ class BitGrid:
 
     __slots__ = ("words", "shape", "origin", "pitch", "device", "_hierarchy", "_stale")
 
-    def __init__(self, words, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
+    words: Words
+    shape: Shape
+    origin: Vec3
+    pitch: Vec3
+    device: str
+    _hierarchy: Hierarchy | None
+    _stale: bool
+
+    def __init__(self, words: Words, shape: ShapeLike, origin: ArrayLike = (0.0, 0.0, 0.0),
+                 pitch: ArrayLike = 1.0, *, device: Device = "cpu") -> None:
         shape = tuple(int(s) for s in shape)
         if len(shape) != 3 or min(shape) < 1:
             raise ValueError(f"`shape` must be three positive integers, got {shape!r}")
@@ -77,14 +96,16 @@ class BitGrid:
 
     # ------------------------------------------------------------ creation
     @classmethod
-    def empty(cls, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
+    def empty(cls, shape: ShapeLike, origin: ArrayLike = (0.0, 0.0, 0.0), pitch: ArrayLike = 1.0,
+              *, device: Device = "cpu") -> BitGrid:
         """An all-zero grid."""
         shape = check_shape(shape)
         words = _devices.backend(device).zeros(words_shape(shape))
         return cls(words, shape, origin, pitch, device=device)
 
     @classmethod
-    def from_dense(cls, a, origin=(0.0, 0.0, 0.0), pitch=1.0):
+    def from_dense(cls, a: ArrayLike, origin: ArrayLike = (0.0, 0.0, 0.0),
+                   pitch: ArrayLike = 1.0) -> BitGrid:
         """Pack a dense (nx, ny, nz) array (nonzero = set) into a grid."""
         a = np.asarray(a)
         if a.ndim != 3 or min(a.shape) < 1:
@@ -99,7 +120,7 @@ class BitGrid:
 
     # ------------------------------------------------------------ placement
     @property
-    def transform(self):
+    def transform(self) -> NDArray[np.float64]:
         """4x4 matrix taking index (i, j, k, 1) to the voxel CENTRE."""
         m = np.eye(4)
         m[:3, :3] = np.diag(self.pitch)
@@ -107,57 +128,57 @@ class BitGrid:
         return m
 
     @property
-    def bounds(self):
+    def bounds(self) -> NDArray[np.float64]:
         """(2, 3) world box covered by the grid: min corner, max corner."""
         return np.stack([self.origin, self.origin + np.asarray(self.shape) * self.pitch])
 
     @property
-    def nbytes(self):
+    def nbytes(self) -> int:
         return words_nbytes(self.shape)
 
-    def to_grid_units(self, points):
+    def to_grid_units(self, points: ArrayLike) -> NDArray[np.float64]:
         points = np.asarray(points, dtype=np.float64)
         return (points - self.origin) / self.pitch
 
-    def same_placement(self, other):
+    def same_placement(self, other: BitGrid) -> bool:
         return (self.shape == other.shape and np.array_equal(self.origin, other.origin)
                 and np.array_equal(self.pitch, other.pitch))
 
     # ------------------------------------------------------------ contents
     @property
-    def on_host(self):
+    def on_host(self) -> bool:
         """Whether the words are a NumPy array in host memory."""
         return _devices.backend(self.device).host_words
 
-    def _host(self):
+    def _host(self) -> BitGrid:
         return self if self.on_host else self.to("cpu")
 
-    def to_dense(self):
+    def to_dense(self) -> NDArray[np.bool_]:
         """Dense bool (nx, ny, nz) array (copies to the host)."""
         words = np.ascontiguousarray(self._host().words)
         bits = np.unpackbits(words.view(np.uint8), axis=-1, bitorder="little")
         return bits[:, :, : self.shape[2]].astype(np.bool_)
 
-    def count(self):
+    def count(self) -> int:
         """Number of set voxels."""
         return _devices.backend(self.device).count(self.words)
 
-    def indices(self):
+    def indices(self) -> NDArray[np.int64]:
         """(K, 3) int64 indices of the set voxels, in C order."""
         return _devices.backend("cpu").indices(self._host().words)
 
-    def points(self):
+    def points(self) -> NDArray[np.float64]:
         """(K, 3) float64 world centres of the set voxels."""
         return self.origin + (self.indices() + 0.5) * self.pitch
 
-    def contains(self, points):
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
         """Whether each world point (P, 3) lies in a set voxel (floor rule,
         closed max face, see the convention); points outside give False."""
         pts = as_points(points, "points")
         return _devices.backend("cpu").contains(self._host().words, self.to_grid_units(pts),
                                                 self.shape)
 
-    def hierarchy(self):
+    def hierarchy(self) -> Hierarchy:
         """The OR pyramids over this grid (:class:`hivox.Hierarchy`), built on
         first use and cached; after ``voxelize(..., out=self)`` (or
         :meth:`invalidate`) the same object is rebuilt in place, into the
@@ -170,17 +191,17 @@ class BitGrid:
         self._stale = False
         return self._hierarchy
 
-    def invalidate(self):
+    def invalidate(self) -> None:
         """Mark cached derived data stale (call after writing ``words`` in
         place): the next :meth:`hierarchy` rebuilds it."""
         self._stale = True
 
     # ------------------------------------------------------------ copies
-    def copy(self):
+    def copy(self) -> BitGrid:
         return BitGrid(_devices.backend(self.device).copy(self.words), self.shape, self.origin,
                        self.pitch, device=self.device)
 
-    def to(self, device):
+    def to(self, device: Device) -> BitGrid:
         """This grid on another device ("cpu", "cuda", "cuda:N"); self when
         already there."""
         target = _devices.backend(device).grid_device
@@ -190,7 +211,7 @@ class BitGrid:
         words = _devices.backend(target).from_host(host)
         return BitGrid(words, self.shape, self.origin, self.pitch, device=target)
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
         if not isinstance(other, BitGrid):
             return NotImplemented
         return self.same_placement(other) and np.array_equal(
@@ -199,61 +220,61 @@ class BitGrid:
     __hash__ = None  # type: ignore[assignment]  # unhashable: mutable, and == compares contents
 
     # boolean operators (same placement, same device): hivox/apps/ops.py
-    def __or__(self, other):
+    def __or__(self, other: BitGrid) -> BitGrid:
         from .apps.ops import union
         return union(self, other)
 
-    def __and__(self, other):
+    def __and__(self, other: BitGrid) -> BitGrid:
         from .apps.ops import intersection
         return intersection(self, other)
 
-    def __sub__(self, other):
+    def __sub__(self, other: BitGrid) -> BitGrid:
         from .apps.ops import difference
         return difference(self, other)
 
-    def __xor__(self, other):
+    def __xor__(self, other: BitGrid) -> BitGrid:
         from .apps.ops import symmetric_difference
         return symmetric_difference(self, other)
 
-    def __invert__(self):
+    def __invert__(self) -> BitGrid:
         from .apps.ops import complement
         return complement(self)
 
     # files and other libraries: hivox/io/formats.py, hivox/io/convert.py
-    def save(self, path, **options):
+    def save(self, path: PathLike, **options: Any) -> str:
         """Write this grid to ``path`` (format by extension): :func:`hivox.save`."""
         from .io.formats import save
         return save(self, path, **options)
 
-    def to_trimesh(self):
+    def to_trimesh(self) -> trimesh.voxel.VoxelGrid:
         """``trimesh.voxel.VoxelGrid`` with the same placement: :func:`hivox.io.convert.to_trimesh`."""
         from .io.convert import to_trimesh
         return to_trimesh(self)
 
-    def to_open3d(self, **options):
+    def to_open3d(self, **options: Any) -> Any:
         """``open3d.geometry.VoxelGrid``: :func:`hivox.io.convert.to_open3d`."""
         from .io.convert import to_open3d
         return to_open3d(self, **options)
 
-    def to_torch(self, **options):
+    def to_torch(self, **options: Any) -> Any:
         """Dense (1, X, Y, Z) torch tensor, on this grid's GPU for CUDA grids:
         :func:`hivox.to_torch`."""
         from .io.convert import to_torch
         return to_torch(self, **options)
 
-    def to_cupy(self, **options):
+    def to_cupy(self, **options: Any) -> Any:
         """Dense (1, X, Y, Z) cupy array: :func:`hivox.io.convert.to_cupy`."""
         from .io.convert import to_cupy
         return to_cupy(self, **options)
 
-    def _repr_html_(self):
+    def _repr_html_(self) -> str | None:
         """The interactive viewer in notebooks (:func:`hivox.viewer.repr_html`:
         size-capped through the pyramid; None, hence the plain repr, if the
         page cannot be made)."""
         from .viewer import repr_html
         return repr_html(self)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         nx, ny, nz = self.shape
         return (f"BitGrid(shape=({nx}, {ny}, {nz}), origin={self.origin.tolist()}, "
                 f"pitch={self.pitch.tolist()}, device={self.device!r})")

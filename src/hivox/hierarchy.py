@@ -18,10 +18,15 @@ box of the children it ORs (clipped by nothing: the last cell of an odd axis
 extends past the grid, and holds only the children that exist).
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 import numpy as np
 
 from . import _devices
 from ._inputs import levels_shapes, octree_shapes, words_shape
+from ._typing import Shape, Words
 from .grid import BitGrid
 
 
@@ -33,7 +38,13 @@ class Hierarchy:
     changed (no reallocation, for dynamic scenes).
     """
 
-    def __init__(self, grid, levels, octree):
+    grid: BitGrid
+    levels: list[BitGrid]
+    octree: list[BitGrid]
+    octree_flat: Words | None
+    _packed: dict[str, Any]
+
+    def __init__(self, grid: BitGrid, levels: list[BitGrid], octree: list[BitGrid]) -> None:
         self.grid = grid
         self.levels = levels
         self.octree = octree
@@ -44,15 +55,15 @@ class Hierarchy:
         self._packed = {}       # per-backend cache of the collision tables
 
     @property
-    def device(self):
+    def device(self) -> str:
         return self.grid.device
 
     @property
-    def shape(self):
+    def shape(self) -> Shape:
         return self.grid.shape
 
     @classmethod
-    def build(cls, grid):
+    def build(cls, grid: BitGrid) -> Hierarchy:
         ops = _devices.backend(grid.device)
         levels = [grid]
         for k, s in enumerate(levels_shapes(grid.shape)[1:], start=1):
@@ -69,16 +80,16 @@ class Hierarchy:
         h.rebuild()
         return h
 
-    def rebuild(self):
+    def rebuild(self) -> Hierarchy:
         """Recompute every level from ``levels[0]`` (the grid's words)."""
         _devices.backend(self.grid.device).rebuild_hierarchy(
             [g.words for g in self.levels], [g.words for g in self.octree])
         return self
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.levels)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"Hierarchy(shape={self.grid.shape}, levels={len(self.levels)}, "
                 f"octree={len(self.octree)}, device={self.grid.device!r})")
 

@@ -23,9 +23,12 @@ projection (as on a rasterizer).  Samples exactly on the grid's max face
 belong to the last voxel (the grid is closed).
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from . import _devices
+from ._typing import ArrayLike, Device, Fill, LatticeLike, Mesh, Method, Resolution
 from ._inputs import (METHODS, SAMPLING_METHODS, alpha_inputs, as_faces, as_points,  # noqa: F401
                       check_method, check_out_placement, is_gpu_array, place)
 from .io.mesh import load_mesh
@@ -88,9 +91,12 @@ def _voxelize_gpu_arrays(backend, vertices, faces, resolution, pitch, bounds, la
 
 # -------------------------------------------------------------- voxelizers
 
-def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bounds=None,
-             method="conservative", device="cpu", uv=None, texture=None, alpha_threshold=0.5,
-             out=None, fill=None, lattice=None):
+def voxelize(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *,
+             resolution: Resolution | None = None, pitch: ArrayLike | None = None,
+             bounds: ArrayLike | None = None, method: Method = "conservative",
+             device: Device = "cpu", uv: ArrayLike | None = None, texture: ArrayLike | None = None,
+             alpha_threshold: float = 0.5, out: BitGrid | None = None, fill: Fill | None = None,
+             lattice: LatticeLike | None = None) -> BitGrid:
     """Voxelize a triangle mesh into a :class:`hivox.BitGrid`.
 
     Parameters
@@ -154,8 +160,10 @@ def voxelize(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bound
     return fill_into(grid, vertices, faces, fill)
 
 
-def voxelize_points(points, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None,
-                    lattice=None):
+def voxelize_points(points: ArrayLike, *, resolution: Resolution | None = None,
+                    pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+                    device: Device = "cpu", out: BitGrid | None = None,
+                    lattice: LatticeLike | None = None) -> BitGrid:
     """Set the voxel containing each point (floor rule, closed max face).
 
     Placement arguments (``lattice`` too) as in :func:`voxelize`; points
@@ -170,8 +178,10 @@ def voxelize_points(points, *, resolution=None, pitch=None, bounds=None, device=
     return grid
 
 
-def voxelize_lines(segments, *, resolution=None, pitch=None, bounds=None, device="cpu", out=None,
-                   lattice=None):
+def voxelize_lines(segments: ArrayLike, *, resolution: Resolution | None = None,
+                   pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+                   device: Device = "cpu", out: BitGrid | None = None,
+                   lattice: LatticeLike | None = None) -> BitGrid:
     """Set every voxel whose closed box meets a closed segment.
 
     ``segments`` is (S, 2, 3): start and end of each segment.  Placement

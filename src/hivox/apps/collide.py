@@ -20,9 +20,12 @@ mesh contact always shows as a voxel contact; the converse holds within a
 voxel.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from .. import _devices
+from .._typing import ArrayLike, NDArray
 from ..grid import BitGrid
 from ..hierarchy import Hierarchy
 
@@ -46,20 +49,26 @@ class Collision:
 
     __slots__ = ("hit", "pairs", "a", "b")
 
-    def __init__(self, hit, pairs, a=None, b=None):
+    hit: bool
+    pairs: int
+    a: BitGrid | None
+    b: BitGrid | None
+
+    def __init__(self, hit: object, pairs: int, a: BitGrid | None = None,
+                 b: BitGrid | None = None) -> None:
         self.hit = bool(hit)
         self.pairs = int(pairs)
         self.a = a
         self.b = b
 
-    def __bool__(self):
+    def __bool__(self) -> bool:
         return self.hit
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Collision(hit={self.hit}, pairs={self.pairs})"
 
 
-def _hierarchy(x, name):
+def _hierarchy(x: BitGrid | Hierarchy, name: str) -> Hierarchy:
     if isinstance(x, Hierarchy):
         return x
     if isinstance(x, BitGrid):
@@ -67,7 +76,7 @@ def _hierarchy(x, name):
     raise TypeError(f"`{name}` must be a hivox.BitGrid or hivox.Hierarchy, got {type(x).__name__}")
 
 
-def _rigid(transform):
+def _rigid(transform: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     T = np.asarray(transform, dtype=np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"`transform` must be a 4x4 matrix, got shape {T.shape}")
@@ -108,14 +117,15 @@ def _octree_arrays(h, apps):
     return out
 
 
-def _start_level(octree):
+def _start_level(octree: list[BitGrid]) -> int:
     for l, g in enumerate(octree):
         if np.prod(g.shape) <= START_ITEMS:
             return l
     return len(octree) - 1
 
 
-def collide(a, b, *, transform=None, contacts=False, slack=None):
+def collide(a: BitGrid | Hierarchy, b: BitGrid | Hierarchy, *, transform: ArrayLike | None = None,
+            contacts: bool = False, slack: float | None = None) -> Collision:
     """Whether two voxelized shapes touch.
 
     Parameters

@@ -9,17 +9,22 @@ Huttenlocher (``_kernels/distance.py``) in three passes over the grid, on the
 CPU (Numba, parallel over planes) or on CUDA (one thread per line).
 """
 
+from __future__ import annotations
+
 import math
+from typing import Any
 
 import numpy as np
 
 from .. import _devices
+from .._typing import DTypeLike
 from ..grid import BitGrid
 
 DTYPES = ("float32", "uint8")
 
 
-def distance_field(grid, max_distance=None, signed=False, dtype="float32"):
+def distance_field(grid: BitGrid, max_distance: float | None = None, signed: bool = False,
+                   dtype: DTypeLike = "float32") -> Any:
     """Distance from every voxel centre to the nearest set voxel's centre.
 
     Parameters

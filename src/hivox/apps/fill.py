@@ -50,14 +50,18 @@ A voxel centre exactly on the mesh is classified by a fixed perturbation
 (``voxelize(fill=...)``) such voxels are set anyway.
 """
 
+from __future__ import annotations
+
 import sys
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 
 from .. import _devices
 from .._optional import require
+from .._typing import ArrayLike, Device, Fill, LatticeLike, Mesh, NDArray, Resolution, Shape, Words
 from .._inputs import as_faces, as_points, check_out_placement, is_gpu_array, place
 from ..io.mesh import load_mesh
 from ..grid import BitGrid
@@ -70,7 +74,7 @@ class NotWatertightWarning(UserWarning):
     fill may be wrong."""
 
 
-def check_fill(fill, vertices=None, faces=None):
+def check_fill(fill: Fill | None, vertices: object = None, faces: object = None) -> Fill | None:
     """Validate ``fill`` (None or one of :data:`FILLS`); a solid fill needs
     the mesh in host memory (GPU-resident meshes voxelize as surfaces)."""
     if fill is not None and fill not in FILLS:
@@ -82,7 +86,7 @@ def check_fill(fill, vertices=None, faces=None):
     return fill
 
 
-def open_edges(faces):
+def open_edges(faces: ArrayLike) -> NDArray[np.int64]:
     """(E, 2) int64 vertex pairs of the edges used by an ODD number of faces.
 
     Empty for a closed mesh in the sense parity needs (every edge shared by
@@ -102,7 +106,7 @@ def open_edges(faces):
     return np.stack([odd // n, odd % n], axis=1)
 
 
-def _report_open(faces, odd_lines, fill):
+def _report_open(faces: NDArray[np.int64], odd_lines: int, fill: Fill) -> None:
     n_open = open_edges(faces).shape[0]
     if n_open == 0 and odd_lines == 0:
         return
@@ -118,7 +122,7 @@ def _report_open(faces, odd_lines, fill):
                   f"faces, and {what}; {advice}", NotWatertightWarning, stacklevel=4)
 
 
-def interior_words(grid, verts_gu, faces, fill):
+def interior_words(grid: BitGrid, verts_gu: Any, faces: NDArray[np.int64], fill: Fill) -> Words:
     """Words (on ``grid.device``) of the voxels of ``grid``'s placement whose
     centre is inside the mesh (vertices in grid units) by ``fill``; for
     "flood", ``grid`` must hold the surface.  Warns for parity and vote on
@@ -148,14 +152,18 @@ class Progress:
     the estimate."""
 
     after = 3.0
+    label: str
+    first: tuple[float, int] | None     # (time, done) after the first chunk
+    bar: Any                            # the tqdm bar, once shown
+    told: bool
 
-    def __init__(self, shape, what="fill='winding'"):
+    def __init__(self, shape: Shape, what: str = "fill='winding'") -> None:
         self.label = f"{what} on {shape[0]}x{shape[1]}x{shape[2]}"
         self.first = None
         self.bar = None
         self.told = False
 
-    def __call__(self, done, total, exact=None):
+    def __call__(self, done: int, total: int, exact: object = None) -> None:
         now = time.perf_counter()
         if exact is not None:
             if self.bar is not None:
@@ -172,7 +180,7 @@ class Progress:
         if self.bar is not None:
             self.bar.update(done - self.bar.n)
 
-    def _open(self, done, total, left):
+    def _open(self, done: int, total: int, left: float) -> None:
         try:
             tqdm = require("tqdm", "the progress bar").tqdm
         except ImportError as exc:
@@ -184,11 +192,12 @@ class Progress:
                         file=sys.stderr, leave=False, dynamic_ncols=True)
 
 
-def _grid_units(vertices, grid):
+def _grid_units(vertices: NDArray[np.float64], grid: BitGrid) -> Any:
     return _devices.backend(grid.device).to_grid_units(vertices, grid.origin, grid.pitch)
 
 
-def fill_into(grid, vertices, faces, fill):
+def fill_into(grid: BitGrid, vertices: NDArray[np.float64], faces: NDArray[np.int64],
+              fill: Fill | None) -> BitGrid:
     """OR the interior by ``fill`` into ``grid`` (which holds the surface):
     the dispatch of ``voxelize(..., fill=...)``.  ``vertices`` in world units."""
     if fill is None:
@@ -200,8 +209,10 @@ def fill_into(grid, vertices, faces, fill):
     return grid
 
 
-def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resolution=None,
-             pitch=None, bounds=None, device="cpu", lattice=None):
+def interior(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *, fill: Fill = "parity",
+             like: BitGrid | None = None, resolution: Resolution | None = None,
+             pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+             device: Device = "cpu", lattice: LatticeLike | None = None) -> BitGrid:
     """The voxels whose centre lies inside the mesh, without the surface.
 
     Parameters
@@ -247,7 +258,7 @@ def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resoluti
     return BitGrid(words, shape, origin, p, device=device)
 
 
-def fill_enclosed(grid):
+def fill_enclosed(grid: BitGrid) -> BitGrid:
     """``grid`` plus every voxel it encloses: the unset voxels not reachable
     from outside the grid through unset voxels (6-connected flood from the
     grid's faces).  Turns a closed surface shell into a solid; holes in the

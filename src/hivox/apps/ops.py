@@ -14,16 +14,19 @@ clear error that points to :func:`resample`.  On solid grids
 (the same ``bounds`` and ``resolution`` give the same placement).
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from .. import _devices
+from .._typing import Rule
 from ..grid import BitGrid
 
 OPS = {"|": 0, "&": 1, "-": 2, "^": 3}
 RULES = {"centre": 0, "center": 0, "overlap": 1}
 
 
-def check_same_placement(a, b, what):
+def check_same_placement(a: BitGrid, b: BitGrid, what: str) -> None:
     """Raise a ValueError naming the first difference between the placements
     (or devices) of grids ``a`` and ``b``."""
     for name, g in (("a", a), ("b", b)):
@@ -44,33 +47,33 @@ def check_same_placement(a, b, what):
                          f"{b.device!r}; move one with grid.to(device)")
 
 
-def _binary(a, b, symbol):
+def _binary(a: BitGrid, b: BitGrid, symbol: str) -> BitGrid:
     check_same_placement(a, b, f"`a {symbol} b`")
     words = _devices.apps(a.device).combine(OPS[symbol], a.words, b.words)
     return BitGrid(words, a.shape, a.origin, a.pitch, device=a.device)
 
 
-def union(a, b):
+def union(a: BitGrid, b: BitGrid) -> BitGrid:
     """Voxels set in ``a`` or ``b`` (``a | b``)."""
     return _binary(a, b, "|")
 
 
-def intersection(a, b):
+def intersection(a: BitGrid, b: BitGrid) -> BitGrid:
     """Voxels set in both (``a & b``)."""
     return _binary(a, b, "&")
 
 
-def difference(a, b):
+def difference(a: BitGrid, b: BitGrid) -> BitGrid:
     """Voxels of ``a`` not in ``b`` (``a - b``)."""
     return _binary(a, b, "-")
 
 
-def symmetric_difference(a, b):
+def symmetric_difference(a: BitGrid, b: BitGrid) -> BitGrid:
     """Voxels set in exactly one (``a ^ b``)."""
     return _binary(a, b, "^")
 
 
-def complement(a):
+def complement(a: BitGrid) -> BitGrid:
     """Voxels of ``a``'s box not set in ``a`` (``~a``); bits past ``nz`` stay 0."""
     if not isinstance(a, BitGrid):
         raise TypeError(f"`a` must be a hivox.BitGrid, got {type(a).__name__}")
@@ -78,7 +81,7 @@ def complement(a):
     return BitGrid(words, a.shape, a.origin, a.pitch, device=a.device)
 
 
-def resample(grid, like, *, rule="centre"):
+def resample(grid: BitGrid, like: BitGrid, *, rule: Rule = "centre") -> BitGrid:
     """``grid`` resampled into the placement (and device) of ``like``.
 
     Parameters

@@ -25,14 +25,20 @@ half way between set and unset voxel centres (Lewiner's topologically
 consistent cases, which close on the zero padding).
 """
 
+from __future__ import annotations
+
+from typing import Literal, overload
+
 import numpy as np
 
 from .. import _devices
 from .._inputs import as_faces, as_points
 from ..io.mesh import load_mesh
+from .._typing import ArrayLike, Device, Fill, Mesh, NDArray, Offset, Surface, Vec3
 from ..grid import BitGrid
 
 SURFACES = ("faces", "marching_cubes")
+OFFSETS = ("outer", "mid")
 
 
 class RepairWarning(UserWarning):
@@ -66,7 +72,7 @@ def _placement(vertices, resolution, pad):
     return tuple(int(s) for s in shape), origin, h
 
 
-def well_composed(solid):
+def well_composed(solid: NDArray[np.bool_]) -> tuple[NDArray[np.bool_], int]:
     """Add voxels to the dense bool array ``solid`` (a copy) until it has no
     critical configuration: no 2x2 square around an edge holding exactly one
     diagonal pair (C1), and no 2x2x2 cube holding exactly one antipodal pair
@@ -116,7 +122,8 @@ def well_composed(solid):
         added += changed
 
 
-def marching_cubes_surface(solid, origin, pitch):
+def marching_cubes_surface(solid: NDArray[np.bool_], origin: ArrayLike, pitch: Vec3
+                           ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     try:
         from skimage.measure import marching_cubes
     except ImportError:
@@ -130,7 +137,7 @@ def marching_cubes_surface(solid, origin, pitch):
     return vertices.astype(np.float64), faces
 
 
-def dilate(a, r):
+def dilate(a: NDArray[np.bool_], r: int) -> NDArray[np.bool_]:
     """Dense bool ``a`` dilated by the (2r+1)^3 box (separable shifts)."""
     out = a.copy()
     for axis in range(3):
@@ -170,8 +177,27 @@ def _check_closing(vertices, faces, grid, shell, inner, close):
             stacklevel=3)
 
 
-def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=0,
-           offset="outer", surface="faces", device="cpu", return_grid=False):
+@overload
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = ..., *, resolution: int = ...,
+           fill: Fill = ..., close: int = ..., offset: Offset = ..., surface: Surface = ...,
+           device: Device = ..., return_grid: Literal[False] = ...
+           ) -> tuple[NDArray[np.float64], NDArray[np.int64]]: ...
+@overload
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = ..., *, resolution: int = ...,
+           fill: Fill = ..., close: int = ..., offset: Offset = ..., surface: Surface = ...,
+           device: Device = ..., return_grid: Literal[True]
+           ) -> tuple[NDArray[np.float64], NDArray[np.int64], BitGrid]: ...
+@overload
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = ..., *, resolution: int = ...,
+           fill: Fill = ..., close: int = ..., offset: Offset = ..., surface: Surface = ...,
+           device: Device = ..., return_grid: bool = ...
+           ) -> (tuple[NDArray[np.float64], NDArray[np.int64]]
+                 | tuple[NDArray[np.float64], NDArray[np.int64], BitGrid]): ...
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *, resolution: int = 128,
+           fill: Fill = "flood", close: int = 0, offset: Offset = "outer",
+           surface: Surface = "faces", device: Device = "cpu", return_grid: bool = False
+           ) -> (tuple[NDArray[np.float64], NDArray[np.int64]]
+                 | tuple[NDArray[np.float64], NDArray[np.int64], BitGrid]):
     """A watertight, manifold, outward-oriented mesh rebuilt from a broken one.
 
     Parameters
@@ -222,7 +248,7 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         raise ValueError(f"`surface` must be one of {', '.join(map(repr, SURFACES))}, got {surface!r}")
     if fill not in FILLS:
         raise ValueError(f"`fill` must be one of {', '.join(map(repr, FILLS))}, got {fill!r}")
-    if offset not in ("outer", "mid"):
+    if offset not in OFFSETS:
         raise ValueError(f"`offset` must be 'outer' or 'mid', got {offset!r}")
     for name, value, low in (("resolution", resolution, 1), ("close", close, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
