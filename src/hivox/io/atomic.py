@@ -5,12 +5,18 @@ A process killed outright (``kill -9``, a crash) leaves its temporary
 ``.NAME.XXXXXXXX.tmp`` behind; :func:`remove_stale_temporaries` removes those
 of given outputs, never one that a live writer holds open."""
 
+from __future__ import annotations
+
 import contextlib
 import os
 import re
 import stat
 import tempfile
 import time
+from collections.abc import Iterable, Iterator
+from typing import IO, Any
+
+from .._typing import PathLike
 
 #: a temporary file of an atomic write that no process can be seen holding
 #: open is removed at once; where that cannot be told (no /proc, or a file
@@ -19,7 +25,7 @@ STALE_SECONDS = 3600
 
 
 @contextlib.contextmanager
-def atomic_open(path, mode="wb"):
+def atomic_open(path: PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success it replaces ``path``
     (``os.replace``, atomic on POSIX and Windows); on error it is removed."""
     path = os.fspath(path)
@@ -82,7 +88,8 @@ def _open_files(uid):
     return held, hidden
 
 
-def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
+def remove_stale_temporaries(paths: Iterable[PathLike | None], *,
+                             max_age: float = STALE_SECONDS) -> list[str]:
     """Remove the temporary files that interrupted atomic writes of
     ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``, the pattern of
     :func:`atomic_open`), and only those: a temporary that a
@@ -91,13 +98,13 @@ def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
     a process of the file's owner that this one may not inspect), only a
     temporary last written ``max_age`` seconds ago or more.  Each folder is
     listed once.  Returns the paths removed."""
-    by_folder = {}
+    by_folder: dict[str, set[str]] = {}
     for path in paths:
         if path is None:
             continue
         folder, name = os.path.split(os.path.abspath(os.fspath(path)))
         by_folder.setdefault(folder, set()).add(name)
-    candidates = []
+    candidates: list[tuple[str, os.stat_result]] = []
     for folder, names in by_folder.items():
         try:
             entries = os.listdir(folder)
@@ -113,8 +120,8 @@ def remove_stale_temporaries(paths, *, max_age=STALE_SECONDS):
                     continue
                 if stat.S_ISREG(st.st_mode):
                     candidates.append((tmp, st))
-    removed = []
-    views = {}
+    removed: list[str] = []
+    views: dict[int, Any] = {}
     for tmp, st in candidates:
         if st.st_uid not in views:
             views[st.st_uid] = _open_files(st.st_uid)

@@ -41,6 +41,8 @@ a non-cubic ``dim`` is rejected rather than guessed.  Writing needs a cubic
 shape and one pitch on every axis.
 """
 
+from __future__ import annotations
+
 import os
 
 import numpy as np
@@ -50,6 +52,7 @@ from . import FormatError
 from ._limits import allocating, check_bytes, check_grid
 from ._words import host_words, pack, unpack, x_chunks
 from .atomic import atomic_open
+from .._typing import PathLike
 
 MAX_HEADER_LINES = 32
 MAX_LINE = 1024
@@ -59,7 +62,7 @@ def _fmt(x):
     return repr(float(x))
 
 
-def write_binvox(grid, path):
+def write_binvox(grid: BitGrid, path: PathLike) -> None:
     """Write ``grid`` (cubic shape, one pitch on every axis) as ``#binvox 1``."""
     nx, ny, nz = grid.shape
     if not nx == ny == nz:
@@ -175,7 +178,7 @@ def _parse_header(data, path):
     return version, dims, translate, scale[0], pos
 
 
-def read_binvox(path):
+def read_binvox(path: PathLike) -> BitGrid:
     """Read a ``#binvox 1`` or ``#binvox 2`` file into a :class:`BitGrid`.
 
     Validated before the grid is allocated: the header (at most 32 lines of

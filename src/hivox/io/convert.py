@@ -21,17 +21,26 @@ leave the GPU.  Every optional library is imported inside the function that
 needs it, with an install hint.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any, cast
+
 import numpy as np
 
 from .. import _devices
 from .._inputs import check_shape, words_shape
 from .._optional import require as _require
 from ..grid import BitGrid
+from .._typing import ArrayLike, ShapeLike
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 
 
-def _check_grid(grid, name="grid"):
+def _check_grid(grid: object, name: str = "grid") -> BitGrid:
     if not isinstance(grid, BitGrid):
         raise TypeError(f"`{name}` must be a hivox.BitGrid, got {type(grid).__name__}")
     return grid
@@ -39,7 +48,7 @@ def _check_grid(grid, name="grid"):
 
 # ----------------------------------------------------------------- trimesh
 
-def to_trimesh(grid):
+def to_trimesh(grid: BitGrid) -> trimesh.voxel.VoxelGrid:
     """The grid as a ``trimesh.voxel.VoxelGrid`` with the same world
     placement (``vg.points`` are the centres of the set voxels)."""
     _check_grid(grid)
@@ -48,7 +57,7 @@ def to_trimesh(grid):
     return trimesh.voxel.VoxelGrid(grid.to_dense(), transform=grid.transform)
 
 
-def from_trimesh_voxels(vg):
+def from_trimesh_voxels(vg: trimesh.voxel.VoxelGrid) -> BitGrid:
     """A :class:`BitGrid` from a ``trimesh.voxel.VoxelGrid``.
 
     Its transform must be axis-aligned (a diagonal scale plus a translation);
@@ -78,7 +87,7 @@ def from_trimesh_voxels(vg):
 
 # ------------------------------------------------------------------ open3d
 
-def to_open3d(grid, color=(0.42, 0.62, 0.90)):
+def to_open3d(grid: BitGrid, color: Sequence[float] = (0.42, 0.62, 0.90)) -> Any:
     """The grid as an ``open3d.geometry.VoxelGrid`` (needs one pitch on every
     axis: open3d has a single ``voxel_size``)."""
     _check_grid(grid)
@@ -94,7 +103,7 @@ def to_open3d(grid, color=(0.42, 0.62, 0.90)):
     return o3d.geometry.VoxelGrid.create_from_point_cloud_within_bounds(pcd, float(p[0]), lo, hi)
 
 
-def from_open3d(vg, shape=None):
+def from_open3d(vg: Any, shape: ShapeLike | None = None) -> BitGrid:
     """A :class:`BitGrid` from an ``open3d.geometry.VoxelGrid`` (shape: the
     given one, else just enclosing its voxels)."""
     if not (hasattr(vg, "get_voxels") and hasattr(vg, "voxel_size")):
@@ -112,7 +121,7 @@ def from_open3d(vg, shape=None):
 
 # ------------------------------------------------------------ dense tensors
 
-def _grids(grids):
+def _grids(grids: BitGrid | Iterable[BitGrid]) -> list[BitGrid]:
     gs = [grids] if isinstance(grids, BitGrid) else list(grids)
     if not gs:
         raise ValueError("`grids` must hold at least one BitGrid")
@@ -138,7 +147,7 @@ def _words_int32(words):
     return words.view(np.int32)
 
 
-def to_torch(grids, *, dtype=None, device=None):
+def to_torch(grids: BitGrid | Iterable[BitGrid], *, dtype: Any = None, device: Any = None) -> Any:
     """Dense ``(B, X, Y, Z)`` torch tensor of one grid or a batch.
 
     Parameters
@@ -174,7 +183,7 @@ def to_torch(grids, *, dtype=None, device=None):
     return out
 
 
-def to_cupy(grids, *, dtype=None):
+def to_cupy(grids: BitGrid | Iterable[BitGrid], *, dtype: Any = None) -> Any:
     """Dense ``(B, X, Y, Z)`` cupy array (bool unless ``dtype``), unpacked on
     the GPU; CPU grids are copied there first (as packed words)."""
     cp = _require("cupy", "to_cupy")
@@ -188,7 +197,8 @@ def to_cupy(grids, *, dtype=None):
     return out if dtype is None else out.astype(dtype)
 
 
-def from_torch(tensor, *, origin=(0.0, 0.0, 0.0), pitch=1.0):
+def from_torch(tensor: Any, *, origin: ArrayLike = (0.0, 0.0, 0.0),
+               pitch: ArrayLike = 1.0) -> BitGrid | list[BitGrid]:
     """A :class:`BitGrid` from a dense (X, Y, Z) tensor (nonzero = set), or a
     list of grids from a (B, X, Y, Z) batch.  CUDA tensors are packed on their
     GPU and give CUDA grids."""
@@ -196,7 +206,8 @@ def from_torch(tensor, *, origin=(0.0, 0.0, 0.0), pitch=1.0):
     if not isinstance(tensor, torch.Tensor):
         raise TypeError(f"`tensor` must be a torch.Tensor, got {type(tensor).__name__}")
     if tensor.dim() == 4:
-        return [from_torch(t, origin=origin, pitch=pitch) for t in tensor]
+        # each (X, Y, Z) item gives one grid
+        return [cast(BitGrid, from_torch(t, origin=origin, pitch=pitch)) for t in tensor]
     if tensor.dim() != 3 or min(tensor.shape) < 1:
         raise ValueError(f"`tensor` must be (X, Y, Z) or (B, X, Y, Z), got shape {tuple(tensor.shape)}")
     shape = tuple(int(s) for s in tensor.shape)

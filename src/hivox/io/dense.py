@@ -28,6 +28,8 @@ body whole, and follows a ``data file`` field to any path): ``raw``,
 refused, a file never makes the reader open another one.
 """
 
+from __future__ import annotations
+
 import bisect
 import bz2
 import io
@@ -44,6 +46,7 @@ from ._limits import (MAX_DEFLATE_RATIO, READ_CHUNK, allocating, check_bytes, ch
                       read_exactly, read_npy_header)
 from ._words import dense_chunks, host_words, pack, x_chunks, z_slice
 from .atomic import atomic_open
+from .._typing import PathLike
 
 #: a TIFF decoder (deflate, LZW, PackBits, ...) inflates at most this many
 #: bytes per stored byte (LZW's bound, the loosest of them, is about 2730)
@@ -71,7 +74,7 @@ def _pack_array(a, shape, path):
 
 # ---------------------------------------------------------------------- .npy
 
-def write_npy(grid, path):
+def write_npy(grid: BitGrid, path: PathLike) -> None:
     """Write the dense bool (nx, ny, nz) array (NumPy .npy, C order)."""
     with atomic_open(path) as fh:
         np.lib.format.write_array_header_1_0(
@@ -81,7 +84,7 @@ def write_npy(grid, path):
             fh.write(np.ascontiguousarray(dense).tobytes())
 
 
-def read_npy(path):
+def read_npy(path: PathLike) -> BitGrid:
     """Read a 3D .npy array (nonzero = set) as a grid with origin 0, pitch 1."""
     path = os.fspath(path)
     with open(path, "rb") as fh:
@@ -113,7 +116,7 @@ def _require(module, package, what):
                           f"(or pip install {package})") from None
 
 
-def write_tif(grid, path, *, compression="zlib"):
+def write_tif(grid: BitGrid, path: PathLike, *, compression: str | None = "zlib") -> None:
     """Write a z-stack of uint8 pages (0 empty, 255 set), page k the slice
     z = k as a (ny, nx) image (ImageJ/Fiji axis order ZYX)."""
     tifffile = _require("tifffile", "tifffile", ".tif volumes")
@@ -132,7 +135,7 @@ def write_tif(grid, path, *, compression="zlib"):
         fh.write(buf.getvalue())
 
 
-def read_tif(path):
+def read_tif(path: PathLike) -> BitGrid:
     """Read a (z, y, x) stack (or one (y, x) page) as a grid; the placement
     comes from a hivox-written description, else origin 0, pitch 1."""
     tifffile = _require("tifffile", "tifffile", ".tif volumes")
@@ -160,6 +163,7 @@ def read_tif(path):
             shp = (1,) + shp
         if len(shp) != 3:
             raise FormatError(f"{path}: TIFF volume must be (z, y, x), got shape {series.shape}")
+        assert dtype is not None   # read with the series
         _check_dtype(dtype, path)
         nz, ny, nx = shp
         shape = _check((nx, ny, nz), path)
@@ -250,7 +254,7 @@ def _meta_vec(meta, key, default):
 
 # --------------------------------------------------------------------- .nrrd
 
-def write_nrrd(grid, path, *, encoding="gzip"):
+def write_nrrd(grid: BitGrid, path: PathLike, *, encoding: str = "gzip") -> None:
     """Write a uint8 (x, y, z) NRRD volume with its placement."""
     nrrd = _require("nrrd", "pynrrd", ".nrrd volumes")
     header = {"type": "uint8", "dimension": 3, "space dimension": 3,
@@ -261,7 +265,7 @@ def write_nrrd(grid, path, *, encoding="gzip"):
         nrrd.write(fh, grid.to_dense().astype(np.uint8), header)
 
 
-def read_nrrd(path):
+def read_nrrd(path: PathLike) -> BitGrid:
     """Read a 3D NRRD volume (nonzero = set) with its placement."""
     nrrd = _require("nrrd", "pynrrd", ".nrrd volumes")
     path = os.fspath(path)

@@ -19,12 +19,20 @@ Formats that do not store a placement (``.vox``, ``.npy``, ...) load with
 origin 0 and pitch 1; ``load(path, origin=..., pitch=...)`` sets one.
 """
 
+from __future__ import annotations
+
 import inspect
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
 from . import FormatError
+from .._typing import ArrayLike, PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 
 @dataclass(frozen=True)
@@ -33,28 +41,28 @@ class Format:
     strings inside :mod:`hivox.io`, imported only when used."""
 
     name: str
-    extensions: tuple
+    extensions: tuple[str, ...]
     reader: str
     writer: str
     description: str
     lossless: bool = True
-    needs: tuple = field(default_factory=tuple)
+    needs: tuple[str, ...] = field(default_factory=tuple)
 
-    def _resolve(self, target):
+    def _resolve(self, target: str) -> Callable[..., Any]:
         module, func = target.split(":")
         return getattr(import_module(f"hivox.io.{module}"), func)
 
-    def read(self, path, **options):
+    def read(self, path: PathLike, **options: Any) -> BitGrid:
         return self._resolve(self.reader)(path, **options)
 
-    def write(self, grid, path, **options):
+    def write(self, grid: BitGrid, path: PathLike, **options: Any) -> None:
         return self._resolve(self.writer)(grid, path, **options)
 
 
 FORMATS: dict[str, Format] = {}   # extension (lower case, with the dot) -> its format
 
 
-def register(fmt):
+def register(fmt: Format) -> Format:
     """Add a :class:`Format` (later registrations win for an extension)."""
     for ext in fmt.extensions:
         FORMATS[ext.lower()] = fmt
@@ -80,7 +88,7 @@ register(Format("nrrd", (".nrrd",), "dense:read_nrrd", "dense:write_nrrd",
                 "dense uint8 volume (pynrrd)", needs=("pynrrd",)))
 
 
-def format_for(path, format=None):
+def format_for(path: PathLike, format: str | None = None) -> Format:
     """The :class:`Format` for ``path`` (by extension) or for the name
     ``format`` ("binvox", ".binvox", ...)."""
     if format is not None:
@@ -97,7 +105,7 @@ def format_for(path, format=None):
     return FORMATS[ext]
 
 
-def names():
+def names() -> list[str]:
     """Format names, in registration order, without duplicates."""
     seen = []
     for fmt in FORMATS.values():
@@ -106,7 +114,7 @@ def names():
     return seen
 
 
-def save(grid, path, *, format=None, **options):
+def save(grid: BitGrid, path: PathLike, *, format: str | None = None, **options: Any) -> str:
     """Write ``grid`` to ``path`` in the format its extension names (or
     ``format``), atomically: an interrupted save never leaves a truncated file
     where a good one was.  ``options`` go to the format's writer (for example
@@ -122,7 +130,8 @@ def save(grid, path, *, format=None, **options):
     return os.fspath(path)
 
 
-def load(path, *, format=None, origin=None, pitch=None, **options):
+def load(path: PathLike, *, format: str | None = None, origin: ArrayLike | None = None,
+         pitch: ArrayLike | None = None, **options: Any) -> BitGrid:
     """Read a grid from ``path`` (format by extension, or ``format``).
 
     ``origin`` / ``pitch`` replace the file's placement (useful for formats

@@ -30,23 +30,28 @@ memory in proportion to the file.  Meshes inside an archive are not checked
 beyond the archive's own sizes.
 """
 
+from __future__ import annotations
+
 import bz2
 import json
 import os
 import zipfile
 import zlib
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
 from . import FormatError
 from ._limits import (MAX_DEFLATE_RATIO, allocating, check_bytes, check_zip_member,
                       zip_directory)
+from .._typing import ArrayLike, Mesh, NDArray, PathLike
 
 #: at most this many entries in a zip container of meshes
 MAX_ARCHIVE_ENTRIES = 4096
 
 
-def require_trimesh(what="loading mesh files"):
+def require_trimesh(what: str = "loading mesh files") -> ModuleType:
     try:
         import trimesh
     except ImportError:
@@ -54,12 +59,14 @@ def require_trimesh(what="loading mesh files"):
     return trimesh
 
 
-def flatten_scene(scene):
+def flatten_scene(scene: Any) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """(vertices, faces) of every mesh of a trimesh.Scene in world placement."""
     meshes = [g for g in scene.dump() if hasattr(g, "faces")] if hasattr(scene, "dump") else []
     if not meshes:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    verts, faces, base = [], [], 0
+    verts: list[NDArray[np.float64]] = []
+    faces: list[NDArray[np.int64]] = []
+    base = 0
     for m in meshes:
         verts.append(np.asarray(m.vertices, dtype=np.float64))
         faces.append(np.asarray(m.faces, dtype=np.int64) + base)
@@ -67,7 +74,7 @@ def flatten_scene(scene):
     return np.concatenate(verts), np.concatenate(faces)
 
 
-def load_mesh_file(path):
+def load_mesh_file(path: PathLike) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """(vertices, faces) of a mesh file; scenes are flattened.
 
     Raises
@@ -92,7 +99,8 @@ def load_mesh_file(path):
     return vertices, faces
 
 
-def read_triangles(path, trimesh):
+def read_triangles(path: str, trimesh: ModuleType
+                   ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """(vertices float64 (V, 3), faces int64 (F, 3)) of a mesh file, through
     :func:`load_trimesh`; no triangles gives empty arrays."""
     loaded = load_trimesh(path, trimesh)
@@ -104,7 +112,7 @@ def read_triangles(path, trimesh):
     return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
 
 
-def load_mesh(mesh, faces=None):
+def load_mesh(mesh: Mesh, faces: ArrayLike | None = None) -> tuple[Any, Any]:
     """(vertices, faces) from arrays, a trimesh object (scenes flattened), an
     object with ``vertices``/``faces``, or a mesh file path."""
     if isinstance(mesh, (str, os.PathLike)):
@@ -124,7 +132,7 @@ def load_mesh(mesh, faces=None):
     return mesh, faces
 
 
-def load_trimesh(path, trimesh):
+def load_trimesh(path: str, trimesh: ModuleType) -> Any:
     """``trimesh.load`` of ``path`` after the checks of the module docstring;
     any loader failure becomes a :class:`FormatError` naming the file."""
     check_mesh_file(path)
@@ -141,7 +149,7 @@ def load_trimesh(path, trimesh):
                           f"{exc})") from None
 
 
-def check_mesh_file(path):
+def check_mesh_file(path: str) -> None:
     """The checks of the module docstring that come before trimesh."""
     size = os.path.getsize(path)
     with open(path, "rb") as fh:

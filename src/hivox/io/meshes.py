@@ -19,7 +19,10 @@ so the grid is cropped to the set voxels) unless ``shape``/``origin``/``pitch``
 are given.
 """
 
+from __future__ import annotations
+
 import os
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -27,6 +30,12 @@ from ..grid import words_shape
 from . import FormatError
 from ._limits import allocating, check_grid
 from ._words import CHUNK_VOXELS, exposed, host_words, indices
+from .._typing import ArrayLike, NDArray, PathLike, ShapeLike
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from ..grid import BitGrid
 
 FILE_TYPES = {".obj": "obj", ".glb": "glb", ".stl": "stl"}
 
@@ -36,7 +45,7 @@ def _require_trimesh():
     return require_trimesh("voxel meshes (.obj, .glb, .stl)")
 
 
-def voxel_faces(grid):
+def voxel_faces(grid: BitGrid) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """``(vertices, faces)`` of the exposed voxel faces of ``grid``.
 
     Returns
@@ -73,7 +82,7 @@ def voxel_faces(grid):
     return vertices, faces.astype(np.int64)
 
 
-def to_mesh(grid):
+def to_mesh(grid: BitGrid) -> trimesh.Trimesh:
     """The voxel surface as a ``trimesh.Trimesh`` (see :func:`voxel_faces`)."""
     trimesh = _require_trimesh()
     v, f = voxel_faces(grid)
@@ -86,7 +95,7 @@ def _placement_lines(grid):
             f"# hivox origin {r(grid.origin)}\n# hivox pitch {r(grid.pitch)}\n")
 
 
-def write_voxel_mesh(grid, path, *, file_type=None):
+def write_voxel_mesh(grid: BitGrid, path: PathLike, *, file_type: str | None = None) -> None:
     """Write the voxel surface of ``grid`` as .obj, .glb or .stl (by the
     extension of ``path`` or ``file_type``)."""
     from .atomic import atomic_open
@@ -100,7 +109,7 @@ def write_voxel_mesh(grid, path, *, file_type=None):
                            include_texture=False, digits=15, header="hivox voxel surface")
         data = (_placement_lines(grid) + text).encode("ascii")
     else:
-        data = mesh.export(file_type=ft)
+        data = cast(bytes, mesh.export(file_type=ft))   # .glb and .stl export bytes
     with atomic_open(path) as fh:
         fh.write(data if isinstance(data, bytes) else data.encode("ascii"))
 
@@ -158,7 +167,8 @@ def _infer_placement(tri, path):
     return shape, lo, pitch
 
 
-def read_voxel_mesh(path, *, shape=None, origin=None, pitch=None):
+def read_voxel_mesh(path: PathLike, *, shape: ShapeLike | None = None, origin: ArrayLike | None = None,
+                    pitch: ArrayLike | None = None) -> BitGrid:
     """Recover the grid from a voxel-face mesh written by :func:`write_voxel_mesh`
     (or any closed, outward-wound mesh made of axis-aligned voxel faces on one
     lattice)."""

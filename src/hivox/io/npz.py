@@ -23,6 +23,8 @@ refused, not masked: ``BitGrid`` requires them to be 0 (its ``count()``
 and every kernel rely on it), so such a file is corrupt.
 """
 
+from __future__ import annotations
+
 import os
 import zipfile
 import zlib
@@ -35,6 +37,7 @@ from . import FormatError
 from ._limits import (MAX_NPY_HEADER, allocating, check_bytes, check_grid, check_zip_member,
                       npy_nbytes, read_exactly, read_npy_header, zip_directory)
 from .atomic import atomic_open
+from .._typing import PathLike
 
 FORMAT_VERSION = 1
 MEMBERS = ("words", "shape", "origin", "pitch", "format_version")
@@ -45,7 +48,7 @@ MAX_DIRECTORY = 1 << 16
 MAX_SMALL_MEMBER = 8 + 4 + MAX_NPY_HEADER + 3 * 8
 
 
-def save_npz(grid, path, compress=True):
+def save_npz(grid: BitGrid, path: PathLike, compress: bool = True) -> None:
     host = grid.to("cpu")
     with atomic_open(path) as fh:
         (np.savez_compressed if compress else np.savez)(
@@ -53,7 +56,7 @@ def save_npz(grid, path, compress=True):
             origin=host.origin, pitch=host.pitch, format_version=np.int64(FORMAT_VERSION))
 
 
-def load_npz(path):
+def load_npz(path: PathLike) -> BitGrid:
     """Read a hivox .npz grid.
 
     Checked in this order, each before anything its numbers size is read:

@@ -13,10 +13,13 @@ so that :func:`read_ply` gives the same grid back.  A PLY file from elsewhere
 points on a lattice of that pitch land on voxel centres).
 """
 
+from __future__ import annotations
+
 import io
 import os
 import re
 import warnings
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -24,6 +27,10 @@ from . import FormatError
 from ._limits import allocating, check_bytes, check_grid
 from ._words import host_words, indices, words_from_indices
 from .atomic import atomic_open
+from .._typing import ArrayLike, PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
           "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
@@ -32,7 +39,8 @@ MAX_HEADER = 1 << 16
 _CONTROL = re.compile(rb"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
-def write_ply(grid, path, *, dtype="float32", ascii=False):
+def write_ply(grid: BitGrid, path: PathLike, *, dtype: Literal["float32", "float64"] = "float32",
+              ascii: bool = False) -> None:
     """Write the centres of the set voxels of ``grid`` as a PLY point cloud.
 
     ``dtype`` "float32" (default, what viewers expect) or "float64";
@@ -130,7 +138,7 @@ def _placement(comments, path):
     return shape, origin, pitch
 
 
-def read_ply(path, *, pitch=None):
+def read_ply(path: PathLike, *, pitch: ArrayLike | None = None) -> BitGrid:
     """Read a PLY point cloud into a :class:`BitGrid`: the placement in its
     hivox comments, or (for other files) voxelized at ``pitch``."""
     path = os.fspath(path)

@@ -2,12 +2,15 @@
 writer (8-bit grey, RGB or RGBA, filter 0, one IDAT), so pictures never need
 an optional dependency."""
 
+from __future__ import annotations
+
 import struct
 import zlib
 
 import numpy as np
 
 from .atomic import atomic_open
+from .._typing import ArrayLike, PathLike
 
 _COLOR_TYPES = {1: 0, 3: 2, 4: 6}   # channels -> PNG colour type
 
@@ -25,7 +28,7 @@ def _as_image(image):
     return np.ascontiguousarray(a)
 
 
-def png_bytes(image):
+def png_bytes(image: ArrayLike) -> bytes:
     """The bytes of a PNG file holding ``image`` (uint8, or float in [0, 1])."""
     a = _as_image(image)
     h, w, c = a.shape
@@ -41,7 +44,7 @@ def png_bytes(image):
             + chunk(b"IDAT", zlib.compress(raw.tobytes(), 9)) + chunk(b"IEND", b""))
 
 
-def write_png(path, image, *, use_pillow=None):
+def write_png(path: PathLike, image: ArrayLike, *, use_pillow: bool | None = None) -> None:
     """Write ``image`` ((H, W), (H, W, 3) or (H, W, 4); uint8 or float in
     [0, 1]) to ``path`` atomically.  ``use_pillow=None`` uses Pillow when it
     is installed; False forces the built-in writer."""

@@ -33,8 +33,12 @@ grid's voxel count (a model instanced over itself many times) -- all before
 the grid is allocated.
 """
 
+from __future__ import annotations
+
 import os
 import struct
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +46,10 @@ from . import FormatError
 from ._limits import allocating, check_grid
 from ._words import host_words, indices, or_indices
 from .atomic import atomic_open
+from .._typing import NDArray, PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 MAX_MODEL = 256
 VERSION = 150
@@ -68,7 +76,7 @@ def _tiles(n):
     return [(o, min(MAX_MODEL, n - o)) for o in range(0, n, MAX_MODEL)]
 
 
-def write_vox(grid, path, *, color=DEFAULT_COLOR):
+def write_vox(grid: BitGrid, path: PathLike, *, color: Sequence[int] = DEFAULT_COLOR) -> None:
     """Write ``grid`` as a MagicaVoxel .vox file (see the module docstring).
 
     ``color`` is the (r, g, b) or (r, g, b, a) of every voxel.
@@ -146,7 +154,8 @@ class _Reader:
         return {self.string(): self.string() for _ in range(n)}
 
 
-def _chunks(data, start, end, path):
+def _chunks(data: memoryview, start: int, end: int, path: str
+            ) -> Iterator[tuple[bytes, memoryview, tuple[int, int]]]:
     """(id, content, children range) of the chunks in ``data[start:end]``."""
     pos = start
     while pos < end:
@@ -161,7 +170,7 @@ def _chunks(data, start, end, path):
         pos += 12 + n + m
 
 
-def read_vox(path):
+def read_vox(path: PathLike) -> BitGrid:
     """Read a MagicaVoxel .vox file into a :class:`BitGrid` (pitch 1; see the
     module docstring for placement)."""
     path = os.fspath(path)
@@ -172,7 +181,9 @@ def read_vox(path):
     top = list(_chunks(data, 8, len(data), path))
     if not top or top[0][0] != b"MAIN":
         raise FormatError(f"{path}: MagicaVoxel file has no MAIN chunk")
-    sizes, voxels, nodes = [], [], {}
+    sizes: list[tuple[int, int, int]] = []
+    voxels: list[NDArray[np.uint8]] = []
+    nodes: dict[int, tuple[str, Any, Any]] = {}   # id -> (kind, child(ren) or model, translation)
     for cid, content, (c0, c1) in _chunks(data, *top[0][2], path):
         r = _Reader(content, path, cid.decode("latin-1"))
         if cid == b"SIZE":
