@@ -38,6 +38,8 @@ specification) and COLLADA, whose ``<up_axis>`` is read (Y_UP when absent).
 CAD and 3D-printing STL files are often z-up: pass ``--up z``.
 """
 
+from __future__ import annotations
+
 import argparse
 import contextlib
 import glob
@@ -48,6 +50,7 @@ import sys
 import threading
 import time
 import warnings
+from collections.abc import Sequence
 
 SCENE_NAMES = ("spheres", "knot", "tree")
 MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf", ".dae", ".3mf")
@@ -951,7 +954,7 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     in_main = threading.current_thread() is threading.main_thread()

@@ -16,6 +16,10 @@ In GLSL: ``texelFetch(usampler3D words, ivec3(w, j, i), 0).r`` or
 ``imageLoad(uimage3D, ivec3(w, j, i)).r``.
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 import numpy as np
 
 from . import _devices
@@ -27,6 +31,8 @@ from .backends.gl import (GLUnavailableError, Options, available, get_context, i
 from .grid import BitGrid
 from .io.mesh import load_mesh
 from .hierarchy import Hierarchy
+from ._typing import (ArrayLike, ConservativeRaster, GLWriter, Mesh, Method, NDArray,
+                      Primitive, Resolution, Sampling, Shape, ShapeLike, Vec3)
 
 
 def _grid_units(points, grid):
@@ -55,7 +61,16 @@ class GLGrid:
         valid one.
     """
 
-    def __init__(self, texture, shape, origin, pitch, *, state=None):
+    texture: Any                 # a moderngl.Texture3D; None once released
+    shape: Shape
+    origin: Vec3
+    pitch: Vec3
+    gpu_time_ns: int | None
+    _state: Any
+    _hierarchy: GLHierarchy | None
+
+    def __init__(self, texture: Any, shape: ShapeLike, origin: ArrayLike, pitch: ArrayLike, *,
+                 state: Any = None) -> None:
         self.texture = texture
         self.shape = tuple(int(s) for s in shape)
         self.origin = np.asarray(origin, dtype=np.float64).reshape(3).copy()
@@ -65,7 +80,8 @@ class GLGrid:
         self._hierarchy = None
 
     @classmethod
-    def empty(cls, shape, origin=(0.0, 0.0, 0.0), pitch=1.0):
+    def empty(cls, shape: ShapeLike, origin: ArrayLike = (0.0, 0.0, 0.0),
+              pitch: ArrayLike = 1.0) -> GLGrid:
         """An all-zero grid texture (one GL texture: the shape must fit the
         driver's limits)."""
         shape = check_shape(shape)
@@ -78,23 +94,23 @@ class GLGrid:
         return cls(tex, shape, origin, pitch, state=st)
 
     @property
-    def glo(self):
+    def glo(self) -> int:
         return self.texture.glo
 
     @property
-    def words_shape(self):
+    def words_shape(self) -> Shape:
         return words_shape(self.shape)
 
     @property
-    def nbytes(self):
+    def nbytes(self) -> int:
         s = self.words_shape
         return 4 * s[0] * s[1] * s[2]
 
     @property
-    def tile(self):
+    def tile(self) -> Any:
         return _pipeline.Tile((0, 0, 0), self.shape)
 
-    def read_words(self, out=None):
+    def read_words(self, out: NDArray[np.uint32] | None = None) -> NDArray[np.uint32]:
         """The words as a host (nx, ny, ceil(nz/32)) uint32 array."""
         self._state.activate()
         if out is None:
@@ -102,15 +118,15 @@ class GLGrid:
         _pipeline.read_tile(self.texture, self.tile, out)
         return out
 
-    def to_bitgrid(self):
+    def to_bitgrid(self) -> BitGrid:
         """Copy to a host :class:`hivox.BitGrid` (same placement)."""
         return BitGrid(self.read_words(), self.shape, self.origin, self.pitch)
 
-    def clear(self):
+    def clear(self) -> None:
         _pipeline.clear_texture(self._state.activate(), self.texture)
         self._invalidate()
 
-    def hierarchy(self):
+    def hierarchy(self) -> GLHierarchy:
         """Both OR pyramids on the GPU (:class:`GLHierarchy`), built by one
         compute pass per level on first use and rebuilt after the grid was
         voxelized again."""
@@ -121,11 +137,11 @@ class GLGrid:
             self._hierarchy.rebuild()
         return self._hierarchy
 
-    def _invalidate(self):
+    def _invalidate(self) -> None:
         if self._hierarchy is not None:
             self._hierarchy.stale = True
 
-    def release(self):
+    def release(self) -> None:
         """Free the texture (and the pyramid's)."""
         self._state.activate()
         if self._hierarchy is not None:
@@ -135,7 +151,7 @@ class GLGrid:
             self.texture.release()
             self.texture = None
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         nx, ny, nz = self.shape
         return (f"GLGrid(shape=({nx}, {ny}, {nz}), origin={self.origin.tolist()}, "
                 f"pitch={self.pitch.tolist()}, glo={self.glo if self.texture is not None else None})")
@@ -149,7 +165,12 @@ class GLHierarchy:
     pass each, no round trip to the host); ``to_hierarchy()`` copies it all
     to a host :class:`hivox.Hierarchy`."""
 
-    def __init__(self, grid):
+    grid: GLGrid
+    levels: list[GLGrid]
+    octree: list[GLGrid]
+    stale: bool
+
+    def __init__(self, grid: GLGrid) -> None:
         self.grid = grid
         st = grid._state
         self.levels = [grid]
@@ -164,7 +185,7 @@ class GLHierarchy:
         self.stale = True
         self.rebuild()
 
-    def rebuild(self, timer=None):
+    def rebuild(self, timer: list[int | None] | None = None) -> GLHierarchy:
         """Recompute every level from the grid (GPU time appended to the
         list ``timer`` in ns, None where the driver gave no valid timer
         query, when given)."""
@@ -180,12 +201,13 @@ class GLHierarchy:
         finally:
             if q is not None:
                 q.__exit__(None, None, None)
+                assert timer is not None   # q is made only for a timer
                 timer.append(_pipeline.elapsed_ns(q))
 
         self.stale = False
         return self
 
-    def to_hierarchy(self):
+    def to_hierarchy(self) -> Hierarchy:
         """A host :class:`hivox.Hierarchy` with the same levels."""
         grid = self.grid.to_bitgrid()
         levels = [grid] + [g.to_bitgrid() for g in self.levels[1:]]
@@ -194,17 +216,20 @@ class GLHierarchy:
         grid._hierarchy = h
         return h
 
-    def release(self):
+    def release(self) -> None:
         for g in self.levels[1:] + self.octree[1:]:
             g.release()
         self.levels = self.levels[:1]
         self.octree = self.octree[:1]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.levels)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"GLHierarchy(shape={self.grid.shape}, levels={len(self.levels)}, octree={len(self.octree)})"
+
+
+PRIMITIVES = ("triangles", "points", "lines")   # what a GLMesh holds
 
 
 class GLMesh:
@@ -224,8 +249,17 @@ class GLMesh:
     primitive : {"triangles", "points", "lines"}
     """
 
-    def __init__(self, vertices, faces=None, *, uv=None, texture=None, primitive="triangles"):
-        if primitive not in ("triangles", "points", "lines"):
+    primitive: str
+    n_vertices: int
+    n_faces: int
+    bounds: NDArray[np.float64]
+    geometry: Any                # the pipeline's buffers; None when empty or released
+    _state: Any
+
+    def __init__(self, vertices: Mesh, faces: ArrayLike | None = None, *,
+                 uv: ArrayLike | None = None, texture: ArrayLike | None = None,
+                 primitive: Primitive = "triangles") -> None:
+        if primitive not in PRIMITIVES:
             raise ValueError(f"`primitive` must be 'triangles', 'points' or 'lines', got {primitive!r}")
         self.primitive = primitive
         if primitive == "triangles":
@@ -253,16 +287,16 @@ class GLMesh:
                                                None if faces is None else faces.reshape(-1), uv_c, alpha)
 
     @property
-    def has_alpha(self):
+    def has_alpha(self) -> bool:
         return self.geometry is not None and self.geometry.alpha is not None
 
-    def release(self):
+    def release(self) -> None:
         if self.geometry is not None:
             self._state.activate()
             self.geometry.release()
             self.geometry = None
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"GLMesh({self.primitive}, vertices={self.n_vertices}, faces={self.n_faces})"
 
 
@@ -306,10 +340,15 @@ def _run(grid, draw, opts, timed):
     return grid
 
 
-def voxelize_to_texture(mesh_or_vertices, faces=None, *, resolution=None, pitch=None, bounds=None,
-                        method="conservative", uv=None, texture=None, alpha_threshold=0.5, out=None,
-                        sampling=None, conservative_raster=None, writer=None, empty_fragment=False,
-                        rasterizer_discard=False, timed=False):
+def voxelize_to_texture(mesh_or_vertices: Mesh | GLMesh, faces: ArrayLike | None = None, *,
+                        resolution: Resolution | None = None, pitch: ArrayLike | None = None,
+                        bounds: ArrayLike | None = None, method: Method = "conservative",
+                        uv: ArrayLike | None = None, texture: ArrayLike | None = None,
+                        alpha_threshold: float = 0.5, out: GLGrid | None = None,
+                        sampling: Sampling | None = None,
+                        conservative_raster: ConservativeRaster | None = None,
+                        writer: GLWriter | None = None, empty_fragment: bool = False,
+                        rasterizer_discard: bool = False, timed: bool = False) -> GLGrid:
     """:func:`hivox.voxelize` on the GL pipeline, the result kept on the GPU
     as a :class:`GLGrid` (texture id: ``.glo``; pyramids: ``.hierarchy()``;
     host copy: ``.to_bitgrid()``).
@@ -404,23 +443,28 @@ def _prims_to_texture(kind, data, resolution, pitch, bounds, out, conservative_r
             owned.release()
 
 
-def voxelize_points_to_texture(points, *, resolution=None, pitch=None, bounds=None, out=None,
-                               empty_fragment=False, timed=False):
+def voxelize_points_to_texture(points: ArrayLike | GLMesh, *, resolution: Resolution | None = None,
+                               pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+                               out: GLGrid | None = None, empty_fragment: bool = False,
+                               timed: bool = False) -> GLGrid:
     """:func:`hivox.voxelize_points` (GL_POINTS) into a :class:`GLGrid`;
     ``points`` may be a :class:`GLMesh` of points."""
     return _prims_to_texture("points", points, resolution, pitch, bounds, out, None,
                              empty_fragment, timed)
 
 
-def voxelize_lines_to_texture(segments, *, resolution=None, pitch=None, bounds=None, out=None,
-                              conservative_raster=None, empty_fragment=False, timed=False):
+def voxelize_lines_to_texture(segments: ArrayLike | GLMesh, *,
+                              resolution: Resolution | None = None, pitch: ArrayLike | None = None,
+                              bounds: ArrayLike | None = None, out: GLGrid | None = None,
+                              conservative_raster: ConservativeRaster | None = None,
+                              empty_fragment: bool = False, timed: bool = False) -> GLGrid:
     """:func:`hivox.voxelize_lines` (GL_LINES) into a :class:`GLGrid`;
     ``segments`` (S, 2, 3) or a :class:`GLMesh` of lines."""
     return _prims_to_texture("lines", segments, resolution, pitch, bounds, out,
                              conservative_raster, empty_fragment, timed)
 
 
-def hierarchy_textures(grid):
+def hierarchy_textures(grid: GLGrid) -> GLHierarchy:
     """The GPU OR pyramids of a :class:`GLGrid` (same as ``grid.hierarchy()``)."""
     if not isinstance(grid, GLGrid):
         raise TypeError(f"`grid` must be a GLGrid, got {type(grid).__name__}")

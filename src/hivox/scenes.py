@@ -46,8 +46,11 @@ the valid range.  See :func:`tree` for the texture layout.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Literal, overload
 
 import numpy as np
+
+from ._typing import ArrayLike
 
 __all__ = [
     "spheres",
@@ -143,7 +146,8 @@ def _uv_sphere(slices: int, stacks: int) -> tuple[np.ndarray, np.ndarray]:
     return verts, np.concatenate(faces).astype(np.int64)
 
 
-def uv_sphere(radius=1.0, slices=24, stacks=16, centre=(0.0, 0.0, 0.0)):
+def uv_sphere(radius: float = 1.0, slices: int = 24, stacks: int = 16,
+              centre: ArrayLike = (0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """A closed, outward-oriented UV sphere mesh ``(vertices, faces)``: one
     vertex per pole, ``stacks - 1`` rings of ``slices`` vertices (the
     building block of :func:`spheres`; also handy for solids and CSG)."""
@@ -448,12 +452,21 @@ def _random_perpendicular(d: np.ndarray, rng: np.random.Generator) -> np.ndarray
     return np.cos(ang) * e1 + np.sin(ang) * e2
 
 
+@overload
+def tree(*, seed: int = ..., target_triangles: int = ...,
+         return_texture: Literal[False] = ...) -> tuple[np.ndarray, np.ndarray]: ...
+@overload
+def tree(*, seed: int = ..., target_triangles: int = ...,
+         return_texture: Literal[True]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+@overload
+def tree(*, seed: int = ..., target_triangles: int = ...,
+         return_texture: bool = ...) -> tuple[np.ndarray, ...]: ...
 def tree(
     *,
     seed: int = 0,
     target_triangles: int = _TREE_TRIANGLES,
     return_texture: bool = False,
-):
+) -> tuple[np.ndarray, ...]:
     """The *Tree* scene: a procedural tree with alpha-textured leaf quads.
 
     A tapered trunk branches recursively over five levels (5, 4, 4, 4 and 3

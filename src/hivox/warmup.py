@@ -33,9 +33,15 @@ voxelizer, about 15 s.  Loading the same kernels from the cache takes about
 a second per process.
 """
 
+from __future__ import annotations
+
 import time
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import numpy as np
+
+from ._typing import Device
 
 DEVICES = ("cpu", "cuda", "gl")
 
@@ -134,7 +140,8 @@ def _renderers(device):
 
 
 #: name -> (what it compiles, the backend feature it needs or None, function of the device)
-FAMILIES = {
+#: name -> (what it compiles, the backend feature it needs or None, the run)
+FAMILIES: dict[str, tuple[str, str | None, Callable[[str], object]]] = {
     "voxelizer": ("triangles, points, lines", None, _voxelizer),
     "grid": ("grid queries and pyramids", None, _grid),
     "fill": ("solid fill, four modes", "apps", _fills),
@@ -146,7 +153,9 @@ FAMILIES = {
 }
 
 
-def warmup(device="cpu", *, families=None, report=None):
+def warmup(device: Device = "cpu", *, families: Iterable[str] | None = None,
+           report: Callable[[str, float | None, float | None, Any], object] | None = None
+           ) -> list[dict[str, Any]]:
     """Compile (or load from the on-disk cache) every kernel family on
     ``device`` by running it once on tiny inputs.
 
@@ -174,7 +183,7 @@ def warmup(device="cpu", *, families=None, report=None):
     if not names:
         return []
     backend = _devices.backend(device)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in names:
         _, feature, run = FAMILIES[name]
         if feature is not None and feature not in backend.features:

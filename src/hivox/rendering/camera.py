@@ -12,15 +12,19 @@ x-up), and grows towards the second.
 are z-up, most mesh files (OBJ, glTF) y-up.
 """
 
+from __future__ import annotations
+
 import dataclasses
 import math
 
 import numpy as np
 
+from .._typing import ArrayLike, Axis, Vec3
+
 AXES = {"x": 0, "y": 1, "z": 2}
 
 
-def vec3(value, name):
+def vec3(value: ArrayLike, name: str) -> Vec3:
     """``value`` as 3 finite float64 numbers (ValueError naming ``name``)."""
     a = np.asarray(value, dtype=np.float64)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -28,20 +32,20 @@ def vec3(value, name):
     return a
 
 
-def up_axis(up):
+def up_axis(up: Axis) -> int:
     """The index of the ``up`` axis name."""
     if up not in AXES:
         raise ValueError(f"`up` must be 'x', 'y' or 'z', got {up!r}")
     return AXES[up]
 
 
-def up_vector(up):
+def up_vector(up: Axis) -> Vec3:
     v = np.zeros(3)
     v[up_axis(up)] = 1.0
     return v
 
 
-def orbit_direction(azimuth, elevation, up="z"):
+def orbit_direction(azimuth: float, elevation: float, up: Axis = "z") -> Vec3:
     """Unit vector from the subject towards the eye."""
     a = up_axis(up)
     h1, h2 = (a + 1) % 3, (a + 2) % 3
@@ -56,7 +60,7 @@ def orbit_direction(azimuth, elevation, up="z"):
     return d
 
 
-def ortho_basis(azimuth, elevation, up="z"):
+def ortho_basis(azimuth: float, elevation: float, up: Axis = "z") -> tuple[Vec3, Vec3, Vec3]:
     """Unit vectors (view direction, screen right, screen up) of the
     orthographic camera at ``azimuth`` / ``elevation``."""
     view = -orbit_direction(azimuth, elevation, up)
@@ -75,12 +79,12 @@ class Camera:
     up, ``fov`` the VERTICAL field of view in degrees (the horizontal one
     follows from the image's aspect ratio)."""
 
-    position: tuple
-    look_at: tuple
-    up: tuple = (0.0, 0.0, 1.0)
+    position: tuple[float, ...]
+    look_at: tuple[float, ...]
+    up: tuple[float, ...] = (0.0, 0.0, 1.0)
     fov: float = 40.0
 
-    def basis(self):
+    def basis(self) -> tuple[Vec3, Vec3, Vec3, Vec3]:
         """(eye, right, up, forward) unit vectors (eye: the position)."""
         c = vec3(self.position, "camera.position")
         f = vec3(self.look_at, "camera.look_at") - c
@@ -94,7 +98,8 @@ class Camera:
         return c, r, np.cross(r, f), f
 
     @classmethod
-    def auto(cls, bounds, *, azimuth=-50.0, elevation=32.0, fov=40.0, ground=True, up="z"):
+    def auto(cls, bounds: ArrayLike, *, azimuth: float = -50.0, elevation: float = 32.0,
+             fov: float = 40.0, ground: bool = True, up: Axis = "z") -> Camera:
         """Look at the centre of ``bounds`` (2, 3) from ``azimuth`` /
         ``elevation`` degrees around the ``up`` axis, far enough to frame the
         bounding sphere (and some ground)."""

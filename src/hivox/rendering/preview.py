@@ -26,23 +26,33 @@ Shading: Lambert from a light above-left of the camera plus ambient, a mild
 depth cue, and dark voxel edges where a voxel spans at least 5 pixels.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..io._words import exposed, host_words, indices, occupied_bounds, unpack, z_slice
 from .camera import AXES as _AXES
 from .camera import ortho_basis, up_axis
+from .._typing import Axis, NDArray, Pyramid, RenderMethod, Vec3
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 DEFAULT_COLOR = (0.45, 0.66, 0.95)
 BACKGROUND = (255, 255, 255)
 EDGE_PX = 5.0          # voxels at least this many pixels wide get dark edges
+PYRAMIDS = ("octree", "xy")                     # level=k of the octree or of the xy-mip levels
+RENDER_METHODS = ("auto", "trace", "project")   # render(method=...): the module docstring
 
 
-def _level_grid(grid, level, pyramid):
+def _level_grid(grid: BitGrid, level: int | None, pyramid: Pyramid) -> BitGrid:
     if level is None:
         return grid
-    if pyramid not in ("octree", "xy"):
+    if pyramid not in PYRAMIDS:
         raise ValueError(f"`pyramid` must be 'octree' or 'xy', got {pyramid!r}")
     h = grid.hierarchy()
     pyr = h.octree if pyramid == "octree" else h.levels
@@ -52,7 +62,7 @@ def _level_grid(grid, level, pyramid):
     return pyr[level]
 
 
-def _size(size):
+def _size(size: int | Sequence[int]) -> tuple[int, int]:
     if isinstance(size, (int, np.integer)):
         w = h = int(size)
     else:
@@ -65,7 +75,7 @@ def _size(size):
     return w, h
 
 
-def auto_view(grid, up="z"):
+def auto_view(grid: BitGrid, up: Axis = "z") -> tuple[float, float]:
     """(azimuth, elevation) of the automatic viewpoint: a three-quarter view
     from 25 degrees up, turned so the longer horizontal extent of the set
     voxels runs across the picture."""
@@ -279,17 +289,31 @@ class Frame:
     __slots__ = ("image", "origins", "voxel", "face", "depth", "grid", "view", "right",
                  "screen_up", "width", "height")
 
+    image: NDArray[np.uint8]
+    origins: NDArray[np.float64]
+    voxel: NDArray[np.int64]
+    face: NDArray[np.int8]
+    depth: NDArray[np.float64]
+    grid: BitGrid
+    view: Vec3
+    right: Vec3
+    screen_up: Vec3
+    width: int
+    height: int
 
-def frame(grid, *, azimuth=None, elevation=None, size=512, up="z", level=None,
-          pyramid="octree", method="auto", color=DEFAULT_COLOR, background=BACKGROUND,
-          margin=0.05):
+
+def frame(grid: BitGrid, *, azimuth: float | None = None, elevation: float | None = None,
+          size: int | Sequence[int] = 512, up: Axis = "z", level: int | None = None,
+          pyramid: Pyramid = "octree", method: RenderMethod = "auto",
+          color: Sequence[float] = DEFAULT_COLOR, background: Sequence[int] = BACKGROUND,
+          margin: float = 0.05) -> Frame:
     """The :class:`Frame` behind :func:`render` (same arguments): the
     picture and what each pixel sees, for renderers that shade further
     (ambient occlusion, :func:`hivox.rendering.ao.render_grid_ao`)."""
     from ..grid import BitGrid
     if not isinstance(grid, BitGrid):
         raise TypeError(f"`grid` must be a hivox.BitGrid, got {type(grid).__name__}")
-    if method not in ("auto", "trace", "project"):
+    if method not in RENDER_METHODS:
         raise ValueError(f"`method` must be 'auto', 'trace' or 'project', got {method!r}")
     if not 0.0 <= float(margin) < 0.5:
         raise ValueError(f"`margin` must be in [0, 0.5), got {margin!r}")
@@ -317,9 +341,11 @@ def frame(grid, *, azimuth=None, elevation=None, size=512, up="z", level=None,
     return out
 
 
-def render(grid, *, azimuth=None, elevation=None, size=512, up="z", level=None,
-           pyramid="octree", method="auto", color=DEFAULT_COLOR, background=BACKGROUND,
-           margin=0.05):
+def render(grid: BitGrid, *, azimuth: float | None = None, elevation: float | None = None,
+           size: int | Sequence[int] = 512, up: Axis = "z", level: int | None = None,
+           pyramid: Pyramid = "octree", method: RenderMethod = "auto",
+           color: Sequence[float] = DEFAULT_COLOR, background: Sequence[int] = BACKGROUND,
+           margin: float = 0.05) -> NDArray[np.uint8]:
     """A shaded picture of the set voxels of ``grid``.
 
     Parameters
@@ -347,8 +373,10 @@ def render(grid, *, azimuth=None, elevation=None, size=512, up="z", level=None,
                  margin=margin).image
 
 
-def slices(grid, *, count=16, axis="z", up=None, columns=None, max_width=1024, level=None,
-           pyramid="octree", labels=True, occupied=True):
+def slices(grid: BitGrid, *, count: int = 16, axis: Axis = "z", up: Axis | None = None,
+           columns: int | None = None, max_width: int = 1024, level: int | None = None,
+           pyramid: Pyramid = "octree", labels: bool = True,
+           occupied: bool = True) -> NDArray[np.uint8]:
     """A montage of ``count`` evenly spaced slices across ``axis`` (across the
     slices that hold set voxels when ``occupied``, else the whole grid).
 

@@ -60,8 +60,17 @@ import os
 import sys
 import time
 import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Literal
 
 from ..io.atomic import remove_stale_temporaries
+from .._typing import ArrayLike, Device, Fill, LatticeLike, Method, PathLike, Resolution
+
+if TYPE_CHECKING:
+    from distributed import LocalCluster, SpecCluster
+
+    from ..grid import BitGrid
 
 MANIFEST_COLUMNS = ("input", "output", "status", "error", "triangles", "voxels", "seconds",
                     "worker", "gpu")
@@ -69,7 +78,7 @@ MANIFEST_COLUMNS = ("input", "output", "status", "error", "triangles", "voxels",
 
 # ------------------------------------------------------------------ optional deps
 
-def require_distributed(what="running a batch on Dask"):
+def require_distributed(what: str = "running a batch on Dask") -> ModuleType:
     from .._optional import require
     return require("distributed", what)
 
@@ -105,7 +114,7 @@ class Job:
     input: str
     output: str
     format: str
-    options: tuple = ()
+    options: tuple[tuple[str, Any], ...] = ()
     skip_existing: bool = False
 
 
@@ -117,7 +126,7 @@ def _worker_name():
         return f"local-{os.getpid()}"
 
 
-def save_grid(grid, path, format):
+def save_grid(grid: BitGrid, path: PathLike, format: str) -> str | None:
     """Write ``grid`` to ``path`` atomically: through ``hivox.save`` (which
     picks the format from the extension) when this hivox has it, else the
     built-in ``.npz`` writer."""
@@ -128,11 +137,12 @@ def save_grid(grid, path, format):
             raise ValueError(f"format {format!r} needs hivox.save, which this hivox lacks; "
                              "use 'npz'") from None
         from ..io.npz import save_npz
-        return save_npz(grid, path)
+        save_npz(grid, path)
+        return None
     return save(grid, path)
 
 
-def voxelize_file(job):
+def voxelize_file(job: Job) -> dict[str, Any]:
     """Voxelize one :class:`Job` and write its output; never raises for a bad
     input: the returned manifest row says what happened.
 
@@ -142,7 +152,7 @@ def voxelize_file(job):
     from ..voxelize import voxelize
 
     t0 = time.perf_counter()
-    row = dict(input=job.input, output=job.output, status="ok", error="", triangles=None,
+    row: dict[str, Any] = dict(input=job.input, output=job.output, status="ok", error="", triangles=None,
                voxels=None, seconds=None, worker=_worker_name(),
                gpu=os.environ.get("CUDA_VISIBLE_DEVICES", ""))
     if job.skip_existing and os.path.exists(job.output):
@@ -163,13 +173,13 @@ def voxelize_file(job):
     return row
 
 
-def voxelize_jobs(jobs):
+def voxelize_jobs(jobs: Iterable[Job]) -> list[dict[str, Any]]:
     """The Dask task: :func:`voxelize_file` on each job of a chunk, in order."""
     limit_threads()
     return [voxelize_file(job) for job in jobs]
 
 
-def limit_threads():
+def limit_threads() -> None:
     """Use ``HIVOX_NUM_THREADS`` Numba threads in this thread (the share of the
     cores :func:`local_cpu_cluster` gives each worker).  An environment
     variable read when the task runs: a worker's environment is completed
@@ -177,7 +187,9 @@ def limit_threads():
     n = os.environ.get("HIVOX_NUM_THREADS")
     if n:
         import numba
-        numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+        # numba.config's settings are made from the environment at import: no stubs know them
+        cap = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+        numba.set_num_threads(max(1, min(int(n), cap)))
 
 
 def _error_text(exc):
@@ -187,7 +199,7 @@ def _error_text(exc):
 
 # ----------------------------------------------------------------------- planning
 
-def output_paths(inputs, out_dir, format):
+def output_paths(inputs: Sequence[PathLike], out_dir: PathLike, format: str) -> list[str]:
     """Output path of each input: its path below the inputs' common folder,
     with the extension of ``format`` (a name such as "npz" or an extension
     such as ".npz"), under ``out_dir``."""
@@ -272,7 +284,8 @@ def _voxelize_options(resolution, pitch, bounds, method, device, fill=None, latt
     return tuple(sorted(opts.items()))
 
 
-def task_resources(device, resources=None):
+def task_resources(device: Device, resources: Mapping[str, float] | None = None
+                   ) -> dict[str, float] | None:
     """Dask resources each task asks for: ``resources`` when given, else
     ``{"GPU": 1}`` for a CUDA device (one task per pinned card), else none."""
     if resources is not None:
@@ -310,7 +323,7 @@ def _manifest_path(manifest, out_dir):
     return manifest if os.path.isabs(manifest) else os.path.join(os.fspath(out_dir), manifest)
 
 
-def write_manifest(rows, path):
+def write_manifest(rows: Iterable[Mapping[str, Any]], path: str) -> str:
     """Write the manifest rows (dicts) to ``path`` atomically: Parquet for a
     ``.parquet`` path (needs pyarrow), CSV otherwise."""
     from ..io.atomic import atomic_open
@@ -335,7 +348,7 @@ def write_manifest(rows, path):
     return path
 
 
-def read_manifest(path):
+def read_manifest(path: PathLike) -> list[dict[str, Any]]:
     """Manifest rows (dicts, numbers parsed) from a CSV or Parquet manifest."""
     path = os.fspath(path)
     if path.endswith(".parquet"):
@@ -367,10 +380,15 @@ def _remove_stale_temporaries(outputs):
 
 # --------------------------------------------------------------------- the batch
 
-def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, scheduler=None,
-                  skip_existing=False, resolution=None, pitch=None, bounds=None,
-                  method="conservative", device="cpu", chunk=1, manifest="auto",
-                  progress=True, resources=None, outputs=None, fill=None, lattice=None):
+def voxelize_many(inputs: Iterable[PathLike], out_dir: PathLike, *, format: str = "npz",
+                  client: Any = None, workers: int | None = None, scheduler: str | None = None,
+                  skip_existing: bool = False, resolution: Resolution | None = None,
+                  pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+                  method: Method = "conservative", device: Device = "cpu", chunk: int = 1,
+                  manifest: PathLike | Literal[False] | None = "auto", progress: bool = True,
+                  resources: Mapping[str, float] | None = None,
+                  outputs: Iterable[PathLike] | None = None, fill: Fill | None = None,
+                  lattice: LatticeLike | None = None) -> list[dict[str, Any]]:
     """Voxelize every mesh file of ``inputs`` into its own grid file in ``out_dir``.
 
     Parameters
@@ -447,8 +465,8 @@ def voxelize_many(inputs, out_dir, *, format="npz", client=None, workers=None, s
 
     _remove_stale_temporaries(outputs)
     previous = _previous_rows(manifest_path) if skip_existing else {}
-    rows = [None] * len(paths)
-    jobs = []
+    rows: list[Any] = [None] * len(paths)     # every row is filled below
+    jobs: list[tuple[int, Job]] = []
     for n, (src, out) in enumerate(zip(paths, outputs)):
         if skip_existing and os.path.exists(out):
             old = previous.get(out)
@@ -536,7 +554,8 @@ def _client(client, workers, scheduler, device):
 
 # ----------------------------------------------------------------------- clusters
 
-def local_cpu_cluster(n_workers, *, memory_limit="auto", **kwargs):
+def local_cpu_cluster(n_workers: int, *, memory_limit: str | float | None = "auto",
+                      **kwargs: Any) -> LocalCluster:
     """A LocalCluster on loopback: ``n_workers`` processes of one thread each,
     the CPU cores shared among their Numba thread pools (HIVOX_NUM_THREADS,
     see ``limit_threads``)."""
@@ -549,7 +568,7 @@ def local_cpu_cluster(n_workers, *, memory_limit="auto", **kwargs):
                                     memory_limit=memory_limit, env=env, **kwargs)
 
 
-def visible_gpus():
+def visible_gpus() -> list[str]:
     """Ids of the GPUs this process may use, as strings: the entries of
     ``CUDA_VISIBLE_DEVICES`` when it is set, else the indices ``nvidia-smi -L``
     lists; empty when neither finds one.  Does not initialize CUDA here."""
@@ -567,11 +586,13 @@ def visible_gpus():
     return [str(n) for n, line in enumerate(l for l in out.splitlines() if l.startswith("GPU "))]
 
 
-def gpu_worker_specs(gpu_ids, *, threads_per_worker=1, memory_limit="auto", env=None, **options):
+def gpu_worker_specs(gpu_ids: Iterable[str | int], *, threads_per_worker: int = 1,
+                     memory_limit: str | float | None = "auto", env: Mapping[str, str] | None = None,
+                     **options: Any) -> dict[str, dict[str, Any]]:
     """SpecCluster worker specs: one Nanny per GPU id, named ``gpu-<id>``, with
     ``CUDA_VISIBLE_DEVICES=<id>`` in its environment and resources ``GPU=1``."""
     from distributed import Nanny
-    specs = {}
+    specs: dict[str, dict[str, Any]] = {}
     for g in gpu_ids:
         worker_env = dict(env or {})
         worker_env["CUDA_VISIBLE_DEVICES"] = str(g)
@@ -581,8 +602,9 @@ def gpu_worker_specs(gpu_ids, *, threads_per_worker=1, memory_limit="auto", env=
     return specs
 
 
-def local_gpu_cluster(n_gpus=None, *, gpu_ids=None, threads_per_worker=1, memory_limit="auto",
-                      env=None, **options):
+def local_gpu_cluster(n_gpus: int | None = None, *, gpu_ids: Iterable[str | int] | None = None,
+                      threads_per_worker: int = 1, memory_limit: str | float | None = "auto",
+                      env: Mapping[str, str] | None = None, **options: Any) -> SpecCluster:
     """A Dask SpecCluster on this host with one worker process per GPU.
 
     Worker ``gpu-<id>`` sees only its card (``CUDA_VISIBLE_DEVICES=<id>``, set
@@ -628,7 +650,7 @@ def local_gpu_cluster(n_gpus=None, *, gpu_ids=None, threads_per_worker=1, memory
     return distributed.SpecCluster(workers=workers, scheduler=scheduler, name="hivox-gpus")
 
 
-def summary(rows):
+def summary(rows: Sequence[Mapping[str, Any]]) -> str:
     """One line about a finished batch: inputs, failures, voxels, seconds."""
     ok = sum(r["status"] == "ok" for r in rows)
     skipped = sum(r["status"] == "skipped" for r in rows)

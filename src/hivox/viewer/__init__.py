@@ -46,13 +46,17 @@ cast the same rays with :func:`hivox.first_hit` and compare exactly;
 camera orbiting between them (``bench/bench_viewer.py``).
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 from .camera import default_camera, grid_uniforms, pixel_rays
 from .notebook import NotebookView, repr_html, show
 from .page import (DEFAULT_MAX_BYTES, DEFAULT_MAX_TEXTURE_SIZE, choose_level, page_html, page_meta,
                    texture_bytes, write_page)
 
 
-def __getattr__(name):
+def __getattr__(name: str) -> Any:
     # the HTTP server (http.server, webbrowser) is imported on first use, so
     # `import hivox` (which re-exports `show`) stays light
     if name in ("serve", "ViewerServer"):

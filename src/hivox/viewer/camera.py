@@ -38,10 +38,15 @@ in float64, so the CPU reference and the page start from identical numbers
 and differ only by the shader's float32 arithmetic.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
+from hivox._typing import ArrayLike, Axis, NDArray, Projection, Shape, Vec3
 from hivox.rendering.camera import AXES, orbit_direction, ortho_basis
 PROJECTIONS = ("perspective", "orthographic")
 DEFAULT_FOV = 35.0
@@ -50,7 +55,7 @@ DEFAULT_ELEVATION = 25.0
 UNIFORMS = ("O0", "OX", "OY", "D0", "DX", "DY")
 
 
-def check_camera(camera):
+def check_camera(camera: Mapping[str, Any]) -> dict[str, Any]:
     """A validated copy of ``camera`` (see the module docstring), each
     problem reported with the key's name."""
     if not isinstance(camera, dict):
@@ -62,7 +67,7 @@ def check_camera(camera):
     target = np.asarray(camera["target"], dtype=np.float64)
     if target.shape != (3,) or not np.all(np.isfinite(target)):
         raise ValueError(f"`camera['target']` must be 3 finite numbers, got {camera['target']!r}")
-    out = {"target": target.tolist()}
+    out: dict[str, Any] = {"target": target.tolist()}
     for key in ("distance", "azimuth", "elevation", "fov"):
         v = float(camera[key])
         if not math.isfinite(v):
@@ -84,7 +89,7 @@ def check_camera(camera):
     return out
 
 
-def basis(camera):
+def basis(camera: Mapping[str, Any]) -> tuple[Vec3, Vec3, Vec3, Vec3]:
     """``(to_cam, view, right, screen_up)`` unit vectors (float64): the
     orbit of :mod:`hivox.rendering.camera`, the one camera model."""
     to_cam = orbit_direction(camera["azimuth"], camera["elevation"], camera["up"])
@@ -92,14 +97,15 @@ def basis(camera):
     return to_cam, view, right, screen_up
 
 
-def box_of(shape, origin, pitch):
+def box_of(shape: ArrayLike, origin: ArrayLike, pitch: ArrayLike) -> tuple[Vec3, float]:
     """(centre, diagonal length) of a grid's world box."""
     lo = np.asarray(origin, np.float64)
     hi = lo + np.asarray(shape, np.float64) * np.asarray(pitch, np.float64)
     return 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
 
 
-def world_uniforms(camera, width, height, shape, origin, pitch):
+def world_uniforms(camera: Mapping[str, Any], width: float, height: float, shape: ArrayLike,
+                   origin: ArrayLike, pitch: ArrayLike) -> dict[str, Vec3]:
     """The six ray vectors of the module docstring in WORLD units (float64)."""
     cam = check_camera(camera)
     w, h = float(width), float(height)
@@ -121,7 +127,8 @@ def world_uniforms(camera, width, height, shape, origin, pitch):
             "D0": view, "DX": zero, "DY": zero}
 
 
-def grid_uniforms(camera, width, height, shape, origin, pitch):
+def grid_uniforms(camera: Mapping[str, Any], width: float, height: float, shape: ArrayLike,
+                  origin: ArrayLike, pitch: ArrayLike) -> dict[str, Vec3]:
     """:func:`world_uniforms` in the grid units of the grid (float64): what
     the page uploads (before WebGL rounds to float32)."""
     wu = world_uniforms(camera, width, height, shape, origin, pitch)
@@ -130,7 +137,8 @@ def grid_uniforms(camera, width, height, shape, origin, pitch):
     return {k: ((v - origin) / pitch if k == "O0" else v / pitch) for k, v in wu.items()}
 
 
-def pixel_rays(uniforms, width, height):
+def pixel_rays(uniforms: Mapping[str, ArrayLike], width: int, height: int
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(H*W, 3) origins and directions of every pixel's ray, IMAGE order
     (row 0 at the top, as a PNG), from grid-unit ``uniforms`` rounded to
     float32 as WebGL rounds them; arithmetic in float64."""
@@ -144,7 +152,7 @@ def pixel_rays(uniforms, width, height):
     return o, d
 
 
-def occupied_box(words, shape):
+def occupied_box(words: ArrayLike, shape: Shape) -> NDArray[np.int64] | None:
     """(2, 3) index box ``[lo, hi)`` of the set voxels, or None when none
     are set (NumPy only: columns from the words, z from their OR)."""
     words = np.asarray(words)
@@ -159,9 +167,10 @@ def occupied_box(words, shape):
     return np.array([[xs[0], ys[0], zs[0]], [xs[-1] + 1, ys[-1] + 1, zs[-1] + 1]], np.int64)
 
 
-def default_camera(shape, origin, pitch, words=None, *, up="z", projection="perspective",
-                   fov=DEFAULT_FOV, azimuth=DEFAULT_AZIMUTH, elevation=DEFAULT_ELEVATION,
-                   aspect=1.0):
+def default_camera(shape: Shape, origin: ArrayLike, pitch: ArrayLike, words: ArrayLike | None = None,
+                   *, up: Axis = "z", projection: Projection = "perspective",
+                   fov: float = DEFAULT_FOV, azimuth: float = DEFAULT_AZIMUTH,
+                   elevation: float = DEFAULT_ELEVATION, aspect: float = 1.0) -> dict[str, Any]:
     """A three-quarter view of the set voxels' box (the whole grid box when
     none are set or ``words`` is None), framed by :func:`fit_distance` for a
     picture ``aspect`` = width / height."""
@@ -180,7 +189,8 @@ def default_camera(shape, origin, pitch, words=None, *, up="z", projection="pers
     return cam
 
 
-def fit_distance(camera, lo, hi, aspect=1.0):
+def fit_distance(camera: Mapping[str, Any], lo: ArrayLike, hi: ArrayLike,
+                 aspect: float = 1.0) -> float:
     """The nearest eye distance from which every corner of the world box
     ``[lo, hi]`` lies in the picture: ``|x| <= (distance + depth) tan(fov/2)
     aspect`` and ``|y| <= (distance + depth) tan(fov/2)`` per corner (x right,

@@ -10,10 +10,14 @@ any other file is a triangle mesh, voxelized at ``-r N`` (default 128) with
 ``--method``, and its triangles travel with the page for the "mesh" toggle.
 """
 
+from __future__ import annotations
+
 import argparse
 import os
 import sys
 import time
+from collections.abc import Sequence
+from typing import Any
 
 SCENE_NAMES = ("spheres", "knot", "tree")
 METHOD_NAMES = ("conservative", "paper", "single-axis")
@@ -62,7 +66,7 @@ def _arguments(p):
                    help="write one self-contained HTML file instead of serving")
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``view`` on an ``argparse`` subparsers object (as
     ``hivox/cli.py`` does for its commands); returns the subparser."""
     p = subparsers.add_parser("view", help=HELP, description=HELP, epilog=EXAMPLES,
@@ -128,7 +132,7 @@ def load_source(args, is_grid):
     return grid, (None if args.no_mesh else (v, f)), f"{label} ({res}³, {method})"
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     """Run ``hivox view`` for parsed arguments; returns the exit code."""
     is_grid = _check(args)
     t0 = time.perf_counter()
@@ -151,7 +155,7 @@ def run(args):
     return 0
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
     """``python -m hivox.viewer.cli``: the ``view`` command alone."""
     parser = argparse.ArgumentParser(prog="hivox view", description=HELP, epilog=EXAMPLES,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

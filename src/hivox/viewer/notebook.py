@@ -10,11 +10,19 @@ and its compressed data by ``max_embed_bytes`` (see
 the end of a cell) uses the tighter ``REPR_MAX_EMBED_BYTES``.
 """
 
+from __future__ import annotations
+
 import html
 import numbers
 import warnings
+from typing import TYPE_CHECKING, Any
 
 from .page import page_html, write_page
+from .._typing import PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
+    from ..hierarchy import Hierarchy
 
 NOTEBOOK_MAX_BYTES = 32 * 2 ** 20        # a 512^3 grid's textures (22 MiB) fit
 NOTEBOOK_MAX_EMBED_BYTES = 8 * 2 ** 20
@@ -22,7 +30,7 @@ REPR_MAX_EMBED_BYTES = 2 * 2 ** 20
 DEFAULT_HEIGHT = 480
 
 
-def _css_size(value, name):
+def _css_size(value: float | str, name: str) -> str:
     if isinstance(value, numbers.Real) and not isinstance(value, bool):
         if value <= 0:
             raise ValueError(f"`{name}` must be positive, got {value!r}")
@@ -32,7 +40,7 @@ def _css_size(value, name):
     raise ValueError(f"`{name}` must be a number of pixels or a CSS length such as '100%', got {value!r}")
 
 
-def iframe(page, *, width="100%", height=DEFAULT_HEIGHT):
+def iframe(page: str, *, width: float | str = "100%", height: float | str = DEFAULT_HEIGHT) -> str:
     """An ``<iframe srcdoc>`` holding ``page`` (its own document, scripts
     allowed, downloads allowed for the screenshot button, nothing else)."""
     w, h = _css_size(width, "width"), _css_size(height, "height")
@@ -45,15 +53,20 @@ class NotebookView:
     """What :func:`show` returns: displays as the viewer in a notebook
     (``_repr_html_``); ``html`` is the page, ``save(path)`` writes it."""
 
-    def __init__(self, page, width="100%", height=DEFAULT_HEIGHT):
+    html: str
+    width: float | str
+    height: float | str
+
+    def __init__(self, page: str, width: float | str = "100%",
+                 height: float | str = DEFAULT_HEIGHT) -> None:
         self.html = page
         self.width = width
         self.height = height
 
-    def _repr_html_(self):
+    def _repr_html_(self) -> str:
         return iframe(self.html, width=self.width, height=self.height)
 
-    def save(self, path):
+    def save(self, path: PathLike) -> str:
         """Write the page to ``path`` (.html), atomically."""
         from ..io.atomic import atomic_open
         import os
@@ -64,12 +77,14 @@ class NotebookView:
             fh.write(self.html.encode("utf-8"))
         return path
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"<hivox viewer page, {len(self.html) / 2 ** 20:.1f} MiB>"
 
 
-def show(obj, *, width="100%", height=DEFAULT_HEIGHT, max_bytes=NOTEBOOK_MAX_BYTES,
-         max_embed_bytes=NOTEBOOK_MAX_EMBED_BYTES, **page_options):
+def show(obj: BitGrid | Hierarchy | PathLike, *, width: float | str = "100%",
+         height: float | str = DEFAULT_HEIGHT, max_bytes: int = NOTEBOOK_MAX_BYTES,
+         max_embed_bytes: int | None = NOTEBOOK_MAX_EMBED_BYTES,
+         **page_options: Any) -> NotebookView:
     """The viewer of ``obj`` (BitGrid, Hierarchy or grid file path) for a
     notebook cell: returns a :class:`NotebookView` (leave it last in the
     cell, or pass it to ``IPython.display.display``).
@@ -85,7 +100,7 @@ def show(obj, *, width="100%", height=DEFAULT_HEIGHT, max_bytes=NOTEBOOK_MAX_BYT
     return NotebookView(page, width, height)
 
 
-def repr_html(grid):
+def repr_html(grid: BitGrid) -> str | None:
     """What ``BitGrid._repr_html_`` returns: a one-line summary and the
     viewer, capped at ``REPR_MAX_EMBED_BYTES`` of data.  Never raises (a
     notebook would show a traceback instead of the grid): on failure it

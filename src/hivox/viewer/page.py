@@ -21,6 +21,8 @@ never exceeds the texture bytes by more than base64's 4/3 either, so
 ``max_bytes`` alone already bounds a page's size.
 """
 
+from __future__ import annotations
+
 import base64
 import html
 import json
@@ -28,10 +30,16 @@ import os
 import re
 import zlib
 from importlib import resources
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .camera import AXES, check_camera, default_camera, occupied_box
+from .._typing import Axis, MeshMode, PathLike, Pyramid, Shape, ShapeLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
+    from ..hierarchy import Hierarchy
 
 DEFAULT_MAX_BYTES = 64 * 2 ** 20           # 512^3 (22 MiB) fits, 768^3 (74 MiB) does not
 DEFAULT_MAX_TEXTURE_SIZE = 2048
@@ -48,7 +56,7 @@ def _ceil_div(a, b):
     return -(-a // b)
 
 
-def level_shapes(nx, ny):
+def level_shapes(nx: int, ny: int) -> list[tuple[int, int]]:
     """xy-mip column shapes ``(X_L, Y_L)``, L = 0..top (as in
     :mod:`hivox.hierarchy`)."""
     out = [(int(nx), int(ny))]
@@ -58,7 +66,7 @@ def level_shapes(nx, ny):
     return out
 
 
-def atlas_layout(nx, ny):
+def atlas_layout(nx: int, ny: int) -> tuple[list[tuple[int, int, int, int]], int, int]:
     """``(table, depth, height)`` of the texture holding xy-mip levels
     1..top: ``table[L] = (depth offset, row offset, X_L, Y_L)`` (row 0 is
     level 0 itself, in its own texture).  Level 1 sits at the origin, levels
@@ -79,17 +87,17 @@ def atlas_layout(nx, ny):
     return table, depth, height
 
 
-def octree_shape(shape, level):
+def octree_shape(shape: ShapeLike, level: int) -> Shape:
     """Shape of octree level ``level`` of a grid of ``shape``."""
     return tuple(_ceil_div(int(n), 2 ** level) for n in shape)
 
 
-def octree_levels(shape):
+def octree_levels(shape: ShapeLike) -> int:
     """Number of octree levels (``len(grid.hierarchy().octree)``)."""
     return (int(max(shape)) - 1).bit_length() + 1      # ceil(log2(max)) + 1, exactly
 
 
-def texture_bytes(shape):
+def texture_bytes(shape: Shape) -> int:
     """Bytes of the two textures a page of a grid of ``shape`` uploads."""
     nx, ny, nz = shape
     nw = _ceil_div(nz, 32)
@@ -97,7 +105,7 @@ def texture_bytes(shape):
     return 4 * nw * (nx * ny + depth * height)
 
 
-def texture_side(shape):
+def texture_side(shape: Shape) -> int:
     """Longest side, in texels, of the two textures."""
     nx, ny, nz = shape
     _, depth, height = atlas_layout(nx, ny)
@@ -116,7 +124,8 @@ def _check_budget(max_bytes, max_texture_size, max_embed_bytes=None):
         raise ValueError(f"`max_embed_bytes` must be a positive integer or None, got {max_embed_bytes!r}")
 
 
-def choose_level(shape, max_bytes=DEFAULT_MAX_BYTES, max_texture_size=DEFAULT_MAX_TEXTURE_SIZE):
+def choose_level(shape: ShapeLike, max_bytes: int = DEFAULT_MAX_BYTES,
+                 max_texture_size: int = DEFAULT_MAX_TEXTURE_SIZE) -> int:
     """The finest octree level of a grid of ``shape`` whose page textures
     fit ``max_bytes`` and ``max_texture_size`` (the module docstring's
     rule).  Arithmetic on the shape only."""
@@ -218,9 +227,12 @@ def _json_script(obj):
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
 
 
-def build(obj, *, level=None, pyramid="octree", title=None, max_bytes=DEFAULT_MAX_BYTES,
-          max_texture_size=DEFAULT_MAX_TEXTURE_SIZE, max_embed_bytes=None, mesh=None,
-          mesh_mode="both", camera=None, up="z", shadows=True, compress=True):
+def build(obj: BitGrid | Hierarchy | PathLike, *, level: int | None = None,
+          pyramid: Pyramid = "octree", title: str | None = None, max_bytes: int = DEFAULT_MAX_BYTES,
+          max_texture_size: int = DEFAULT_MAX_TEXTURE_SIZE, max_embed_bytes: int | None = None,
+          mesh: Any = None, mesh_mode: MeshMode = "both", camera: dict[str, Any] | None = None,
+          up: Axis = "z", shadows: bool = True, compress: bool = True
+          ) -> tuple[dict[str, Any], str, tuple[str, str] | None]:
     """The page's parts, before templating: ``(meta, words_b64, mesh_b64)``
     (see :func:`page_html` for the parameters).  Every argument is checked
     before any work."""
@@ -322,9 +334,12 @@ def _fill(template, parts):
     return re.sub(r"\{\{([A-Z]+)\}\}", lambda m: parts[m.group(1)], template)
 
 
-def page_html(obj, *, level=None, pyramid="octree", title=None, max_bytes=DEFAULT_MAX_BYTES,
-              max_texture_size=DEFAULT_MAX_TEXTURE_SIZE, max_embed_bytes=None, mesh=None,
-              mesh_mode="both", camera=None, up="z", shadows=True, compress=True):
+def page_html(obj: BitGrid | Hierarchy | PathLike, *, level: int | None = None,
+              pyramid: Pyramid = "octree", title: str | None = None,
+              max_bytes: int = DEFAULT_MAX_BYTES, max_texture_size: int = DEFAULT_MAX_TEXTURE_SIZE,
+              max_embed_bytes: int | None = None, mesh: Any = None, mesh_mode: MeshMode = "both",
+              camera: dict[str, Any] | None = None, up: Axis = "z", shadows: bool = True,
+              compress: bool = True) -> str:
     """The viewer as one self-contained HTML page (no network access: all
     script, shaders and data inline).
 
@@ -396,7 +411,7 @@ def _assemble(meta, words_b64, mesh_b64):
     })
 
 
-def page_meta(page):
+def page_meta(page: str) -> dict[str, Any]:
     """The ``meta`` JSON a page carries (for tests and tools)."""
     m = re.search(r'<script type="application/json" id="hivox-meta">(.*?)</script>', page, re.S)
     if m is None:
@@ -404,7 +419,7 @@ def page_meta(page):
     return json.loads(m.group(1))
 
 
-def write_page(obj, path, **options):
+def write_page(obj: BitGrid | Hierarchy | PathLike, path: PathLike, **options: Any) -> str:
     """Write :func:`page_html` of ``obj`` to ``path`` atomically (a
     temporary file renamed into place).  ``path`` must end in ``.html`` or
     ``.htm``, which no grid format uses, so a page never lands on an input

@@ -8,12 +8,20 @@ and its port, so no other machine, and no web page that rebinds a DNS name
 to 127.0.0.1, can read the grid.  Ctrl-C stops it cleanly.
 """
 
+from __future__ import annotations
+
 import http.server
 import sys
 import threading
 import webbrowser
+from typing import IO, TYPE_CHECKING, Any
 
 from .page import page_html
+from .._typing import PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
+    from ..hierarchy import Hierarchy
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -55,13 +63,19 @@ class _Handler(http.server.BaseHTTPRequestHandler):
 
 class _Server(http.server.ThreadingHTTPServer):
     daemon_threads = True
+    page: bytes             # the page every GET answers
 
 
 class ViewerServer:
     """A running viewer server: ``url``, ``port``, ``close()``; a context
     manager.  Returned by ``serve(..., block=False)``."""
 
-    def __init__(self, page, host="127.0.0.1", port=0):
+    _thread: threading.Thread | None
+    host: str
+    port: int
+    url: str
+
+    def __init__(self, page: str, host: str = "127.0.0.1", port: int = 0) -> None:
         self._httpd = _Server((host, port), _Handler)
         self._httpd.page = page.encode("utf-8")
         self._thread = None
@@ -69,14 +83,14 @@ class ViewerServer:
         self.port = self._httpd.server_address[1]
         self.url = f"http://{'127.0.0.1' if host == 'localhost' else host}:{self.port}/"
 
-    def start(self):
+    def start(self) -> ViewerServer:
         """Serve in a background (daemon) thread."""
         self._thread = threading.Thread(target=self._httpd.serve_forever, name="hivox-viewer",
                                         daemon=True)
         self._thread.start()
         return self
 
-    def serve_forever(self):
+    def serve_forever(self) -> None:
         """Serve in this thread until Ctrl-C (or :meth:`close` from another)."""
         try:
             self._httpd.serve_forever()
@@ -85,7 +99,7 @@ class ViewerServer:
         finally:
             self._httpd.server_close()
 
-    def close(self):
+    def close(self) -> None:
         """Stop serving and free the port."""
         if self._thread is not None:
             self._httpd.shutdown()
@@ -93,15 +107,16 @@ class ViewerServer:
             self._thread = None
         self._httpd.server_close()
 
-    def __enter__(self):
+    def __enter__(self) -> ViewerServer:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def serve(obj, *, open_browser=True, port=0, host="127.0.0.1", block=True, out=None,
-          **page_options):
+def serve(obj: BitGrid | Hierarchy | PathLike, *, open_browser: bool = True, port: int = 0,
+          host: str = "127.0.0.1", block: bool = True, out: IO[str] | None = None,
+          **page_options: Any) -> ViewerServer | None:
     """Serve the viewer of ``obj`` (a BitGrid, Hierarchy or grid file path)
     at ``http://127.0.0.1:PORT/``.
 

@@ -75,6 +75,11 @@ returns a grid on the CPU, whose applications and ray queries are the CPU
 backend's.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any, Literal
+
 import numpy as np
 
 from .. import Backend
@@ -83,6 +88,7 @@ from . import _context, _pipeline
 from ._context import (GLUnavailableError, available, get_context, info, release_resources,
                        unavailable_reason, use_context)
 from ._pipeline import Options
+from ..._typing import ConservativeRaster, GLWriter, Sampling
 
 _IDENTITY = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 
@@ -90,7 +96,10 @@ _IDENTITY = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 _defaults = Options()
 
 
-def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=None):
+def set_options(*, sampling: Sampling | None = None,
+                conservative_raster: ConservativeRaster | None = None,
+                writer: GLWriter | None = None,
+                tile: Iterable[int] | Literal[False] | None = None) -> dict[str, Any]:
     """Defaults for ``hivox.voxelize(..., device="gl")`` and the functions
     here.
 
@@ -118,7 +127,7 @@ def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=No
     global _defaults
     prev = {"sampling": _defaults.sampling, "conservative_raster": _defaults.conservative_raster,
             "writer": _defaults.writer, "tile": _defaults.tile if _defaults.tile is not None else False}
-    kw = {}
+    kw: dict[str, Any] = {}
     if sampling is not None:
         kw["sampling"] = sampling
     if conservative_raster is not None:
@@ -131,7 +140,7 @@ def set_options(*, sampling=None, conservative_raster=None, writer=None, tile=No
     return prev
 
 
-def _options(**kw):
+def _options(**kw: Any) -> Options:
     kw = {k: v for k, v in kw.items() if v is not None}
     return _defaults.replace(**kw) if kw else _defaults
 

@@ -14,10 +14,13 @@ Programs are built from the ``.glsl`` files next to this module: ``#include
 ``#define`` lines inserted after ``#version``.
 """
 
+from __future__ import annotations
+
 import ctypes
 import pathlib
 import re
 import threading
+from typing import Any
 
 REQUIRED_VERSION = 450
 INSTALL_HINT = "pip install 'hivox[gl]' (moderngl and glcontext), with an EGL driver (Mesa or NVIDIA)"
@@ -249,7 +252,7 @@ def _create():
     return ctx
 
 
-def state():
+def state() -> State:
     """The :class:`State` of this thread's context (created on first use),
     made current."""
     if _user_state is not None:
@@ -268,12 +271,12 @@ def state():
     return st.activate()
 
 
-def get_context():
+def get_context() -> Any:
     """The moderngl context hivox renders with (created on first use)."""
     return state().ctx
 
 
-def use_context(ctx):
+def use_context(ctx: Any) -> None:
     """Voxelize with ``ctx`` (a moderngl context of OpenGL >= 4.5, current on
     the calling threads) from now on, e.g. a renderer's own, so that the
     voxel textures can be sampled by its shaders; ``None`` goes back to
@@ -291,12 +294,12 @@ def use_context(ctx):
         _user_state = State(ctx, owned=False)
 
 
-def available():
+def available() -> bool:
     """Whether an OpenGL 4.5 context can be had (creates it if needed)."""
     return unavailable_reason() is None
 
 
-def unavailable_reason():
+def unavailable_reason() -> str | None:
     """None when the GL backend can run here, else why not (a sentence)."""
     try:
         state()
@@ -305,12 +308,12 @@ def unavailable_reason():
     return None
 
 
-def info():
+def info() -> dict[str, Any]:
     """The renderer, version and limits of the context (a dict)."""
     return state().caps.as_dict()
 
 
-def release_resources():
+def release_resources() -> None:
     """Free what hivox keeps between calls on this thread's context (the
     logic-op writer's render targets, framebuffers); programs stay."""
     st = _user_state if _user_state is not None else getattr(_local, "state", None)

@@ -15,11 +15,16 @@ geometry with the projection shifted; the fragment rules use global grid
 coordinates, so the tiles' words are exactly those of one big pass.
 """
 
+from __future__ import annotations
+
 import ctypes
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
 from . import _context as C
+from ..._typing import ConservativeRaster, GLWriter, Sampling
 
 WORD_BITS = 32
 #: most bytes of words one tile may hold on the GPU
@@ -73,8 +78,18 @@ class Options:
     __slots__ = ("sampling", "empty_fragment", "conservative_raster", "writer",
                  "rasterizer_discard", "tile", "timer")
 
-    def __init__(self, sampling="exact", empty_fragment=False, conservative_raster="auto",
-                 writer="atomic", rasterizer_discard=False, tile=None, timer=None):
+    sampling: Sampling
+    empty_fragment: bool
+    conservative_raster: ConservativeRaster
+    writer: GLWriter
+    rasterizer_discard: bool
+    tile: tuple[int, ...] | None
+    timer: list[int | None] | None
+
+    def __init__(self, sampling: Sampling = "exact", empty_fragment: bool = False,
+                 conservative_raster: ConservativeRaster = "auto", writer: GLWriter = "atomic",
+                 rasterizer_discard: bool = False, tile: Iterable[int] | None = None,
+                 timer: list[int | None] | None = None) -> None:
         if sampling not in SAMPLINGS:
             raise ValueError(f"`sampling` must be one of {SAMPLINGS}, got {sampling!r}")
         if conservative_raster not in CONSERVATIVE_RASTERS:
@@ -94,7 +109,7 @@ class Options:
         self.tile = tile
         self.timer = timer
 
-    def replace(self, **kw):
+    def replace(self, **kw: Any) -> Options:
         d = {k: getattr(self, k) for k in self.__slots__}
         d.update(kw)
         return Options(**d)
