@@ -204,6 +204,14 @@ def test_every_literal_has_its_runtime_set():
 
 # ------------------------------------------------------------------------- mypy
 
+def test_the_package_says_it_is_typed():
+    # PEP 561: without the marker, mypy ignores an installed hivox's annotations
+    assert os.path.isfile(os.path.join(os.path.dirname(hivox.__file__), "py.typed"))
+    with open(os.path.join(ROOT, "pyproject.toml"), encoding="utf-8") as fh:
+        assert '"py.typed"' in fh.read()      # package-data: wheels carry it
+
+
+
 def _mypy_override_modules():
     try:
         import tomllib
