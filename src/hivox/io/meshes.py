@@ -81,16 +81,25 @@ layers at the grid's borders are lost) unless ``shape``/``origin``/``pitch``
 are given.
 """
 
+from __future__ import annotations
+
 import functools
 import json
 import os
 import struct
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import FormatError
 from ._limits import allocating, check_grid
 from ._words import CHUNK_VOXELS, exposed, host_words, indices
+from .._typing import ArrayLike, NDArray, PathLike, ShapeLike
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from ..grid import BitGrid
 
 FILE_TYPES = {".obj": "obj", ".glb": "glb", ".stl": "stl", ".ply": "ply"}
 
@@ -308,7 +317,7 @@ def _split_quads(vid, lid, axis, up, cell, bad, step, nv):
     return tri, np.concatenate([centre, mid[first]])
 
 
-def voxel_faces(grid):
+def voxel_faces(grid: BitGrid) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """The exposed voxel faces of ``grid`` as a closed, manifold triangle mesh.
 
     Parameters
@@ -330,7 +339,7 @@ def voxel_faces(grid):
     return grid.origin + lattice * grid.pitch, faces
 
 
-def to_mesh(grid):
+def to_mesh(grid: BitGrid) -> trimesh.Trimesh:
     """The voxel surface of ``grid`` as a ``trimesh.Trimesh`` (see
     :func:`voxel_faces`; built with ``process=False`` so the split vertices
     stay split), its ``metadata["hivox"]`` the grid's placement."""
@@ -362,7 +371,7 @@ def _placement_lines(grid, prefix="#"):
             f"{prefix} hivox origin {r(grid.origin)}\n{prefix} hivox pitch {r(grid.pitch)}\n")
 
 
-def write_voxel_mesh(grid, path, *, file_type=None):
+def write_voxel_mesh(grid: BitGrid, path: PathLike, *, file_type: str | None = None) -> None:
     """Write the voxel surface of ``grid`` (:func:`voxel_faces`) as a mesh file.
 
     Parameters
@@ -382,7 +391,7 @@ def write_voxel_mesh(grid, path, *, file_type=None):
     grid = _check_grid_arg(grid)
     path = os.fspath(path)
     ft = file_type if file_type is not None else FILE_TYPES.get(os.path.splitext(path)[1].lower())
-    if ft not in FILE_TYPES.values():
+    if ft is None or ft not in FILE_TYPES.values():
         raise ValueError(f"`file_type` must be one of {', '.join(FILE_TYPES.values())}, got {ft!r}"
                          + ("" if file_type is not None else f" (from the extension of {path!r})"))
     if ft == "stl" and max(grid.shape) >= 1 << 32:       # the header's uint32 sides
@@ -491,7 +500,7 @@ def _write_ply(grid, lattice, faces, fh, dtype="float64"):
 _WRITERS = {"obj": _write_obj, "glb": _write_glb, "stl": _write_stl, "ply": _write_ply}
 
 
-def write_ply_surface(grid, path, *, dtype="float64"):
+def write_ply_surface(grid: BitGrid, path: PathLike, *, dtype: str = "float64") -> None:
     """The voxel surface as a PLY mesh (``hivox.save(grid, path,
     surface=True)`` for a ``.ply`` path); ``dtype`` "float64" (default) or
     "float32" for the vertices."""
@@ -629,7 +638,8 @@ def _infer_placement(tri, path):
     return shape, lo, pitch
 
 
-def read_voxel_mesh(path, *, shape=None, origin=None, pitch=None):
+def read_voxel_mesh(path: PathLike, *, shape: ShapeLike | None = None,
+                    origin: ArrayLike | None = None, pitch: ArrayLike | None = None) -> BitGrid:
     """Recover the grid from a voxel-face mesh.
 
     Parameters

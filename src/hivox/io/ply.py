@@ -18,10 +18,13 @@ surface`` line; :func:`read_ply` reads such a file back through
 :func:`hivox.io.meshes.read_voxel_mesh`.
 """
 
+from __future__ import annotations
+
 import io
 import os
 import re
 import warnings
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -29,6 +32,10 @@ from . import FormatError
 from ._limits import allocating, check_bytes, check_grid
 from ._words import host_words, indices, words_from_indices
 from .atomic import atomic_open
+from .._typing import ArrayLike, PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
           "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
@@ -37,7 +44,8 @@ MAX_HEADER = 1 << 16
 _CONTROL = re.compile(rb"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 
 
-def write_ply(grid, path, *, dtype=None, ascii=False, surface=False):
+def write_ply(grid: BitGrid, path: PathLike, *, dtype: Literal["float32", "float64"] | None = None,
+              ascii: bool = False, surface: bool = False) -> None:
     """Write the centres of the set voxels of ``grid`` as a PLY point cloud
     (or, with ``surface=True``, its voxel-face surface as a PLY mesh).
 
@@ -154,7 +162,7 @@ def _placement(comments, path):
     return shape, origin, pitch
 
 
-def read_ply(path, *, pitch=None):
+def read_ply(path: PathLike, *, pitch: ArrayLike | None = None) -> BitGrid:
     """Read a PLY point cloud into a :class:`BitGrid`: the placement in its
     hivox comments, or (for other files) voxelized at ``pitch``.  A voxel
     surface written with ``surface=True`` is read back as the grid it was

@@ -44,8 +44,12 @@ grid's voxel count (a model instanced over itself many times) -- all before
 the grid is allocated.
 """
 
+from __future__ import annotations
+
 import os
 import struct
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -53,6 +57,10 @@ from . import FormatError
 from ._limits import allocating, check_grid
 from ._words import host_words, indices, or_indices
 from .atomic import atomic_open, check_target
+from .._typing import PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 MAX_MODEL = 256
 VERSION = 150
@@ -95,7 +103,7 @@ def _palette(rgba):
     return _chunk(b"RGBA", palette.tobytes())
 
 
-def write_vox(grid, path, *, color=DEFAULT_COLOR):
+def write_vox(grid: BitGrid, path: PathLike, *, color: Sequence[int] | None = DEFAULT_COLOR) -> None:
     """Write ``grid`` as a MagicaVoxel .vox file (see the module docstring):
     one plain model when every side is at most 256 voxels, else models
     placed by a scene graph.
@@ -214,7 +222,7 @@ def _chunks(data, start, end, path):
         pos += 12 + n + m
 
 
-def read_vox(path):
+def read_vox(path: PathLike) -> BitGrid:
     """Read a MagicaVoxel .vox file (plain models or a scene graph) into a
     :class:`BitGrid`.
 
@@ -233,8 +241,11 @@ def read_vox(path):
     top = list(_chunks(data, 8, len(data), path))
     if not top or top[0][0] != b"MAIN":
         raise FormatError(f"{path}: MagicaVoxel file has no MAIN chunk")
-    sizes, voxels, nodes = [], [], {}
-    for cid, content, (c0, c1) in _chunks(data, *top[0][2], path):
+    sizes: list[tuple[int, int, int]] = []
+    voxels: list[np.ndarray] = []
+    nodes: dict[int, tuple] = {}
+    main0, main1 = top[0][2]
+    for cid, content, (c0, c1) in _chunks(data, main0, main1, path):
         r = _Reader(content, path, cid.decode("latin-1"))
         if cid == b"SIZE":
             s = (r.i32(), r.i32(), r.i32())
