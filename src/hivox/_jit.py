@@ -87,7 +87,12 @@ def jit(fn=None, **kw):
 
 def pjit(fn):
     """A parallel (``prange``) CPU driver, safe to call from several Python
-    threads at once (:class:`ParallelDriver`)."""
+    threads at once (:class:`ParallelDriver`).
+
+    A ``prange`` index is unsigned; drivers cast it to int64 on the loop's
+    first line (``for i_ in prange(n): i = np.int64(i_)``), so each helper
+    they call compiles once, for int64 indices, rather than again for uint64
+    (measured: 7-11 % less compile time for the voxelizer, fills and rays)."""
     return ParallelDriver(_compile(fn, parallel=True))
 
 

@@ -25,7 +25,8 @@ PARITY_ROWS = 8      # pixel rows per parity work item
 
 @pjit
 def _parity_counts(verts, faces, axis, na, counts):
-    for f in prange(faces.shape[0]):
+    for f_ in prange(faces.shape[0]):
+        f = np.int64(f_)
         counts[f] = KF.parity_item_count(verts, faces, f, axis, na, PARITY_ROWS)
 
 
@@ -38,14 +39,16 @@ def parity_items(verts, faces, axis, na):
 
 @pjit
 def _parity_flips(verts, faces, item_face, item_piece, axis, words, above, na, nb, nc):
-    for t in prange(item_face.shape[0]):
+    for t_ in prange(item_face.shape[0]):
+        t = np.int64(t_)
         KF.parity_rows(verts, faces, item_face[t], item_piece[t], PARITY_ROWS, axis,
                        words, above, na, nb, nc)
 
 
 @pjit
 def _prefix_z(words, above, nz, odd):
-    for i in prange(words.shape[0]):
+    for i_ in prange(words.shape[0]):
+        i = np.int64(i_)
         s = 0
         for j in range(words.shape[1]):
             s += KF.column_prefix_xor(words, i, j, nz, above)
@@ -58,7 +61,8 @@ def _prefix_xy(words, above, nz, odd, axis):
     of each plane p (p = j along x, i along y), then ``odd[p]`` the number
     of them crossed an odd number of times."""
     n = words.shape[1] if axis == 0 else words.shape[0]
-    for p in prange(n):
+    for p_ in prange(n):
+        p = np.int64(p_)
         for w in range(words.shape[2]):
             if axis == 0:
                 KF.prefix_x(words, p, w)
@@ -90,7 +94,8 @@ def parity(verts, faces, shape, axis, device="cpu"):
 
 @pjit
 def _majority(a, b, c, out):
-    for i in prange(a.shape[0]):
+    for i_ in prange(a.shape[0]):
+        i = np.int64(i_)
         for j in range(a.shape[1]):
             for w in range(a.shape[2]):
                 out[i, j, w] = KF.majority3(a[i, j, w], b[i, j, w], c[i, j, w])
@@ -105,7 +110,8 @@ def majority(a, b, c):
 @pjit
 def _winding(verts, faces, words, nz, threshold):
     nx, ny, nw = words.shape
-    for col in prange(nx * ny):
+    for col_ in prange(nx * ny):
+        col = np.int64(col_)
         i = col // ny
         j = col % ny
         for w in range(nw):
@@ -129,7 +135,8 @@ def _winding_fast(words, amb, c0, c1, lanes, nz, col_start, rec_d, rec_s, rec_lo
     """Columns c0 .. c1-1, interleaved over ``lanes`` (columns near the
     cap cost more than the others: interleaving spreads them)."""
     ny, nw = words.shape[1], words.shape[2]
-    for lane in prange(lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
         for col in range(c0 + lane, c1, lanes):
             i = col // ny
             j = col % ny
@@ -141,7 +148,8 @@ def _winding_fast(words, amb, c0, c1, lanes, nz, col_start, rec_d, rec_s, rec_lo
 @pjit
 def _winding_voxels(verts, faces, idx, words, threshold):
     """The exact sum at the voxels ``idx`` (K, 3), set where ``|w| >= threshold``."""
-    for p in prange(idx.shape[0]):
+    for p_ in prange(idx.shape[0]):
+        p = np.int64(p_)
         i, j, k = idx[p, 0], idx[p, 1], idx[p, 2]
         if abs(KF.winding_number(verts, faces, i + 0.5, j + 0.5, k + 0.5)) >= threshold:
             atomic_or(words, i, j, k >> 5, 1 << (k & 31))
@@ -185,7 +193,8 @@ def winding(verts, faces, shape, device="cpu", threshold=0.5, beta=2.0, progress
 
 @pjit
 def _flood_sweep(outside, solid, nz, changed):
-    for i in prange(outside.shape[0]):
+    for i_ in prange(outside.shape[0]):
+        i = np.int64(i_)
         c = 0
         for j in range(outside.shape[1]):
             c |= KF.flood_column(outside, solid, i, j, nz)
@@ -206,7 +215,8 @@ def exterior(solid_words, nz):
 
 @pjit
 def _enclosed(solid, outside, nz, out):
-    for i in prange(solid.shape[0]):
+    for i_ in prange(solid.shape[0]):
+        i = np.int64(i_)
         for j in range(solid.shape[1]):
             for w in range(solid.shape[2]):
                 out[i, j, w] = (~(solid[i, j, w] | outside[i, j, w])) & KF.tail_mask(nz, w)
@@ -249,7 +259,8 @@ def invert(a, nz):
 def _resample(src, snz, out, tnz, sx, ox, sy, oy, sz, oz, rule):
     snx, sny, _ = src.shape
     nx, ny, nw = out.shape
-    for col in prange(nx * ny):
+    for col_ in prange(nx * ny):
+        col = np.int64(col_)
         i = col // ny
         j = col % ny
         for w in range(nw):
@@ -268,7 +279,8 @@ def resample(src, src_shape, dst_shape, scale, offset, rule):
 
 @pjit
 def _edt_z(words, out, nz, hz, invert):
-    for i in prange(words.shape[0]):
+    for i_ in prange(words.shape[0]):
+        i = np.int64(i_)
         for j in range(words.shape[1]):
             KD.column_z(words, out, i, j, nz, hz, invert)
 
@@ -280,7 +292,8 @@ def _edt_xy(out, h, axis):
     nx, ny, nz = out.shape
     planes = ny if axis == 0 else nx
     n = nx if axis == 0 else ny
-    for p in prange(planes):
+    for p_ in prange(planes):
+        p = np.int64(p_)
         v = np.empty(n, np.int64)
         z = np.empty(n + 1, np.float64)
         f = np.empty(n, np.float64)
@@ -301,7 +314,8 @@ def squared_edt(words, shape, pitch, invert=False):
 @pjit
 def _finish(sq_out, sq_in, signed, max_distance):
     nx, ny, nz = sq_out.shape
-    for i in prange(nx):
+    for i_ in prange(nx):
+        i = np.int64(i_)
         for j in range(ny):
             for k in range(nz):
                 sq_out[i, j, k] = KD.finish(sq_out[i, j, k], sq_in[i, j, k], signed, max_distance)
@@ -310,7 +324,8 @@ def _finish(sq_out, sq_in, signed, max_distance):
 @pjit
 def _quantize(d, step, out):
     nx, ny, nz = d.shape
-    for i in prange(nx):
+    for i_ in prange(nx):
+        i = np.int64(i_)
         for j in range(ny):
             for k in range(nz):
                 out[i, j, k] = KD.quantize(d[i, j, k], step)
@@ -334,7 +349,8 @@ def distance_field(words, shape, pitch, signed, max_distance, step):
 @pjit
 def _collide_same(a0, abuf, b0, bbuf, table, ls, items, lanes, stack_len, found, want, contacts,
                   counts):
-    for lane in prange(lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
         stack = np.empty(stack_len, np.int64)
         n = 0
         for item in range(lane, items, lanes):
@@ -388,7 +404,8 @@ def _collide_same_serial(a0, abuf, b0, bbuf, table, ls, items, stack, found, con
 def _collide_rigid(a0, abuf, atable, aorigin, apitch, b0, bbuf, btable, borigin, bpitch, R, t,
                    slack, pairs, n_pairs, lanes, stack_len, found, want, acontacts, bcontacts,
                    counts):
-    for lane in prange(lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
         stack = np.empty(stack_len, np.int64)
         n = 0
         for item in range(lane, n_pairs, lanes):

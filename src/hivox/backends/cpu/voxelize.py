@@ -27,14 +27,16 @@ BLOCK = 256         # consecutive work items a lane takes at a time
 
 @pjit
 def _item_counts(verts, faces, nx, i0, i1, counts):
-    for f in prange(faces.shape[0]):
+    for f_ in prange(faces.shape[0]):
+        f = np.int64(f_)
         r0, r1 = R.window_rows(verts, faces, f, nx, i0, i1)
         counts[f] = 0 if r0 > r1 else (r1 - r0) // ROWS_PER_ITEM + 1
 
 
 @pjit
 def _expand_items(offsets, item_face, item_piece):
-    for f in prange(offsets.shape[0] - 1):
+    for f_ in prange(offsets.shape[0] - 1):
+        f = np.int64(f_)
         for p in range(offsets[f + 1] - offsets[f]):
             item_face[offsets[f] + p] = f
             item_piece[offsets[f] + p] = p
@@ -105,7 +107,8 @@ def _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny
 @pjit
 def _voxelize_grid_items(verts, faces, item_face, item_piece, words, nz, method,
                          uv, alpha, threshold, use_alpha, lanes):
-    for lane in prange(lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
         _grid_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
                    uv, alpha, threshold, use_alpha)
 
@@ -113,7 +116,8 @@ def _voxelize_grid_items(verts, faces, item_face, item_piece, words, nz, method,
 @pjit
 def _voxelize_window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
                            method, uv, alpha, threshold, use_alpha, lanes):
-    for lane in prange(lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
         _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
                      i0, j0, k0, method, uv, alpha, threshold, use_alpha)
 
@@ -155,7 +159,8 @@ def voxelize_window(verts, faces, words, shape, start, method, uv=None, alpha=No
 
 @pjit
 def _point_indices(points, nx, ny, nz, out):
-    for p in prange(points.shape[0]):
+    for p_ in prange(points.shape[0]):
+        p = np.int64(p_)
         out[p, 0] = R.depth_index(points[p, 0], nx)
         out[p, 1] = R.depth_index(points[p, 1], ny)
         out[p, 2] = R.depth_index(points[p, 2], nz)
@@ -186,7 +191,8 @@ def voxelize_points(points, words, shape):
 
 @pjit
 def _to_grid_units(points, origin, pitch, out):
-    for p in prange(points.shape[0]):
+    for p_ in prange(points.shape[0]):
+        p = np.int64(p_)
         for a in range(3):
             out[p, a] = (points[p, a] - origin[a]) / pitch[a]
 

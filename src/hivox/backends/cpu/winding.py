@@ -279,7 +279,8 @@ def _node(tris, s0, cnt, row):
 
 @pjit
 def _nodes(tris, links, nodes):
-    for nd in prange(links.shape[0]):
+    for nd_ in prange(links.shape[0]):
+        nd = np.int64(nd_)
         _node(tris, links[nd, KW.L_START], links[nd, KW.L_COUNT], nodes[nd])
 
 
@@ -304,7 +305,8 @@ def build_tree(verts, cap_faces):
 
 @pjit
 def _item_counts(verts, faces, nx, counts):
-    for f in prange(faces.shape[0]):
+    for f_ in prange(faces.shape[0]):
+        f = np.int64(f_)
         counts[f] = KF.parity_item_count(verts, faces, f, 2, nx, ROWS)
 
 
@@ -312,7 +314,8 @@ def _item_counts(verts, faces, nx, counts):
 def _records(verts, faces, signed, item_face, item_piece, shape, delta, offsets, rec_col, rec_d,
              rec_s, rec_lo, rec_hi, write):
     nx, ny, nz = shape[0], shape[1], shape[2]
-    for t in prange(item_face.shape[0]):
+    for t_ in prange(item_face.shape[0]):
+        t = np.int64(t_)
         f = item_face[t]
         n = KW.crossing_rows(verts, faces, f, item_piece[t], ROWS, signed[f], nx, ny, nz, delta,
                              rec_col, rec_d, rec_s, rec_lo, rec_hi, offsets[t], write)

@@ -15,7 +15,8 @@ from .voxelize import voxel_indices
 def mip_xy(src, dst):
     """dst column (I, J) = OR of src columns (2I..2I+1, 2J..2J+1): the
     paper's column-preserving mip step (Figure 4a)."""
-    for I in prange(dst.shape[0]):
+    for I_ in prange(dst.shape[0]):
+        I = np.int64(I_)
         for J in range(dst.shape[1]):
             for w in range(src.shape[2]):
                 dst[I, J, w] = column_or_2x2(src, I, J, w)
@@ -25,7 +26,8 @@ def mip_xy(src, dst):
 def mip_xyz(src, dst):
     """dst voxel (I, J, K) = OR of the 2x2x2 src voxels below it: the xy OR of
     mip_xy followed by OR-ing bit pairs within the words (Figure 4b)."""
-    for I in prange(dst.shape[0]):
+    for I_ in prange(dst.shape[0]):
+        I = np.int64(I_)
         for J in range(dst.shape[1]):
             for W in range(dst.shape[2]):
                 dst[I, J, W] = octree_word(src, I, J, W)
@@ -36,7 +38,8 @@ def mip_xyz(src, dst):
 @pjit
 def _row_counts(words):
     out = np.zeros(words.shape[0], np.int64)
-    for i in prange(words.shape[0]):
+    for i_ in prange(words.shape[0]):
+        i = np.int64(i_)
         s = 0
         for j in range(words.shape[1]):
             for w in range(words.shape[2]):
@@ -51,7 +54,8 @@ def count(words):
 
 @pjit
 def _fill_indices(words, starts, out):
-    for i in prange(words.shape[0]):
+    for i_ in prange(words.shape[0]):
+        i = np.int64(i_)
         p = starts[i]
         for j in range(words.shape[1]):
             for w in range(words.shape[2]):
@@ -80,7 +84,8 @@ def indices(words):
 
 @pjit
 def _lookup(words, idx, out):
-    for p in prange(idx.shape[0]):
+    for p_ in prange(idx.shape[0]):
+        p = np.int64(p_)
         i, j, k = idx[p, 0], idx[p, 1], idx[p, 2]
         if i < 0 or j < 0 or k < 0:
             out[p] = False
