@@ -142,14 +142,15 @@ def _path_key(path):
     return os.path.normcase(os.path.realpath(os.fspath(path)))
 
 
-def input_overwritten(outputs, inputs):
+def input_overwritten(outputs: Iterable[PathLike | None],
+                      inputs: Iterable[PathLike | None]) -> tuple[str, str] | None:
     """``(output, input)`` of the first output that is the same file as an
     input, else None: the same inode for files that exist, the same
     normalized real path otherwise (the planned outputs of a batch, not yet
     written).  ``None`` entries are skipped.  The writers that take inputs
     (the ``hivox`` command, :func:`hivox.batch.voxelize_many`) refuse such an
     output before anything runs."""
-    known = {}
+    known: dict[object, PathLike] = {}
     for src in inputs:
         if src is None:
             continue
@@ -176,7 +177,7 @@ def input_overwritten(outputs, inputs):
     return None
 
 
-def check_target(path, name="path"):
+def check_target(path: PathLike, name: str = "path") -> str:
     """Raise before any work when ``path`` cannot be written: its folder is
     missing (``FileNotFoundError``) or it is a folder (``IsADirectoryError``),
     naming the argument ``name``."""
