@@ -21,11 +21,25 @@ Fill modes (``fill=``)
 ``"vote"``
     The parity along x, y and z, and the majority of the three: a crack that
     breaks one line leaves the other two right (for meshes with small holes).
+    A voxel whose lines cross holes along two of the three axes is still
+    wrong, so a mesh that is not closed is reported as for parity (a
+    :class:`NotWatertightWarning`; its count of odd lines adds the three
+    axes).
 ``"winding"``
     The generalized winding number (Jacobson et al. 2013) at every voxel
-    centre, inside where ``|w| >= 0.5``: robust to holes, duplicated faces and
-    self-intersections, but O(voxels x triangles): much slower, meant for
-    small grids or small broken meshes.
+    centre, inside where ``|w| >= 0.5``: robust to holes, duplicated faces,
+    open sheets and self-intersecting soups.  Every voxel gets the decision
+    of the exact sum of the triangles' solid angles, without summing them
+    all at every centre: the mesh is closed by small caps over its boundary
+    loops, the closed part is an exact signed crossing count along the
+    columns, and the caps' winding number is the fast winding number of
+    Barill et al. (2018) with a proven error bound; the few voxels the bound
+    leaves undecided, and those within 1e-4 voxel of the mesh, are summed
+    exactly (see :mod:`hivox._kernels.winding`).  A closed mesh costs about
+    what parity does; holes add the caps' tree walk near them; a soup of
+    loose triangles is all cap, hence the slowest case.  Runs expected to
+    take more than a few seconds show a progress bar (with tqdm installed;
+    otherwise one line with the estimate).
 ``"flood"``
     Everything the conservative surface encloses: the voxels not reachable
     from outside the grid through unset voxels (6-connected).  Also fills
@@ -36,11 +50,18 @@ A voxel centre exactly on the mesh is classified by a fixed perturbation
 (``voxelize(fill=...)``) such voxels are set anyway.
 """
 
+from __future__ import annotations
+
+import sys
+import time
 import warnings
+from typing import Any
 
 import numpy as np
 
 from .. import _devices
+from .._optional import require
+from .._typing import ArrayLike, Device, Fill, LatticeLike, Mesh, NDArray, Resolution, Shape, Words
 from .._inputs import as_faces, as_points, check_out_placement, is_gpu_array, place
 from ..io.mesh import load_mesh
 from ..grid import BitGrid
@@ -49,10 +70,11 @@ FILLS = ("parity", "vote", "winding", "flood")
 
 
 class NotWatertightWarning(UserWarning):
-    """A mesh given to ``fill="parity"`` is not closed: its fill may be wrong."""
+    """A mesh given to ``fill="parity"`` or ``"vote"`` is not closed: its
+    fill may be wrong."""
 
 
-def check_fill(fill, vertices=None, faces=None):
+def check_fill(fill: Fill | None, vertices: object = None, faces: object = None) -> Fill | None:
     """Validate ``fill`` (None or one of :data:`FILLS`); a solid fill needs
     the mesh in host memory (GPU-resident meshes voxelize as surfaces)."""
     if fill is not None and fill not in FILLS:
@@ -64,7 +86,7 @@ def check_fill(fill, vertices=None, faces=None):
     return fill
 
 
-def open_edges(faces):
+def open_edges(faces: ArrayLike) -> NDArray[np.int64]:
     """(E, 2) int64 vertex pairs of the edges used by an ODD number of faces.
 
     Empty for a closed mesh in the sense parity needs (every edge shared by
@@ -84,22 +106,27 @@ def open_edges(faces):
     return np.stack([odd // n, odd % n], axis=1)
 
 
-def _report_open(faces, odd_lines, fill):
+def _report_open(faces: NDArray[np.int64], odd_lines: int, fill: Fill) -> None:
     n_open = open_edges(faces).shape[0]
     if n_open == 0 and odd_lines == 0:
         return
-    warnings.warn(
-        f"the mesh is not watertight: {n_open} edge(s) are used by an odd number of faces, "
-        f"and {odd_lines} column line(s) of the grid cross it an odd number of times (their "
-        f"fill={fill!r} is unreliable); use fill='vote' for small cracks, 'winding' or 'flood' "
-        f"for broken meshes", NotWatertightWarning, stacklevel=4)
+    if fill == "vote":
+        what = (f"{odd_lines} lines of the grid along x, y and z cross it an odd number of "
+                f"times; fill='vote' is wrong where two of a voxel's three lines do")
+        advice = "use 'winding' or 'flood' for broken meshes"
+    else:
+        what = (f"{odd_lines} column line(s) of the grid cross it an odd number of times (their "
+                f"fill={fill!r} is unreliable)")
+        advice = "use fill='vote' for small cracks, 'winding' or 'flood' for broken meshes"
+    warnings.warn(f"the mesh is not watertight: {n_open} edge(s) are used by an odd number of "
+                  f"faces, and {what}; {advice}", NotWatertightWarning, stacklevel=4)
 
 
-def interior_words(grid, verts_gu, faces, fill):
+def interior_words(grid: BitGrid, verts_gu: Any, faces: NDArray[np.int64], fill: Fill) -> Words:
     """Words (on ``grid.device``) of the voxels of ``grid``'s placement whose
     centre is inside the mesh (vertices in grid units) by ``fill``; for
-    "flood", ``grid`` must hold the surface.  Warns for parity on an open
-    mesh."""
+    "flood", ``grid`` must hold the surface.  Warns for parity and vote on
+    an open mesh."""
     apps = _devices.apps(grid.device)
     shape = grid.shape
     if fill == "parity":
@@ -107,19 +134,70 @@ def interior_words(grid, verts_gu, faces, fill):
         _report_open(faces, odd, fill)
         return words
     if fill == "vote":
-        votes = [apps.parity(verts_gu, faces, shape, axis, grid.device)[0] for axis in (0, 1, 2)]
-        return apps.majority(*votes)
+        votes = [apps.parity(verts_gu, faces, shape, axis, grid.device) for axis in (0, 1, 2)]
+        _report_open(faces, sum(int(odd) for _, odd in votes), fill)
+        return apps.majority(*(words for words, _ in votes))
     if fill == "winding":
-        return apps.winding(verts_gu, faces, shape, grid.device)
+        return apps.winding(verts_gu, faces, shape, grid.device, progress=Progress(shape))
     outside, _ = apps.exterior(grid.words, shape[2])
     return apps.enclosed(grid.words, outside, shape[2])
 
 
-def _grid_units(vertices, grid):
+class Progress:
+    """Progress of a long solid fill, ``progress(done, total)`` after each
+    chunk of columns: silent while the run is expected to be short; once the
+    rate of the chunks after the first (which carries any JIT compile, left
+    out of the estimate) puts the rest of the run above :attr:`after`
+    seconds, a tqdm bar on stderr (when tqdm is installed) or one line with
+    the estimate."""
+
+    after = 3.0
+    label: str
+    first: tuple[float, int] | None     # (time, done) after the first chunk
+    bar: Any                            # the tqdm bar, once shown
+    told: bool
+
+    def __init__(self, shape: Shape, what: str = "fill='winding'") -> None:
+        self.label = f"{what} on {shape[0]}x{shape[1]}x{shape[2]}"
+        self.first = None
+        self.bar = None
+        self.told = False
+
+    def __call__(self, done: int, total: int, exact: object = None) -> None:
+        now = time.perf_counter()
+        if exact is not None:
+            if self.bar is not None:
+                self.bar.close()
+            return
+        if self.first is None:
+            self.first = (now, done)
+            return
+        t1, d1 = self.first
+        if self.bar is None and not self.told and done > d1 and now > t1:
+            left = (total - done) * (now - t1) / (done - d1)
+            if now - t1 + left > self.after:
+                self._open(done, total, left)
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+
+    def _open(self, done: int, total: int, left: float) -> None:
+        try:
+            tqdm = require("tqdm", "the progress bar").tqdm
+        except ImportError as exc:
+            print(f"hivox: {self.label}: about {left:.0f} s left ({str(exc).split(': ', 1)[1]} "
+                  "for a progress bar)", file=sys.stderr)
+            self.told = True
+            return
+        self.bar = tqdm(total=total, initial=done, unit="column", desc=self.label,
+                        file=sys.stderr, leave=False, dynamic_ncols=True)
+
+
+def _grid_units(vertices: NDArray[np.float64], grid: BitGrid) -> Any:
     return _devices.backend(grid.device).to_grid_units(vertices, grid.origin, grid.pitch)
 
 
-def fill_into(grid, vertices, faces, fill):
+def fill_into(grid: BitGrid, vertices: NDArray[np.float64], faces: NDArray[np.int64],
+              fill: Fill | None) -> BitGrid:
     """OR the interior by ``fill`` into ``grid`` (which holds the surface):
     the dispatch of ``voxelize(..., fill=...)``.  ``vertices`` in world units."""
     if fill is None:
@@ -131,8 +209,10 @@ def fill_into(grid, vertices, faces, fill):
     return grid
 
 
-def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resolution=None,
-             pitch=None, bounds=None, device="cpu"):
+def interior(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *, fill: Fill = "parity",
+             like: BitGrid | None = None, resolution: Resolution | None = None,
+             pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+             device: Device = "cpu", lattice: LatticeLike | None = None) -> BitGrid:
     """The voxels whose centre lies inside the mesh, without the surface.
 
     Parameters
@@ -144,8 +224,8 @@ def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resoluti
         first and returns what it encloses, minus the surface).
     like : BitGrid, optional
         Use this grid's placement (and device) instead of ``resolution`` /
-        ``pitch`` / ``bounds``.
-    resolution, pitch, bounds, device
+        ``pitch`` / ``bounds`` / ``lattice``.
+    resolution, pitch, bounds, device, lattice
         As in :func:`hivox.voxelize`.
 
     Returns
@@ -161,10 +241,13 @@ def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resoluti
         if not isinstance(like, BitGrid):
             raise TypeError(f"`like` must be a hivox.BitGrid, got {type(like).__name__}")
         check_out_placement(resolution, pitch, bounds, "like")
+        if lattice is not None:
+            raise ValueError("`like` fixes the placement: leave `lattice` unset")
         shape, origin, p, device = like.shape, like.origin, like.pitch, like.device
     else:
         device = _devices.backend(device).require("apps", "solid fill").name
-        shape, origin, p = place(vertices, resolution=resolution, pitch=pitch, bounds=bounds)
+        shape, origin, p = place(vertices, resolution=resolution, pitch=pitch, bounds=bounds,
+                                 lattice=lattice)
     grid = BitGrid.empty(shape, origin, p, device=device)
     if fill == "flood":         # the conservative surface first: what it encloses
         _devices.backend(device).voxelize_triangles_into(
@@ -175,7 +258,7 @@ def interior(mesh_or_vertices, faces=None, *, fill="parity", like=None, resoluti
     return BitGrid(words, shape, origin, p, device=device)
 
 
-def fill_enclosed(grid):
+def fill_enclosed(grid: BitGrid) -> BitGrid:
     """``grid`` plus every voxel it encloses: the unset voxels not reachable
     from outside the grid through unset voxels (6-connected flood from the
     grid's faces).  Turns a closed surface shell into a solid; holes in the

@@ -5,11 +5,15 @@ extension  read    write  what
 =========  ======  =====  ============================================================
 .npz       yes     yes    hivox's own: packed words + shape, origin, pitch (lossless)
 .binvox    yes     yes    Patrick Min's binvox (ShapeNet); cubic grids only
-.vox       yes     yes    MagicaVoxel; > 256 per axis split into scene-graph models
-.ply       yes     yes    voxel centres as a point cloud (placement in comments)
-.obj       yes     yes    voxel-face surface mesh, interior faces removed (trimesh)
-.glb       yes     yes    the same mesh as binary glTF (trimesh)
-.stl       yes     yes    the same mesh as binary STL (trimesh)
+.vox       yes     yes    MagicaVoxel; one plain model up to 256 per axis, larger grids
+                          split into models placed by a scene graph
+.ply       yes     yes    voxel centres as a point cloud (placement in comments);
+                          ``surface=True``: the voxel-face mesh below
+.obj       yes     yes    voxel-face surface mesh: closed, outward, 2-manifold (vertices
+                          split where voxels touch only along an edge or at a corner);
+                          placement in comments
+.glb       yes     yes    the same mesh as binary glTF; placement in the scene extras
+.stl       yes     yes    the same mesh as binary STL; placement in the 80-byte header
 .npy       yes     yes    dense bool (nx, ny, nz) array
 .tif       yes     yes    dense uint8 z-stack (tifffile, optional)
 .nrrd      yes     yes    dense uint8 volume with placement (pynrrd, optional)
@@ -19,12 +23,20 @@ Formats that do not store a placement (``.vox``, ``.npy``, ...) load with
 origin 0 and pitch 1; ``load(path, origin=..., pitch=...)`` sets one.
 """
 
+from __future__ import annotations
+
 import inspect
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
 from . import FormatError
+from .._typing import ArrayLike, PathLike
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
 
 
 @dataclass(frozen=True)
@@ -33,28 +45,28 @@ class Format:
     strings inside :mod:`hivox.io`, imported only when used."""
 
     name: str
-    extensions: tuple
+    extensions: tuple[str, ...]
     reader: str
     writer: str
     description: str
     lossless: bool = True
-    needs: tuple = field(default_factory=tuple)
+    needs: tuple[str, ...] = field(default_factory=tuple)
 
-    def _resolve(self, target):
+    def _resolve(self, target: str) -> Callable[..., Any]:
         module, func = target.split(":")
         return getattr(import_module(f"hivox.io.{module}"), func)
 
-    def read(self, path, **options):
+    def read(self, path: PathLike, **options: Any) -> BitGrid:
         return self._resolve(self.reader)(path, **options)
 
-    def write(self, grid, path, **options):
+    def write(self, grid: BitGrid, path: PathLike, **options: Any) -> None:
         return self._resolve(self.writer)(grid, path, **options)
 
 
-FORMATS = {}
+FORMATS: dict[str, Format] = {}   # extension (lower case, with the dot) -> its format
 
 
-def register(fmt):
+def register(fmt: Format) -> Format:
     """Add a :class:`Format` (later registrations win for an extension)."""
     for ext in fmt.extensions:
         FORMATS[ext.lower()] = fmt
@@ -66,12 +78,12 @@ register(Format("npz", (".npz",), "npz:load_npz", "npz:save_npz",
 register(Format("binvox", (".binvox",), "binvox:read_binvox", "binvox:write_binvox",
                 "binvox (Patrick Min); cubic grids"))
 register(Format("vox", (".vox",), "vox:read_vox", "vox:write_vox",
-                "MagicaVoxel .vox", lossless=False))
+                "MagicaVoxel .vox (plain up to 256 per axis, else a scene graph)", lossless=False))
 register(Format("ply", (".ply",), "ply:read_ply", "ply:write_ply",
-                "voxel centres as a point cloud"))
+                "voxel centres as a point cloud (surface=True: the voxel-face mesh)"))
 for _ext in (".obj", ".glb", ".stl"):
     register(Format(_ext[1:], (_ext,), "meshes:read_voxel_mesh", "meshes:write_voxel_mesh",
-                    f"voxel-face surface mesh ({_ext[1:]}, through trimesh)", needs=("trimesh",)))
+                    f"closed, manifold voxel-face surface mesh ({_ext[1:]})", needs=("trimesh",)))
 register(Format("npy", (".npy",), "dense:read_npy", "dense:write_npy",
                 "dense bool (nx, ny, nz) array", lossless=False))
 register(Format("tif", (".tif", ".tiff"), "dense:read_tif", "dense:write_tif",
@@ -80,7 +92,7 @@ register(Format("nrrd", (".nrrd",), "dense:read_nrrd", "dense:write_nrrd",
                 "dense uint8 volume (pynrrd)", needs=("pynrrd",)))
 
 
-def format_for(path, format=None):
+def format_for(path: PathLike, format: str | None = None) -> Format:
     """The :class:`Format` for ``path`` (by extension) or for the name
     ``format`` ("binvox", ".binvox", ...)."""
     if format is not None:
@@ -97,7 +109,7 @@ def format_for(path, format=None):
     return FORMATS[ext]
 
 
-def names():
+def names() -> list[str]:
     """Format names, in registration order, without duplicates."""
     seen = []
     for fmt in FORMATS.values():
@@ -106,11 +118,12 @@ def names():
     return seen
 
 
-def save(grid, path, *, format=None, **options):
+def save(grid: BitGrid, path: PathLike, *, format: str | None = None, **options: Any) -> str:
     """Write ``grid`` to ``path`` in the format its extension names (or
     ``format``), atomically: an interrupted save never leaves a truncated file
     where a good one was.  ``options`` go to the format's writer (for example
-    ``compress=False`` for .npz, ``color=(r, g, b)`` for .vox).
+    ``compress=False`` for .npz, ``color=(r, g, b)`` for .vox, ``surface=True``
+    for the voxel-face mesh as .ply).
 
     Returns the path written.
     """
@@ -122,7 +135,8 @@ def save(grid, path, *, format=None, **options):
     return os.fspath(path)
 
 
-def load(path, *, format=None, origin=None, pitch=None, **options):
+def load(path: PathLike, *, format: str | None = None, origin: ArrayLike | None = None,
+         pitch: ArrayLike | None = None, **options: Any) -> BitGrid:
     """Read a grid from ``path`` (format by extension, or ``format``).
 
     ``origin`` / ``pitch`` replace the file's placement (useful for formats

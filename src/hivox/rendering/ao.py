@@ -173,7 +173,7 @@ class AOScene(VoxelScene):
 def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,
                       method=DEFAULT_METHOD, bias=None, device="cpu",
                       image_size=DEFAULT_IMAGE_SIZE, seed=0, ground=True, camera=None, grid=None,
-                      output=None, return_info=False, **shading):
+                      output=None, return_info=False, up="z", **shading):
     """Render the ambient occlusion of a mesh through its voxel hierarchy.
 
     Parameters
@@ -185,7 +185,7 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
     max_distance : float, optional
         Length of the rays (world units); default half the object's
         bounding radius.
-    resolution, method, bias, device, image_size, seed, ground, camera, grid
+    resolution, method, bias, device, image_size, seed, ground, camera, grid, up
         As in :func:`hivox.render_shadows` (``bias`` in voxels; the same
         defaults: the paper's voxels, 1.25 voxels).
     output : path, optional
@@ -206,7 +206,7 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
     t0 = time.perf_counter()
     scene = AOScene(mesh_or_scene, max_distance=max_distance, resolution=resolution,
                     method=method, bias=bias, device=device, image_size=image_size,
-                    ground=ground, camera=camera, grid=grid, **shading)
+                    ground=ground, camera=camera, grid=grid, up=up, **shading)
     image, ao = scene.render(rays, seed)
     seconds = dict(scene.seconds)
     seconds["total"] = time.perf_counter() - t0
