@@ -255,7 +255,7 @@ class VoxelScene:
     (``_pass``), its per-pixel state rows and its constants.
     """
 
-    STATE = None          # the name of the pass's per-pixel state rows in _kernels.vbuffer
+    STATE: str | None = None   # the name of the pass's per-pixel state rows in _kernels.vbuffer
 
     def __init__(self, mesh_or_scene, *, camera=None, resolution=128, method=DEFAULT_METHOD,
                  bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE, ground=True,

@@ -36,13 +36,15 @@ def pack(level_words, meta, total, origin, pitch, device="cpu", on_device=False)
 
 @pjit
 def _occluded(pyr, meta, top, nz, nw, origin, pitch, starts, ends, out):
-    for r in prange(starts.shape[0]):
+    for r_ in prange(starts.shape[0]):
+        r = np.int64(r_)
         out[r] = T.occluded_row(pyr, meta, top, nz, nw, origin, pitch, starts, ends, r)
 
 
 @pjit
 def _first_hit(pyr, meta, top, nz, nw, origin, pitch, origins, directions, t_max, t_out, vox):
-    for r in prange(origins.shape[0]):
+    for r_ in prange(origins.shape[0]):
+        r = np.int64(r_)
         hit, t, i, j, k = T.first_hit_row(pyr, meta, top, nz, nw, origin, pitch, origins,
                                           directions, t_max, r)
         t_out[r] = t
@@ -171,7 +173,8 @@ def _face(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width, height,
 
 @pjit
 def _raster_faces(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width, height, boxes):
-    for f in prange(faces.shape[0]):
+    for f_ in prange(faces.shape[0]):
+        f = np.int64(f_)
         _face(cam, verts, faces, uv, alpha, threshold, n_alpha, keys, width, height, boxes, f)
 
 
@@ -202,7 +205,8 @@ def _tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_entries, 
 @pjit
 def _raster_tiles(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_entries, tiles,
                   keys, width, height):
-    for t in prange(tiles):
+    for t_ in prange(tiles):
+        t = np.int64(t_)
         _tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_entries, t, keys,
               width, height)
 
@@ -252,7 +256,8 @@ def _shadow_pixel(pyr, meta, top, nz, nw, cam, light, light_g, verts, faces, uv,
 def _shadow_frame(pyr, meta, top, nz, nw, cam, light, light_g, verts, faces, uv, texture, colours,
                   keys, params, origin, pitch, width, height, spp, seed, state, image, visible,
                   next_keys, q0, q1):
-    for q in prange(q0, q1):
+    for q_ in prange(q0, q1):
+        q = np.int64(q_)
         _shadow_pixel(pyr, meta, top, nz, nw, cam, light, light_g, verts, faces, uv, texture,
                       colours, keys, params, origin, pitch, width, height, spp, seed, state,
                       image, visible, next_keys, q)
@@ -273,7 +278,8 @@ def _ao_pixel(pyr, meta, top, nz, nw, cam, verts, faces, uv, texture, colours, k
 @pjit
 def _ao_frame(pyr, meta, top, nz, nw, cam, verts, faces, uv, texture, colours, keys, params,
               origin, pitch, width, height, rays, seed, state, image, visible, next_keys, q0, q1):
-    for q in prange(q0, q1):
+    for q_ in prange(q0, q1):
+        q = np.int64(q_)
         _ao_pixel(pyr, meta, top, nz, nw, cam, verts, faces, uv, texture, colours, keys, params,
                   origin, pitch, width, height, rays, seed, state, image, visible, next_keys, q)
 
@@ -313,7 +319,8 @@ def ao_frame(buf, slot, p, cam, verts, faces, uv, texture, colours, params, widt
 @pjit
 def _compose(cam, light, verts, faces, uv, texture, colours, keys, params, width, height,
              vis, image):
-    for q in prange(width * height):
+    for q_ in prange(width * height):
+        q = np.int64(q_)
         V.compose_pixel(cam, light, verts, faces, uv, texture, colours, keys, params, width,
                         height, vis, q, image)
 
@@ -330,7 +337,8 @@ def compose(cam, light, verts, faces, uv, texture, colours, keys, params, width,
 @pjit
 def _shadow_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height,
                  spp, seed, pixels, points, normals, starts, ends, ends_world, lit):
-    for n in prange(pixels.shape[0]):
+    for n_ in prange(pixels.shape[0]):
+        n = np.int64(n_)
         V.pixel_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, width, height,
                      spp, seed, pixels[n], points, normals, starts, ends, ends_world, lit, n * spp)
 
@@ -357,7 +365,8 @@ def shadow_rays(cam, light, light_g, verts, faces, keys, params, origin, pitch, 
 @pjit
 def _ao_rays(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch, width, height,
              seed, pixels, rays, state, points, normals, starts, ends):
-    for n in prange(pixels.shape[0]):
+    for n_ in prange(pixels.shape[0]):
+        n = np.int64(n_)
         V.ao_pixel_rays(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch,
                         width, height, seed, pixels[n], rays, state, n, points, normals, starts,
                         ends, n * rays)
@@ -381,7 +390,8 @@ def ao_rays(cam, verts, faces, uv, texture, colours, keys, params, origin, pitch
 
 @pjit
 def _hemisphere(params, seed, normals, rays, out):
-    for p in prange(normals.shape[0]):
+    for p_ in prange(normals.shape[0]):
+        p = np.int64(p_)
         V.hemisphere_row(params, seed, normals, p, rays, out)
 
 
