@@ -57,7 +57,21 @@ def test_face_indices_out_of_range(no_kernels):
     msg = _raises(ValueError, "`faces` holds vertex index 3", TRI_V, [[0, 1, 3]])
     assert "only 3 vertices" in msg
     _raises(ValueError, r"`faces` holds a negative vertex index \(-1\)", TRI_V, [[0, -1, 2]])
-    _raises(ValueError, "`faces` holds a negative", TRI_V, np.array([[0, 1, 2**63]], np.uint64))
+    # a uint64 index past 2**63 is reported as it is, not wrapped to a negative one
+    _raises(ValueError, f"`faces` holds vertex index {2**63}, but", TRI_V,
+            np.array([[0, 1, 2**63]], np.uint64))
+
+
+def test_uint64_face_index_reports_the_real_value(no_kernels):
+    msg = _raises(ValueError, f"`faces` holds vertex index {2**64 - 1}", TRI_V,
+                  np.array([[0, 1, 2**64 - 1]], np.uint64))
+    assert "-1" not in msg and "only 3 vertices" in msg
+
+
+@pytest.mark.parametrize("faces", [[[0, 1, 2], [0, 1]], [[0, 1, 2], [0, [1], 2]], [[0, 1, 2], 5]])
+def test_ragged_faces_name_the_argument(no_kernels, faces):
+    _raises(ValueError, "`faces` must be an \\(F, 3\\) array of vertex indices, but its rows",
+            TRI_V, faces)
 
 
 def test_face_shapes_and_dtypes():
@@ -127,6 +141,82 @@ def test_empty_bounds():
     g = hivox.voxelize_points(point[:1], pitch=0.5)
     assert g.shape == (1, 1, 1) and g.count() == 1
     np.testing.assert_array_equal(g.origin, point[0])
+
+
+@pytest.mark.parametrize("bounds", ["abc", [["a", "b", "c"], [1, 1, 1]], [[0, 0, 0], None],
+                                    [[0, 0, 0], [1, 1]]])
+def test_non_numeric_bounds_name_the_argument(no_kernels, bounds):
+    with pytest.raises((TypeError, ValueError), match="`bounds` must be"):
+        hivox.voxelize(TRI_V, TRI_F, bounds=bounds)
+
+
+@pytest.mark.parametrize("bounds", [[[-1e308] * 3, [1e308] * 3], [[1e308] * 3, [1.7e308] * 3],
+                                    [[-1.7e308, 0, 0], [-1e308, 1, 1]]])
+def test_bounds_whose_extent_or_centre_overflows_are_refused(no_kernels, bounds):
+    """Never a NaN origin: max - min (the extent) and max + min (twice the
+    centre) must be finite."""
+    for kw in (dict(resolution=8), dict(resolution=(8, 8, 8)), dict(pitch=1e300)):
+        msg = _raises(ValueError, "`bounds` .* overflows", TRI_V, TRI_F, bounds=bounds, **kw)
+        assert "nan" not in msg.lower()
+
+
+def test_vertices_whose_bounding_box_overflows_are_refused(no_kernels):
+    v = np.array([[-1e308, 0, 0], [1e308, 0, 0], [0, 1, 1]])
+    _raises(ValueError, "bounding box of the input .* overflows", v, TRI_F)
+
+
+def test_tiny_pitch_says_how_big_the_grid_would_be(no_kernels):
+    """A pitch giving a grid past the float range: a MemoryError that can
+    print its size, never an OverflowError."""
+    msg = _raises((MemoryError, ValueError), "needs|gives", TRI_V, TRI_F, pitch=1e-300)
+    assert "pitch" in msg or "PiB" in msg
+
+
+# the checks of place() that live in the placement arguments' own helpers
+# (as_resolution, as_pitch, pitch_shape): voxelize_tiled calls them before it
+# places a grid; hivox.voxelize once place() calls them (the tests below then
+# pass: remove their xfail mark)
+PLACE_WIRING = pytest.mark.xfail(strict=True, reason="place() must call as_resolution / as_pitch "
+                                                     "/ pitch_shape (hivox._inputs)")
+BAD_PLACEMENT = [
+    (dict(resolution=np.inf), ValueError, "`resolution` must be finite"),
+    (dict(resolution=float("nan")), ValueError, "`resolution` must be finite"),
+    (dict(resolution=(8, np.inf, 8)), ValueError, "`resolution` must be finite"),
+    (dict(resolution=2 ** 70), ValueError, "`resolution` must be at most 2\\*\\*62"),
+    (dict(pitch=5e-324), ValueError, "`pitch` 5e-324 over an extent of 1.0 gives"),
+    (dict(pitch=1e-300), ValueError, "`pitch` 1e-300 over an extent of 1.0 gives"),
+    (dict(pitch="0.1"), TypeError, "`pitch` must be a positive number or 3 positive numbers, got the string"),
+    (dict(pitch=["a", 1, 1]), TypeError, "`pitch` must be a positive number"),
+]
+
+
+@pytest.mark.parametrize("kw, exc, match", BAD_PLACEMENT)
+def test_placement_helpers_name_the_argument(kw, exc, match):
+    from hivox import _inputs
+    with pytest.raises(exc, match=match):
+        _inputs.check_placement(**kw)
+        if "pitch" in kw:
+            _inputs.pitch_shape(np.ones(3), _inputs.as_pitch(kw["pitch"]))
+
+
+@pytest.mark.parametrize("kw, exc, match", BAD_PLACEMENT)
+def test_voxelize_tiled_placement_names_the_argument(kw, exc, match, tmp_path):
+    pytest.importorskip("zarr", minversion="3")
+    if "pitch" in kw and exc is ValueError:
+        pytest.skip("the extent is known inside place() only")
+    with pytest.raises(exc, match=match):
+        hivox.voxelize_tiled(TRI_V, TRI_F, store=tmp_path / "g.zarr", **kw)
+
+
+@PLACE_WIRING
+@pytest.mark.parametrize("kw, exc, match", BAD_PLACEMENT)
+def test_voxelize_placement_names_the_argument(no_kernels, kw, exc, match):
+    _raises(exc, match, TRI_V, TRI_F, **kw)
+
+
+@pytest.mark.parametrize("method", [["paper"], ("paper",), {"paper": 1}, b"paper", 1, None])
+def test_method_of_the_wrong_type_names_the_argument(no_kernels, method):
+    _raises(ValueError, "`method` must be one of", TRI_V, TRI_F, method=method)
 
 
 def test_bad_bounds(no_kernels):

@@ -18,7 +18,7 @@ import numpy as np
 
 from numba import prange
 
-from ._jit import pjit
+from ._jit import jit, pjit
 
 METHODS = {"conservative": 0, "paper": 1, "single-axis": 2}
 SAMPLING_METHODS = ("paper", "single-axis")
@@ -84,40 +84,158 @@ def finite_bounds(a, name):
 
 
 def as_faces(faces, n_vertices, name="faces"):
-    a = np.asarray(faces)
+    try:
+        a = np.asarray(faces)
+    except (ValueError, TypeError) as exc:   # ragged rows: NumPy refuses to make an array
+        raise ValueError(f"`{name}` must be an (F, 3) array of vertex indices, but its rows "
+                         f"differ in length or type ({exc})") from None
     if a.size == 0 and (a.ndim == 1 or (a.ndim == 2 and a.shape[1] == 3)):
         return np.zeros((0, 3), np.int64)    # no triangles (an empty list has dtype float)
     if a.dtype == object or not np.issubdtype(a.dtype, np.integer):
         raise TypeError(f"`{name}` must be integer vertex indices, got dtype {a.dtype}")
     if a.ndim != 2 or a.shape[1] != 3:
         raise ValueError(f"`{name}` must have shape (F, 3), got {a.shape}")
-    a = np.ascontiguousarray(a, dtype=np.int64)
     if a.size:
+        # the range on the given dtype, before the cast to int64 (which
+        # would wrap a uint64 index past 2**63 to a negative one)
         lo, hi = int(a.min()), int(a.max())
         if lo < 0:
             raise ValueError(f"`{name}` holds a negative vertex index ({lo})")
         if hi >= n_vertices:
             raise ValueError(f"`{name}` holds vertex index {hi}, but there are only {n_vertices} vertices")
-    return a
+    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 # --------------------------------------------------------------- placement
 
+def _numbers(value, name, what):
+    """``value`` as a float64 array; a TypeError naming ``name`` for
+    anything that is not numbers (strings, ragged lists, None...)."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"`{name}` must be {what}, got the string {value!r}")
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError):
+        raise TypeError(f"`{name}` must be {what}, got {value!r}") from None
+    if a.dtype == object or a.dtype.kind not in "biuf":
+        raise TypeError(f"`{name}` must be {what}, got {value!r}")
+    return a.astype(np.float64)
+
+
 def as_bounds(bounds, points):
-    """``bounds`` checked as a (2, 3) finite box, or the bounding box of
-    ``points`` (the unit cube when there are none)."""
+    """``bounds`` checked as a (2, 3) finite box whose extent and centre are
+    finite too, or the bounding box of ``points`` (the unit cube when there
+    are none)."""
     if bounds is None:
         if points.shape[0] == 0:
             return np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
-        return finite_bounds(points, "points")
-    b = np.asarray(bounds, dtype=np.float64)
-    if b.shape != (2, 3):
-        raise ValueError(f"`bounds` must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
-    if not np.all(np.isfinite(b)):
-        raise ValueError(f"`bounds` must be finite, got {b.tolist()}")
-    if np.any(b[1] < b[0]):
-        raise ValueError(f"`bounds` max must be >= min on every axis, got {b.tolist()}")
+        b = finite_bounds(points, "points")
+        name = "vertices"
+    else:
+        b = _numbers(bounds, "bounds", "[[xmin, ymin, zmin], [xmax, ymax, zmax]] numbers")
+        if b.shape != (2, 3):
+            raise ValueError(f"`bounds` must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
+        if not np.all(np.isfinite(b)):
+            raise ValueError(f"`bounds` must be finite, got {b.tolist()}")
+        if np.any(b[1] < b[0]):
+            raise ValueError(f"`bounds` max must be >= min on every axis, got {b.tolist()}")
+        name = "bounds"
+    with np.errstate(over="ignore"):
+        extent, mid = b[1] - b[0], b[1] + b[0]
+    if not (np.all(np.isfinite(extent)) and np.all(np.isfinite(mid))):
+        what = "`bounds`" if name == "bounds" else "the bounding box of the input (the default `bounds`)"
+        raise ValueError(f"{what} {b.tolist()} spans more than the largest float "
+                         f"(max - min or max + min overflows); give `bounds` within +-8.9e307")
     return b
+
+
+MAX_AXIS = 1 << 62          # voxels per axis: indices are int64
+
+
+def as_resolution(resolution):
+    """``resolution`` as an int (N^3 grid) or a 3-tuple of ints; a TypeError
+    or ValueError naming it otherwise (strings, fractions, infinities)."""
+    if isinstance(resolution, (str, bytes)):
+        raise TypeError(f"`resolution` must be a positive integer or 3 positive integers, "
+                        f"got {resolution!r}")
+    big = [r for r in (resolution if isinstance(resolution, (list, tuple)) else [resolution])
+           if isinstance(r, int) and not isinstance(r, bool) and r > MAX_AXIS]
+    if big:                                  # Python ints past int64: NumPy makes objects of them
+        raise ValueError(f"`resolution` must be at most 2**62 voxels per axis (hivox indexes "
+                         f"voxels with int64), got {resolution!r}")
+    try:
+        res = np.asarray(resolution)
+    except (ValueError, TypeError):
+        raise TypeError(f"`resolution` must be a positive integer or 3 positive integers, "
+                        f"got {resolution!r}") from None
+    if res.dtype.kind == "f" and not np.all(np.isfinite(res)):
+        raise ValueError(f"`resolution` must be finite, got {resolution!r}")
+    if res.dtype == object or not np.issubdtype(res.dtype, np.integer) and not (
+            np.issubdtype(res.dtype, np.floating) and np.all(res == np.round(res))):
+        raise TypeError(f"`resolution` must be a positive integer or 3 positive integers, "
+                        f"got {resolution!r}")
+    if res.ndim == 0:
+        n = int(res)
+        if n < 1:
+            raise ValueError(f"`resolution` must be positive, got {resolution!r}")
+        if n > MAX_AXIS:
+            raise ValueError(f"`resolution` must be at most 2**62 voxels per axis (hivox indexes "
+                             f"voxels with int64), got {resolution!r}")
+        return n
+    if res.shape != (3,) or np.any(res < 1):
+        raise ValueError(f"`resolution` must be a positive integer or 3 positive integers, "
+                         f"got {resolution!r}")
+    out = tuple(int(r) for r in res)
+    if max(out) > MAX_AXIS:
+        raise ValueError(f"`resolution` must be at most 2**62 voxels per axis (hivox indexes "
+                         f"voxels with int64), got {resolution!r}")
+    return out
+
+
+def as_pitch(pitch):
+    """``pitch`` as (3,) positive finite float64; a TypeError or ValueError
+    naming it otherwise."""
+    p = _numbers(pitch, "pitch", "a positive number or 3 positive numbers")
+    if p.ndim == 0:
+        p = np.full(3, float(p))
+    if p.shape != (3,) or not np.all(np.isfinite(p)) or np.any(p <= 0):
+        raise ValueError(f"`pitch` must be a positive number or 3 positive numbers, got {pitch!r}")
+    return p
+
+
+def pitch_shape(extent, pitch):
+    """The shape ``ceil(extent / pitch)`` (at least 1 per axis) of a grid of
+    voxels of ``pitch`` over ``extent``, in exact integers: a pitch so small
+    that the quotient overflows gives a (huge) shape, which the memory check
+    then refuses, never an OverflowError."""
+    from fractions import Fraction
+    shape = []
+    for e, h in zip(extent, pitch):
+        with np.errstate(over="ignore"):
+            q = float(e) / float(h)
+        if math.isfinite(q) and q < 2.0 ** 52:
+            shape.append(max(1, int(math.ceil(q - 1e-9))))
+        else:                                # exact: no float quotient to overflow
+            shape.append(max(1, math.ceil(Fraction(float(e)) / Fraction(float(h)))))
+    if max(shape) > MAX_AXIS:
+        axis = "xyz"[shape.index(max(shape))]
+        raise ValueError(f"`pitch` {float(pitch[shape.index(max(shape))])!r} over an extent of "
+                         f"{float(extent[shape.index(max(shape))])!r} gives about "
+                         f"2**{max(shape).bit_length() - 1} voxels along {axis}: more than the "
+                         f"2**62 per axis hivox can index; "
+                         f"give a larger `pitch`")
+    return tuple(shape)
+
+
+def check_placement(resolution=None, pitch=None):
+    """The placement arguments' types and ranges, checked before a grid is
+    placed (the messages :func:`place` gives for them, raised up front)."""
+    if resolution is not None and pitch is not None:
+        raise ValueError("give `resolution` or `pitch`, not both")
+    if resolution is not None:
+        as_resolution(resolution)
+    if pitch is not None:
+        as_pitch(pitch)
 
 
 def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True):
@@ -260,47 +378,285 @@ def words_nbytes(shape):
     return 4 * s[0] * s[1] * s[2]
 
 
-def available_memory():
-    """Bytes of memory available to allocate, from /proc/meminfo where the OS
-    has it, else total physical memory (None when unknown)."""
-    import os
+def _read(path):
     try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+        with open(path) as fh:
+            return fh.read()
     except OSError:
-        pass
-    try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
         return None
 
 
+def _proc_status(field):
+    """A ``kB`` field of /proc/self/status in bytes (None when unknown)."""
+    text = _read("/proc/self/status") or ""
+    for line in text.splitlines():
+        if line.startswith(field + ":"):
+            try:
+                return int(line.split()[1]) * 1024
+            except (IndexError, ValueError):
+                return None
+    return None
+
+
+def _cgroup_limits(root="/sys/fs/cgroup"):
+    """``(bytes left, where)`` of every cgroup memory limit above this
+    process: v2 ``memory.max`` minus the usage that cannot be reclaimed
+    (``memory.current`` less the inactive page cache of ``memory.stat``),
+    at each level of its cgroup path (a parent's limit binds too); v1
+    ``memory.limit_in_bytes`` minus ``memory.usage_in_bytes`` likewise."""
+    import os
+    out = []
+    text = _read("/proc/self/cgroup") or ""
+    v2, v1 = None, None
+    for line in text.splitlines():
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        if parts[0] == "0" and parts[1] == "":
+            v2 = parts[2]
+        elif "memory" in parts[1].split(","):
+            v1 = parts[2]
+
+    def levels(base, rel):
+        rel = (rel or "/").strip("/")
+        seen = []
+        while True:
+            folder = os.path.join(base, rel) if rel else base
+            if folder not in seen:
+                seen.append(folder)
+            if not rel:
+                break
+            rel = rel.rpartition("/")[0]
+        if base not in seen:
+            seen.append(base)
+        return seen
+
+    def stat_field(folder, name):
+        for line in (_read(os.path.join(folder, "memory.stat")) or "").splitlines():
+            k, _, v = line.partition(" ")
+            if k == name:
+                try:
+                    return int(v)
+                except ValueError:
+                    return 0
+        return 0
+
+    if v2 is not None or os.path.exists(os.path.join(root, "memory.max")):
+        for folder in levels(root, v2):
+            limit = (_read(os.path.join(folder, "memory.max")) or "").strip()
+            used = (_read(os.path.join(folder, "memory.current")) or "").strip()
+            if not limit or limit == "max" or not used:
+                continue
+            try:
+                left = int(limit) - (int(used) - stat_field(folder, "inactive_file"))
+            except ValueError:
+                continue
+            out.append((max(0, left), f"the cgroup limit ({folder}/memory.max)"))
+    base = os.path.join(root, "memory")
+    for folder in levels(base, v1) if os.path.isdir(base) else []:
+        limit = (_read(os.path.join(folder, "memory.limit_in_bytes")) or "").strip()
+        used = (_read(os.path.join(folder, "memory.usage_in_bytes")) or "").strip()
+        try:
+            limit, used = int(limit), int(used)
+        except ValueError:
+            continue
+        if limit >= 1 << 60:                 # "no limit" in cgroup v1
+            continue
+        left = limit - (used - stat_field(folder, "total_inactive_file"))
+        out.append((max(0, left), f"the cgroup limit ({folder}/memory.limit_in_bytes)"))
+    return out
+
+
+def memory_limits():
+    """Every limit on how much more this process can allocate, as
+    ``(bytes, what)`` pairs: the system's ``MemAvailable``, the cgroup
+    limits (:func:`_cgroup_limits`), ``RLIMIT_AS`` less the address space in
+    use, ``RLIMIT_DATA`` less the data in use."""
+    import os
+    out = []
+    meminfo = _read("/proc/meminfo")
+    if meminfo:
+        for line in meminfo.splitlines():
+            if line.startswith("MemAvailable:"):
+                out.append((int(line.split()[1]) * 1024, "the system's available memory"))
+                break
+    else:
+        try:
+            out.append((os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"),
+                        "the physical memory"))
+        except (ValueError, OSError, AttributeError):
+            pass
+    out += _cgroup_limits()
+    try:
+        import resource
+    except ImportError:
+        return out
+    for name, field, what in (("RLIMIT_AS", "VmSize", "the address-space limit (ulimit -v)"),
+                              ("RLIMIT_DATA", "VmData", "the data-size limit (ulimit -d)")):
+        lim = getattr(resource, name, None)
+        if lim is None:
+            continue
+        try:
+            soft, _ = resource.getrlimit(lim)
+        except (ValueError, OSError):
+            continue
+        if soft == resource.RLIM_INFINITY or soft < 0:
+            continue
+        used = _proc_status(field) or 0
+        out.append((max(0, soft - used), what))
+    return out
+
+
+def memory_limit():
+    """``(bytes, what)``: the smallest of :func:`memory_limits`, or
+    ``(None, None)`` when none is known."""
+    limits = memory_limits()
+    if not limits:
+        return None, None
+    return min(limits, key=lambda x: x[0])
+
+
+def available_memory():
+    """Bytes this process can still allocate: the smallest of the available
+    memory, the cgroup limits and the rlimits (None when unknown)."""
+    return memory_limit()[0]
+
+
 def human_bytes(n):
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if n < 1024 or unit == "PiB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
-        n /= 1024.0
+    """``12.5 GiB``, for any size (integer arithmetic: a size past the
+    float range is ``1.23E+290 PiB``, not an OverflowError)."""
+    n = int(n)
+    if n < 1024:
+        return f"{n} B"
+    for k, unit in enumerate(("KiB", "MiB", "GiB", "TiB"), start=1):
+        if n < 1024 ** (k + 1):
+            return f"{n / 1024 ** k:.1f} {unit}"
+    if n < 10 ** 300:
+        return f"{n / 1024 ** 5:.1f} PiB"
+    from decimal import Decimal
+    return f"{Decimal(n) / Decimal(1024 ** 5):.2E} PiB"
 
 
 def check_shape(shape, name="shape", check_memory=True):
     """Validate a grid shape and (unless ``check_memory=False``, for tiled
-    grids that never hold all their words) that its words fit in memory."""
+    grids that never hold all their words) that its words fit in memory
+    (the smallest of the limits of :func:`memory_limits`)."""
     try:
         shape = tuple(int(s) for s in shape)
-    except TypeError:
+    except (TypeError, ValueError, OverflowError):
         raise TypeError(f"`{name}` must be three positive integers, got {shape!r}") from None
     if len(shape) != 3 or min(shape) < 1:
         raise ValueError(f"`{name}` must be three positive integers, got {shape!r}")
-    need = words_nbytes(shape)
-    have = available_memory() if check_memory else None
-    if have is not None and need > have:
-        raise MemoryError(
-            f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {human_bytes(need)} of words, "
-            f"but only {human_bytes(have)} of memory is available; lower the resolution or use "
-            f"hivox.voxelize_tiled")
+    if check_memory:
+        need = words_nbytes(shape)
+        have, what = memory_limit()
+        if have is not None and need > have:
+            raise MemoryError(
+                f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {human_bytes(need)} of words, "
+                f"but only {human_bytes(have)} of memory is available ({what}); lower the "
+                f"resolution or use hivox.voxelize_tiled")
     return shape
+
+
+# ------------------------------------------------- voxelization peak memory
+
+#: bytes per work item of the CPU triangle driver (``backends/cpu/voxelize.py``:
+#: its (face, piece) int64 pair), and its rows per item
+CPU_ITEM_BYTES = 16
+CPU_ROWS_PER_ITEM = 8
+
+
+@pjit
+def _cpu_items(verts, faces, origin_x, pitch_x, nx, out):
+    """Per face, the CPU driver's work items: its rows (the x voxels its
+    closed bounding box meets, clipped to the grid, one more each side for
+    rounding) in pieces of CPU_ROWS_PER_ITEM."""
+    for f in prange(faces.shape[0]):
+        lo = np.inf
+        hi = -np.inf
+        for c in range(3):
+            x = (verts[faces[f, c], 0] - origin_x) / pitch_x
+            lo = min(lo, x)
+            hi = max(hi, x)
+        if hi < -1.0 or lo > nx + 1.0:
+            out[f] = 0
+            continue
+        r0 = max(0, int(math.floor(max(lo, -1.0))) - 1)
+        r1 = min(nx - 1, int(math.floor(min(hi, nx + 1.0))) + 1)
+        out[f] = 0 if r1 < r0 else (r1 - r0) // CPU_ROWS_PER_ITEM + 1
+
+
+def voxelization_bytes(shape, device_kind="cpu", *, vertices=None, faces=None, origin=None,
+                       pitch=None, n_vertices=None, n_faces=None, uv=False, alpha_bytes=0,
+                       queue_items=1 << 18):
+    """Peak bytes a triangle voxelization into a new ``shape`` grid
+    allocates, on each memory: ``{"host": bytes, "gpu": bytes}``.
+
+    Counted (measured against the drivers' allocations):
+
+    ``cpu``  the words; the vertices in grid units (24 B each); per face
+             an int64 item count and offset (16 B); the work items, 16 B
+             each, one per 8 rows of the grid a triangle's bounding box
+             spans (computed from ``vertices``/``faces``/``origin``/``pitch``
+             when given, else one item per 8 rows of the grid per face).
+             A long thin grid (nx huge, ny and nz small) needs 1.5x its
+             words: its items are half as large as its words.
+    ``cuda`` on the GPU: the words, the vertices (24 B each) and faces
+             (24 B each), per-corner uv (48 B per face) and the alpha
+             texture, the queue of big-triangle items (20 B each); on the
+             host: the vertices in grid units.
+    ``gl``   the host words and the vertices in grid units (the GL pipeline's
+             textures are bounded by its tile size).
+
+    What was allocated before the check (the validated vertices and faces)
+    is already counted by the OS and is not counted again.
+    """
+    from ._config import config  # noqa: F401 - the foundations may read the config
+    words = words_nbytes(shape)
+    nv = int(n_vertices if n_vertices is not None else
+             (0 if vertices is None else vertices.shape[0]))
+    nf = int(n_faces if n_faces is not None else (0 if faces is None else faces.shape[0]))
+    grid_units = 24 * nv
+    if device_kind == "cuda":
+        gpu = words + 24 * nv + 24 * nf + (48 * nf if uv else 0) + int(alpha_bytes) \
+            + 20 * int(queue_items)
+        return {"host": grid_units, "gpu": gpu}
+    if device_kind != "cpu":
+        return {"host": words + grid_units, "gpu": 0}
+    nx = int(shape[0])
+    if vertices is not None and faces is not None and origin is not None and pitch is not None \
+            and nf:
+        counts = np.empty(nf, np.int64)
+        _cpu_items(np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces),
+                   float(origin[0]), float(pitch[0]), nx, counts)
+        items = int(counts.sum())
+    else:
+        items = nf * ((nx - 1) // CPU_ROWS_PER_ITEM + 1)
+    return {"host": words + grid_units + 16 * (nf + 1) + CPU_ITEM_BYTES * items, "gpu": 0}
+
+
+def check_voxelization_memory(shape, device_kind="cpu", *, gpu_free=None, **counts):
+    """Refuse, before anything is allocated, a voxelization whose peak
+    (:func:`voxelization_bytes`) exceeds what this process may still
+    allocate (:func:`memory_limit`: the available memory, the cgroup limits,
+    ``RLIMIT_AS``) or, for ``cuda``, the GPU's free memory ``gpu_free``.
+    The MemoryError says how much is needed and what to do instead."""
+    need = voxelization_bytes(shape, device_kind, **counts)
+    nx, ny, nz = shape
+    have, what = memory_limit()
+    if have is not None and need["host"] > have:
+        raise MemoryError(
+            f"voxelizing a {nx}x{ny}x{nz} grid needs {human_bytes(need['host'])} of memory "
+            f"({human_bytes(words_nbytes(shape))} of words and "
+            f"{human_bytes(need['host'] - words_nbytes(shape)) if device_kind == 'cpu' else 'the rest'}"
+            f" of scratch), but only {human_bytes(have)} is available ({what}); lower the "
+            f"resolution or use hivox.voxelize_tiled")
+    if device_kind == "cuda" and gpu_free is not None and need["gpu"] > gpu_free:
+        raise MemoryError(
+            f"voxelizing a {nx}x{ny}x{nz} grid on the GPU needs {human_bytes(need['gpu'])} of "
+            f"GPU memory ({human_bytes(words_nbytes(shape))} of words), but only "
+            f"{human_bytes(gpu_free)} is free; lower the resolution or use hivox.voxelize_tiled")
+    return need
 
 
 # ------------------------------------------------- finite check and bounds (fast)
@@ -340,6 +696,18 @@ def bounds_and_first_bad(points):
     _bounds_rows(points, lo, hi, bad)
     firsts = bad[bad >= 0]
     return lo.min(axis=0), hi.max(axis=0), int(firsts.min()) if firsts.size else -1
+
+
+@jit
+def first_bits_past(words, past):
+    """``(i, j)`` of the first column whose last word has a bit of ``past``
+    set (bits past nz), ``(-1, -1)`` when none: one pass, no allocation."""
+    last = words.shape[2] - 1
+    for i in range(words.shape[0]):
+        for j in range(words.shape[1]):
+            if words[i, j, last] & past:
+                return i, j
+    return -1, -1
 
 
 # ------------------------------------------------------------ level storage
