@@ -220,6 +220,52 @@ def test_constructor_validates_words_and_placement():
         BitGrid.empty((0, 3, 4))
 
 
+@pytest.mark.parametrize("nz, bit", [(40, 8), (40, 31), (1, 1), (33, 1), (63, 31)])
+def test_constructor_refuses_bits_past_nz(nz, bit):
+    """Bits past nz would be counted as voxels (count(), indices()): the
+    constructor refuses them, naming the column and the word."""
+    w = np.zeros(words_shape((3, 2, nz)), np.uint32)
+    w[2, 1, -1] = np.uint32(1 << bit)
+    with pytest.raises(ValueError, match=r"bits set past nz=%d \(column \(2, 1\)" % nz):
+        BitGrid(w, (3, 2, nz))
+    w[2, 1, -1] = np.uint32((1 << (nz % 32)) - 1) if nz % 32 else 0   # the last valid bits: fine
+    assert BitGrid(w, (3, 2, nz)).count() == (nz % 32 if nz % 32 else 0)
+
+
+def test_whole_last_word_is_valid_when_nz_is_a_multiple_of_32():
+    w = np.full((2, 2, 2), 0xFFFFFFFF, np.uint32)
+    assert BitGrid(w, (2, 2, 64)).count() == 2 * 2 * 64
+
+
+def test_replaced_words_are_checked_like_the_constructor():
+    """``grid.words = ...`` (and so ``voxelize(..., out=grid)`` after it) can
+    never hold words of another shape, dtype, device or with bits past nz."""
+    g = BitGrid.empty((4, 5, 40))
+    good = np.zeros((4, 5, 2), np.uint32)
+    g.words = good
+    assert g.words is good
+    for bad, match in ((np.zeros((4, 5, 1), np.uint32), "shape"),
+                       (np.zeros((4, 5, 2), np.int64), "uint32"),
+                       ([[0]], "shape"),
+                       (np.full((4, 5, 2), 0xFFFFFFFF, np.uint32), "past nz")):
+        with pytest.raises(ValueError, match=f"`words`.*{match}"):
+            g.words = bad
+        assert g.words is good
+    tri = np.array([[0.0, 0, 0], [4, 0, 0], [0, 5, 40]])
+    out = hivox.voxelize(tri, [[0, 1, 2]], out=g)
+    assert out is g and g.count() > 0
+
+
+@pytest.mark.cuda
+def test_replaced_words_must_stay_on_the_grids_device():
+    g = BitGrid.empty((4, 5, 40), device="cuda")
+    with pytest.raises(ValueError, match="`words` must be a GPU array"):
+        g.words = np.zeros((4, 5, 2), np.uint32)
+    h = BitGrid.empty((4, 5, 40))
+    with pytest.raises(ValueError, match="`words` must be a NumPy array"):
+        h.words = g.words
+
+
 def test_empty_and_repr():
     g = BitGrid.empty((3, 4, 65), origin=(1, 1, 1), pitch=2.0)
     assert g.words.shape == (3, 4, 3) and not g.words.any() and g.count() == 0

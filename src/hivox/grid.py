@@ -22,7 +22,8 @@ The grid convention (the one place it is defined; everything else links here)
 import numpy as np
 
 from . import _devices
-from ._inputs import WORD_BITS, as_points, check_shape, words_nbytes, words_shape  # noqa: F401
+from ._inputs import (WORD_BITS, as_points, check_shape, first_bits_past,  # noqa: F401
+                      words_nbytes, words_shape)
 
 
 def _vec3(value, name, positive=False):
@@ -39,6 +40,36 @@ def _vec3(value, name, positive=False):
     return a
 
 
+def check_words(words, shape, device="cpu", name="words", scan=True):
+    """``words`` checked as the words of a ``shape`` grid on ``device``:
+    ``(nx, ny, ceil(nz/32))`` uint32, in the device's memory (a NumPy array
+    for host devices, a GPU array for CUDA), and, for host words, no bit set
+    past ``nz`` in the last word (one pass over that word of every column,
+    no allocation; such bits would count as voxels).  Returns ``words``."""
+    ws = words_shape(shape)
+    got = getattr(words, "shape", None)
+    if got is None or tuple(got) != ws:
+        raise ValueError(f"`{name}` must have shape {ws} for a grid of shape {tuple(shape)}, "
+                         f"got {None if got is None else tuple(got)}")
+    if np.dtype(getattr(words, "dtype", None)) != np.uint32:
+        raise ValueError(f"`{name}` must be uint32, got {getattr(words, 'dtype', None)}")
+    host = _devices.backend(device).host_words
+    if host != isinstance(words, np.ndarray):
+        where = "a NumPy array in host memory" if host else "a GPU array"
+        raise ValueError(f"`{name}` must be {where} for a grid on {device!r}, got "
+                         f"{type(words).__name__}")
+    tail = shape[2] % WORD_BITS
+    if host and tail and scan and words.size:
+        i, j = first_bits_past(words, np.uint32((0xFFFFFFFF << tail) & 0xFFFFFFFF))
+        if i >= 0:
+            last = words[:, :, -1]
+            raise ValueError(
+                f"`{name}` has bits set past nz={shape[2]} (column ({i}, {j}), word "
+                f"{ws[2] - 1} = {int(last[i, j]):#010x}); bits {tail}..31 of the last word must "
+                f"be 0 (the grid convention)")
+    return words
+
+
 class BitGrid:
     """A binary voxel grid, one bit per voxel (see the module docstring for
     the convention).
@@ -47,7 +78,8 @@ class BitGrid:
     ----------
     words : (nx, ny, ceil(nz/32)) uint32 array
         The packed columns; used as is (not copied).  A CUDA device array for
-        grids on the GPU.
+        grids on the GPU.  Host words with bits set past ``nz`` are refused
+        (:func:`check_words`).
     shape : (3,) ints
     origin : (3,) float, optional
         World position of the min corner of voxel (0, 0, 0); default 0.
@@ -55,25 +87,36 @@ class BitGrid:
         Voxel edge lengths; default 1.
     """
 
-    __slots__ = ("words", "shape", "origin", "pitch", "device", "_hierarchy", "_stale")
+    __slots__ = ("_words", "shape", "origin", "pitch", "device", "_hierarchy", "_stale")
 
     def __init__(self, words, shape, origin=(0.0, 0.0, 0.0), pitch=1.0, *, device="cpu"):
-        shape = tuple(int(s) for s in shape)
+        self._setup(words, shape, origin, pitch, device, True)
+
+    def _setup(self, words, shape, origin, pitch, device, scan):
+        try:
+            shape = tuple(int(s) for s in shape)
+        except (TypeError, ValueError, OverflowError):
+            raise TypeError(f"`shape` must be three positive integers, got {shape!r}") from None
         if len(shape) != 3 or min(shape) < 1:
             raise ValueError(f"`shape` must be three positive integers, got {shape!r}")
-        if tuple(words.shape) != words_shape(shape):
-            raise ValueError(
-                f"`words` must have shape {words_shape(shape)} for a grid of shape {shape}, "
-                f"got {tuple(words.shape)}")
-        if np.dtype(words.dtype) != np.uint32:
-            raise ValueError(f"`words` must be uint32, got {words.dtype}")
-        self.words = words
         self.shape = shape
         self.origin = _vec3(origin, "origin")
         self.pitch = _vec3(pitch, "pitch", positive=True)
         self.device = _devices.normalize(device)
+        self._words = check_words(words, shape, self.device, scan=scan)
         self._hierarchy = None
         self._stale = False
+
+    @property
+    def words(self):
+        """The packed columns (see the convention).  Assigning new words
+        checks them like the constructor does: shape, dtype, the device's
+        memory, and no bits set past ``nz``."""
+        return self._words
+
+    @words.setter
+    def words(self, words):
+        self._words = check_words(words, self.shape, self.device)
 
     # ------------------------------------------------------------ creation
     @classmethod
@@ -81,7 +124,11 @@ class BitGrid:
         """An all-zero grid."""
         shape = check_shape(shape)
         words = _devices.backend(device).zeros(words_shape(shape))
-        return cls(words, shape, origin, pitch, device=device)
+        # fresh zeros: checked for shape, dtype and device, not scanned (a
+        # scan would touch every page of the calloc'd words at once)
+        g = cls.__new__(cls)
+        g._setup(words, shape, origin, pitch, device, False)
+        return g
 
     @classmethod
     def from_dense(cls, a, origin=(0.0, 0.0, 0.0), pitch=1.0):
