@@ -28,6 +28,11 @@ def memory_store():
     return zarr.open_group(zarr.storage.MemoryStore(), mode="w")
 
 
+def generation(path):
+    """The folder of the generation a local store publishes."""
+    return os.path.join(path, zarr.open_group(path, mode="r").attrs["hivox"]["generation"])
+
+
 # ---------------------------------------------------------------- bit identity
 
 @pytest.mark.parametrize("method", METHODS)
@@ -122,8 +127,8 @@ def test_grid_larger_than_memory_places_and_writes_only_touched_tiles(tmp_path):
     assert tg.nonempty_tiles().tolist() == [[0, 0, 0]]
     small = hivox.voxelize(tri, faces, resolution=(512, 512, 512), bounds=[[0, 0, 0], [512, 512, 512]])
     np.testing.assert_array_equal(tg.tile_words((0, 0, 0)), small.words)
-    chunks = [name for _, _, files in os.walk(tmp_path / "big.zarr" / "words") for name in files
-              if name != "zarr.json"]
+    chunks = [name for _, _, files in os.walk(os.path.join(generation(tmp_path / "big.zarr"), "words"))
+              for name in files if name != "zarr.json"]
     assert len(chunks) == 1
 
 
@@ -146,7 +151,8 @@ def test_store_is_sparse_and_complete(stored):
     np.testing.assert_array_equal(tg.tile_voxels, blocks)
     np.testing.assert_array_equal(tg.occupancy.to_dense(), blocks > 0)
     assert 0 < np.count_nonzero(blocks) < blocks.size
-    files = [name for _, _, names in os.walk(path / "words") for name in names if name != "zarr.json"]
+    files = [name for _, _, names in os.walk(os.path.join(generation(path), "words"))
+             for name in names if name != "zarr.json"]
     assert len(files) == np.count_nonzero(blocks), "empty tiles must not be written"
     meta = zarr.open_group(path, mode="r").attrs["hivox"]
     assert meta["complete"] and meta["voxels"] == grid.count()
@@ -175,7 +181,7 @@ def test_per_tile_and_top_pyramids(stored):
         for k in range(len(h.octree)):
             np.testing.assert_array_equal(h.octree[k].words, built.octree[k].words)
     top = Hierarchy.build(tg.occupancy)
-    stored_top = zarr.open_group(path, mode="r")
+    stored_top = zarr.open_group(generation(path), mode="r")
     for k in range(1, len(top.octree)):
         np.testing.assert_array_equal(stored_top[f"tiles/octree/{k}"][...], top.octree[k].words)
     for k in range(1, len(top.levels)):

@@ -23,52 +23,67 @@ every decision is the one the in-memory voxelizer makes, and the tiles
 together hold exactly its words.  ``tz`` must be a multiple of 32 (a tile
 holds whole words) unless one tile spans all of z.
 
-Store layout (a Zarr v3 group)
-------------------------------
+Store layout (a Zarr v3 group, format version 2)
+-----------------------------------------------
 ``attrs["hivox"]``
-    ``format`` ("hivox-tiled"), ``version``, ``shape``, ``origin``, ``pitch``,
-    ``tile``, ``tiles`` (tile counts per axis), ``method``, ``voxels``,
-    ``nonempty_tiles``, ``pyramids`` (whether per-tile pyramids are stored),
-    ``complete`` (False until the last tile is written).
-``words``
+    ``format`` ("hivox-tiled"), ``version``, ``generation`` (the group that
+    holds the grid), ``shape``, ``origin``, ``pitch``, ``tile``, ``tiles``
+    (tile counts per axis), ``method``, ``voxels``, ``nonempty_tiles``,
+    ``pyramids`` (whether per-tile pyramids are stored), ``complete``,
+    ``writer`` (pid, host, start time of the process that wrote it) and
+    ``finished``.  On a first write, until it is complete: ``complete``
+    false and the ``writer``.
+``<generation>/words``
     ``(nx, ny, ceil(nz/32))`` uint32, chunks ``(tx, ty, tz/32)``: the grid's
     words (the convention of :mod:`hivox.grid`).
-``pyramids``
+``<generation>/pyramids``
     ``(tiles..., P)`` uint32, one chunk per tile: the tile's own
     :class:`hivox.Hierarchy` (xy-mip ``levels`` 1.. then ``octree`` 1.., each
     level's words in C order, packed one after the other as the traversal
     packs them: :func:`pack_pyramid`), so a tile's whole pyramid is one read.
     Traversals use it instead of rebuilding it.
-``tiles/words``, ``tiles/levels/<k>``, ``tiles/octree/<k>``, ``tiles/voxels``
+``<generation>/tiles/words``, ``tiles/levels/<k>``, ``tiles/octree/<k>``, ``tiles/voxels``
     The top pyramid: a :class:`hivox.BitGrid` over the tiles (bit set =
     tile non-empty; pitch = tile size * pitch), its hierarchy, and the voxel
     count of every tile.  Queries skip empty tiles without reading them.
 
+Every chunk is Zstandard-compressed and carries a CRC-32C.  A voxelization
+writes a new generation and publishes it with one write of the root's
+attributes; one writer at a time holds the lock file ``<store>.lock``
+(:mod:`hivox.scale.store` states the rules).  Version 1 stores (the arrays
+at the root, no generation) are still read.
+
 ``hivox.open(path)`` returns a :class:`TiledGrid` whose ``contains``,
 ``occluded`` and ``first_hit`` read only the tiles the points and rays need
-(``TiledGrid.reads`` counts tile reads).
+(``TiledGrid.reads`` counts tile reads), after checking the store's metadata
+against its arrays.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import time
 from collections import OrderedDict
 
 import numpy as np
 from numba import prange
 
 from .. import _devices
-from .._inputs import (WORD_BITS, alpha_inputs, as_faces, as_points, check_method, check_shape,
-                       levels_shapes, octree_shapes, place, words_nbytes,
-                       words_shape)
+from .._inputs import (METHODS, WORD_BITS, alpha_inputs, as_faces, as_points, check_method,
+                       check_placement, check_shape, levels_shapes, octree_shapes, place,
+                       words_nbytes, words_shape)
 from .._jit import jit, pjit
 from .._kernels.traverse import box_entry
 from .._optional import require
 from ..grid import BitGrid
+from ..io import FormatError
 from ..io.mesh import load_mesh
+from .store import (StoreBusyError, StoreChangedError, WriterLock, check_array, check_meta,
+                    describe, new_generation, present_chunks, writer_state)
 
 FORMAT = "hivox-tiled"
-VERSION = 1
+VERSION = 2         # 2: generations, checksummed chunks; 1 (arrays at the root) is read too
 BIN_PAD = 1.0        # voxels: bins are padded so rounding can never drop a triangle
 QUERY_PAD = 1e-7     # tiles: rays are tested against tiles padded by this
 DEFAULT_TILE = (256, 256, 256)
@@ -238,10 +253,10 @@ def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=No
               pyramids=True, device="cpu", run=""):
     """Voxelize tile ``index`` (3 ints) from ``faces`` (the ones binned to
     it; ``verts`` in the whole grid's units) and write its chunks into the
-    Zarr group ``store``; nothing is written for an empty tile.  Returns
-    ``(index, voxels)``.  A plain function of picklable arguments: a Dask
-    task.  ``run`` names the voxelization (arrays opened for one run are
-    never reused by another that overwrote the store)."""
+    generation ``run`` of the Zarr group ``store`` (its ``<run>/words`` and
+    ``<run>/pyramids`` arrays); nothing is written for an empty tile.
+    Returns ``(index, voxels)``.  A plain function of picklable arguments:
+    a Dask task."""
     from .batch import limit_threads
     limit_threads()
     start, size = tile_window(index, shape, tile)
@@ -265,8 +280,9 @@ _ARRAYS = OrderedDict()
 
 
 def _arrays(store, run):
-    """The store's ``words`` and ``pyramids`` arrays, opened once per run and
-    process (a Dask worker runs many tiles of one store)."""
+    """The ``words`` and ``pyramids`` arrays of generation ``run`` of the
+    store, opened once per generation and process (a Dask worker runs many
+    tiles of one store)."""
     zarr = require_zarr()
     group = store if isinstance(store, zarr.Group) else None
     key = (run, str(group.store_path) if group is not None else os.fspath(store)
@@ -275,7 +291,8 @@ def _arrays(store, run):
     if got is None:
         if group is None:
             group = zarr.open_group(store=store, mode="r+")
-        got = {name: group[name] for name in ("words", "pyramids") if name in group}
+        base = group[run] if run else group
+        got = {name: base[name] for name in ("words", "pyramids") if name in base}
         _ARRAYS[key] = got
         while len(_ARRAYS) > 8:
             _ARRAYS.popitem(last=False)
@@ -284,50 +301,109 @@ def _arrays(store, run):
 
 # ============================================================ voxelize_tiled
 
-def _create_store(store, overwrite, shape, tile, pyramids):
+def _codecs():
+    """Every chunk: Zstandard, then a CRC-32C of the compressed bytes (a
+    damaged chunk fails its checksum instead of decoding to garbage)."""
+    zarr = require_zarr()
+    return dict(compressors=(zarr.codecs.ZstdCodec(level=0), zarr.codecs.Crc32cCodec()))
+
+
+def _where(store):
+    """How messages name ``store``."""
+    if isinstance(store, (str, os.PathLike)):
+        return repr(os.fspath(store))
+    zarr = require_zarr()
+    if isinstance(store, zarr.Group):
+        return repr(str(store.store_path))
+    return f"<{type(store).__name__}>"
+
+
+def _open_for_writing(store, overwrite, where):
+    """The root group to write a new generation into: created when missing;
+    an existing store with anything in it needs ``overwrite=True`` (and is
+    left untouched until the new generation is published)."""
     zarr = require_zarr()
     if isinstance(store, zarr.Group):
         root = store
-        if len(list(root.keys())) and not overwrite:
-            raise FileExistsError("`store` group is not empty; pass overwrite=True to replace it")
-        if overwrite:
-            for key in list(root.keys()):
-                del root[key]
     else:
         if isinstance(store, (str, os.PathLike)):
-            store = os.fspath(store)
+            path = os.fspath(store)
+            if os.path.isfile(path):
+                raise FileExistsError(f"`store` {where} is a file, not a Zarr folder; hivox does "
+                                      "not replace it")
+            if (os.path.isdir(path) and os.listdir(path)
+                    and not os.path.exists(os.path.join(path, "zarr.json"))):
+                raise FileExistsError(f"`store` {where} is a folder that is not a Zarr group; "
+                                      "hivox does not replace it (give a new or empty folder)")
+            store = path
         try:
-            root = zarr.open_group(store=store, mode="w" if overwrite else "w-")
-        except (FileExistsError, zarr.errors.ContainsGroupError, zarr.errors.ContainsArrayError):
-            raise FileExistsError(f"`store` {store!r} already holds data; pass overwrite=True "
-                                  "to replace it") from None
-    tw = -(-tile[2] // WORD_BITS)
-    nt = tiles_shape(shape, tile)
-    kw = dict(dtype="uint32", fill_value=0)
-    root.create_array("words", shape=words_shape(shape), chunks=(tile[0], tile[1], tw), **kw)
-    if pyramids:
-        n = max(1, pyramid_words(tile))
-        root.create_array("pyramids", shape=tuple(nt) + (n,), chunks=(1, 1, 1, n), **kw)
+            root = zarr.open_group(store=store, mode="a")
+        except (zarr.errors.ContainsArrayError, zarr.errors.NodeTypeValidationError) as exc:
+            raise FileExistsError(f"`store` {where} holds a Zarr array, not a group; hivox does "
+                                  f"not replace it ({exc})") from None
+    used = bool(list(root.keys())) or "hivox" in root.attrs
+    if used and not overwrite:
+        raise FileExistsError(f"`store` {where} already holds data; pass overwrite=True to "
+                              "replace it")
     return root
 
 
-def _write_top(root, tile_voxels, origin, pitch, tile):
+def _published(root):
+    """The metadata of the complete grid ``root`` holds now, or None."""
+    meta = root.attrs.get("hivox")
+    if isinstance(meta, dict) and meta.get("format") == FORMAT and meta.get("complete") is True:
+        return dict(meta)
+    return None
+
+
+def _create_generation(root, generation, shape, tile, pyramids):
+    gen = root.create_group(generation)
+    tw = -(-tile[2] // WORD_BITS)
+    nt = tiles_shape(shape, tile)
+    kw = dict(dtype="uint32", fill_value=0, **_codecs())
+    gen.create_array("words", shape=words_shape(shape), chunks=(tile[0], tile[1], tw), **kw)
+    if pyramids:
+        n = max(1, pyramid_words(tile))
+        gen.create_array("pyramids", shape=tuple(nt) + (n,), chunks=(1, 1, 1, n), **kw)
+    return gen
+
+
+def _write_top(gen, tile_voxels, origin, pitch, tile):
     """The top pyramid over the tiles and the per-tile voxel counts."""
     from ..hierarchy import Hierarchy
     occ = BitGrid.from_dense(tile_voxels > 0, origin, pitch * np.asarray(tile, np.float64))
     h = Hierarchy.build(occ)
-    root.create_array("tiles/voxels", data=tile_voxels.astype(np.int64))
-    root.create_array("tiles/words", data=occ.words)
+    kw = _codecs()
+    gen.create_array("tiles/voxels", data=tile_voxels.astype(np.int64), **kw)
+    gen.create_array("tiles/words", data=occ.words, **kw)
     for k, g in enumerate(h.levels[1:], start=1):
-        root.create_array(f"tiles/levels/{k}", data=g.words)
+        gen.create_array(f"tiles/levels/{k}", data=g.words, **kw)
     for k, g in enumerate(h.octree[1:], start=1):
-        root.create_array(f"tiles/octree/{k}", data=g.words)
+        gen.create_array(f"tiles/octree/{k}", data=g.words, **kw)
+
+
+def _drop_old(root, generation, previous, exclusive):
+    """After publishing ``generation``: delete what the store held before.
+    Under the file lock (``exclusive``) nobody else writes, so every other
+    member goes (the previous grid, generations of killed writers, what an
+    overwritten store held); otherwise only the previous grid's arrays."""
+    if exclusive:
+        doomed = [k for k in root.keys() if k != generation]
+    elif previous is None:
+        doomed = []
+    elif previous.get("version", 1) >= 2:
+        doomed = [previous.get("generation")] if previous.get("generation") != generation else []
+    else:
+        doomed = ["words", "pyramids", "tiles"]
+    for key in doomed:
+        with contextlib.suppress(KeyError, FileNotFoundError):
+            del root[key]
 
 
 def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitch=None, bounds=None,
                    tile=DEFAULT_TILE, method="conservative", device="cpu", client=None, uv=None,
                    texture=None, alpha_threshold=0.5, pyramids=True, overwrite=False,
-                   progress=False):
+                   progress=False, wait=0.0):
     """Voxelize a mesh tile by tile into a Zarr store: for grids larger than
     memory, bit-identical to :func:`hivox.voxelize` with the same arguments.
 
@@ -354,9 +430,14 @@ def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitc
     pyramids : bool
         Store per-tile pyramids beside the words (default).
     overwrite : bool
-        Replace what ``store`` holds (otherwise a non-empty store is an error).
+        Replace what ``store`` holds (otherwise a non-empty store is an
+        error).  The old grid stays readable until the new one is complete,
+        and is then replaced in one step (:mod:`hivox.scale.store`).
     progress : bool
         A progress bar over tiles (tqdm, when installed).
+    wait : float
+        Seconds to wait while another process writes ``store`` (default 0:
+        :class:`hivox.scale.store.StoreBusyError` at once).
 
     Returns
     -------
@@ -371,9 +452,12 @@ def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitc
     vertices = as_points(vertices, "vertices")
     faces = as_faces(faces, vertices.shape[0])
     uv_c, alpha = alpha_inputs(uv, texture, faces, vertices.shape[0], alpha_threshold, method)
+    check_placement(resolution, pitch)
     shape, origin, pitch_v = place(vertices, resolution=resolution, pitch=pitch, bounds=bounds,
                                    check_memory=False)
     tile = as_tile(tile, shape)
+    if not isinstance(wait, (int, float)) or isinstance(wait, bool) or not wait >= 0:
+        raise ValueError(f"`wait` must be a number of seconds >= 0, got {wait!r}")
     # the whole grid's units, by the conversion hivox.voxelize uses
     verts = backend.to_grid_units(vertices, origin, pitch_v) if vertices.shape[0] else vertices
     threshold = float(alpha_threshold)
@@ -384,38 +468,44 @@ def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitc
 
     tiles, starts, face_ids = bin_triangles(verts, faces, shape, tile)
     nt = tiles_shape(shape, tile)
-    root = _create_store(store, overwrite, shape, tile, pyramids)
-    import uuid
-    run = uuid.uuid4().hex
-    meta = dict(format=FORMAT, version=VERSION, shape=list(shape), origin=origin.tolist(),
-                pitch=pitch_v.tolist(), tile=list(tile), tiles=list(nt), method=method,
-                pyramids=bool(pyramids), run=run, complete=False)
-    root.attrs["hivox"] = meta
-
-    tile_voxels = np.zeros(nt, np.int64)
-    jobs = [(tuple(int(v) for v in np.unravel_index(t, nt)), starts[n], starts[n + 1])
-            for n, t in enumerate(tiles)]
-    bar = _progress(progress, len(jobs))
-    try:
-        if client is None:
-            for index, s, e in jobs:
-                sub = faces[face_ids[s:e]]
-                _, v = tile_task(root, index, verts, sub, shape, tile, code,
-                                 None if uv_c is None else uv_c[face_ids[s:e]], alpha, threshold,
-                                 pyramids, device, run)
-                tile_voxels[index] = v
-                if bar is not None:
-                    bar.update(1)
-        else:
-            _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, threshold,
-                          shape, tile, code, pyramids, device, run, tile_voxels, bar)
-    finally:
-        if bar is not None:
-            bar.close()
-    _write_top(root, tile_voxels, origin, pitch_v, tile)
-    meta.update(voxels=int(tile_voxels.sum()), nonempty_tiles=int(np.count_nonzero(tile_voxels)),
-                complete=True)
-    root.attrs["hivox"] = meta
+    where = _where(store)
+    generation = new_generation()
+    with WriterLock(store, where, wait=float(wait), generation=generation) as lock:
+        root = _open_for_writing(store, overwrite, where)
+        previous = _published(root)
+        if previous is None:         # a first write: open() says who is writing it
+            root.attrs.put({"hivox": dict(format=FORMAT, version=VERSION, complete=False,
+                                          generation=generation, writer=lock.holder)})
+        gen = _create_generation(root, generation, shape, tile, pyramids)
+        tile_voxels = np.zeros(nt, np.int64)
+        jobs = [(tuple(int(v) for v in np.unravel_index(t, nt)), starts[n], starts[n + 1])
+                for n, t in enumerate(tiles)]
+        bar = _progress(progress, len(jobs))
+        try:
+            if client is None:
+                for index, s, e in jobs:
+                    sub = faces[face_ids[s:e]]
+                    _, v = tile_task(root, index, verts, sub, shape, tile, code,
+                                     None if uv_c is None else uv_c[face_ids[s:e]], alpha,
+                                     threshold, pyramids, device, generation)
+                    tile_voxels[index] = v
+                    if bar is not None:
+                        bar.update(1)
+            else:
+                _run_tiles_on(client, root, jobs, verts, faces, face_ids, uv_c, alpha, threshold,
+                              shape, tile, code, pyramids, device, generation, tile_voxels, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        _write_top(gen, tile_voxels, origin, pitch_v, tile)
+        meta = dict(format=FORMAT, version=VERSION, generation=generation, shape=list(shape),
+                    origin=origin.tolist(), pitch=pitch_v.tolist(), tile=list(tile), tiles=list(nt),
+                    method=method, pyramids=bool(pyramids), voxels=int(tile_voxels.sum()),
+                    nonempty_tiles=int(np.count_nonzero(tile_voxels)), complete=True,
+                    writer=lock.holder,
+                    finished=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))
+        root.attrs.put({"hivox": meta})          # the one step that publishes the new grid
+        _drop_old(root, generation, previous, exclusive=lock.path is not None)
     return TiledGrid(root)
 
 
@@ -466,42 +556,159 @@ class TiledGrid:
     tile_voxels : (tiles) int64, set voxels per tile (0: empty, never read)
     occupancy : BitGrid over the tiles (the top pyramid's level 0)
     reads : int, tile reads so far (a tile's words, or its stored pyramid)
+    generation : str, the generation of the store this reader reads
 
     ``cache_tiles`` tiles are kept in memory (least recently used dropped).
+    The store is checked when it is opened (every metadata field against
+    the arrays, the chunks present against the per-tile counts) and every
+    tile when it is read (its checksum, its voxel count, its pyramid): see
+    :mod:`hivox.scale.store`.  A reader keeps reading the generation it
+    opened; once an overwrite has replaced it, a tile read raises
+    :class:`hivox.scale.store.StoreChangedError`.
     """
 
-    def __init__(self, group, *, cache_tiles=64):
+    def __init__(self, group, *, cache_tiles=64, where=None):
         zarr = require_zarr()
         if not isinstance(group, zarr.Group):
             raise TypeError(f"expected a zarr.Group, got {type(group).__name__}")
-        meta = dict(group.attrs.get("hivox", {}))
-        if meta.get("format") != FORMAT:
-            raise ValueError("not a hivox tiled grid (no hivox-tiled attributes in the store)")
-        if int(meta.get("version", 0)) > VERSION:
-            raise ValueError(f"tiled grid format version {meta['version']} is newer than this hivox "
-                             f"reads ({VERSION})")
-        if not meta.get("complete"):
-            raise ValueError("the tiled grid is incomplete (its voxelization was interrupted); "
-                             "voxelize it again with overwrite=True")
+        where = self.where = where or _where(group)
+        meta = _complete_meta(group, where)
+        m = check_meta(meta, where, format_name=FORMAT, version=VERSION, methods=tuple(METHODS))
         self.group = group
         self.meta = meta
-        self.shape = tuple(int(s) for s in meta["shape"])
-        self.origin = np.asarray(meta["origin"], np.float64)
-        self.pitch = np.asarray(meta["pitch"], np.float64)
-        self.tile = tuple(int(s) for s in meta["tile"])
-        self.tiles = tuple(int(s) for s in meta["tiles"])
-        self.method = meta.get("method")
-        self.has_pyramids = bool(meta.get("pyramids"))
-        self._words = group["words"]
-        self._pyramids = group["pyramids"] if self.has_pyramids else None
-        self.tile_voxels = np.asarray(group["tiles/voxels"][...], np.int64)
-        occ_words = np.asarray(group["tiles/words"][...], np.uint32)
-        self.occupancy = BitGrid(occ_words, self.tiles, self.origin,
-                                 self.pitch * np.asarray(self.tile, np.float64))
-        self._top = self._load_top()
+        self.generation = m["generation"]
+        try:
+            self._open(m)
+        except Exception as exc:  # noqa: BLE001 - an overwrite while opening, or damage
+            changed = self._changed()
+            if changed is not None:
+                raise changed from exc
+            raise
         self.cache_tiles = int(cache_tiles)
         self._cache = OrderedDict()
         self.reads = 0
+
+    def _open(self, m):
+        """The arrays of the generation opened, checked against ``m``."""
+        group, where = self.group, self.where
+        self.shape, self.tile, self.tiles = m["shape"], m["tile"], m["tiles"]
+        self.origin, self.pitch = m["origin"], m["pitch"]
+        self.method = m["method"]
+        self.has_pyramids = m["pyramids"]
+        if self.generation:
+            try:
+                base = group[self.generation]
+            except KeyError:
+                raise FormatError(f"{where}: `generation` names {self.generation!r}, which the "
+                                  "store does not hold") from None
+        else:
+            base = group                      # format version 1: the arrays at the root
+        tw = -(-self.tile[2] // WORD_BITS)
+        self._words = check_array(base, "words", where, "shape", shape=words_shape(self.shape),
+                                  dtype=np.uint32, chunks=(self.tile[0], self.tile[1], tw),
+                                  chunks_field="tile")
+        self._pyramids = None
+        if self.has_pyramids:
+            n = max(1, pyramid_words(self.tile))
+            self._pyramids = check_array(base, "pyramids", where, "tiles",
+                                         shape=tuple(self.tiles) + (n,), dtype=np.uint32,
+                                         chunks=(1, 1, 1, n), chunks_field="tile")
+        self.tile_voxels = self._check_counts(base, m)
+        self._check_chunks()
+        self.occupancy = BitGrid.from_dense(self.tile_voxels > 0, self.origin,
+                                            self.pitch * np.asarray(self.tile, np.float64))
+        self._check_top(base)
+        self._top = self._load_top()
+
+    # ---------------------------------------------------------------- checks
+    def _check_counts(self, base, m):
+        """The per-tile voxel counts, checked against the metadata."""
+        where = self.where
+        a = check_array(base, "tiles/voxels", where, "tiles", shape=self.tiles, dtype=np.int64)
+        counts = np.asarray(a[...], np.int64)
+        sizes = np.ones(self.tiles, np.int64)
+        for axis, (n, t) in enumerate(zip(self.shape, self.tile)):
+            edge = np.full(self.tiles[axis], t, np.int64)
+            edge[-1] = n - t * (self.tiles[axis] - 1)
+            sizes = sizes * edge.reshape([-1 if k == axis else 1 for k in range(3)])
+        if np.any(counts < 0) or np.any(counts > sizes):
+            bad = tuple(int(i) for i in np.argwhere((counts < 0) | (counts > sizes))[0])
+            raise FormatError(f"{where}: `tiles/voxels` says tile {bad} holds {counts[bad]} "
+                              f"voxels, but it has room for {sizes[bad]}")
+        if int(counts.sum()) != m["voxels"]:
+            raise FormatError(f"{where}: `voxels` in the store's attributes is {m['voxels']}, but "
+                              f"the per-tile counts (`tiles/voxels`) add up to {int(counts.sum())}")
+        if int(np.count_nonzero(counts)) != m["nonempty_tiles"]:
+            raise FormatError(f"{where}: `nonempty_tiles` in the store's attributes is "
+                              f"{m['nonempty_tiles']}, but `tiles/voxels` has "
+                              f"{int(np.count_nonzero(counts))} non-empty tiles")
+        return counts
+
+    def _check_chunks(self):
+        """Exactly the non-empty tiles have chunks (words and pyramids)."""
+        want = {tuple(int(i) for i in t) for t in np.argwhere(self.tile_voxels > 0)}
+        arrays = [("words", self._words)]
+        if self._pyramids is not None:
+            arrays.append(("pyramids", self._pyramids))
+        for name, array in arrays:
+            have = {c[:3] for c in present_chunks(array)}
+            missing = sorted(want - have)
+            if missing:
+                t = missing[0]
+                raise FormatError(f"{self.where}: tile {t} holds {self.tile_voxels[t]} voxels "
+                                  f"(`tiles/voxels`), but its `{name}` chunk is missing "
+                                  f"({len(missing)} tile(s) missing)")
+            extra = sorted(have - want)
+            if extra:
+                raise FormatError(f"{self.where}: tile {extra[0]} has a `{name}` chunk, but "
+                                  f"`tiles/voxels` says it is empty ({len(extra)} such tile(s))")
+
+    def _check_top(self, base):
+        """The stored top pyramid is the one the per-tile counts give."""
+        from ..hierarchy import Hierarchy
+        h = Hierarchy.build(self.occupancy)
+        stored = [("tiles/words", self.occupancy)]
+        stored += [(f"tiles/levels/{k}", g) for k, g in enumerate(h.levels[1:], start=1)]
+        stored += [(f"tiles/octree/{k}", g) for k, g in enumerate(h.octree[1:], start=1)]
+        for name, g in stored:
+            a = check_array(base, name, self.where, "tiles", shape=g.words.shape, dtype=np.uint32)
+            if not np.array_equal(np.asarray(a[...], np.uint32), g.words):
+                raise FormatError(f"{self.where}: the stored top pyramid `{name}` does not match "
+                                  "the per-tile counts (`tiles/voxels`)")
+        self._octree = h.octree
+
+    def _changed(self):
+        """StoreChangedError when the store no longer publishes the
+        generation this reader opened (None otherwise)."""
+        if not self.generation:
+            return None
+        zarr = require_zarr()
+        try:
+            now = zarr.open_group(store=self.group.store, path=self.group.store_path.path,
+                                  mode="r").attrs.get("hivox")
+        except Exception:  # noqa: BLE001 - the store itself is gone: it changed
+            now = None
+        if isinstance(now, dict) and now.get("generation") == self.generation:
+            return None
+        by = ""
+        if isinstance(now, dict):
+            by = f" (it now holds generation {now.get('generation')!r}"
+            if isinstance(now.get("writer"), dict):
+                by += f", written by {describe(now['writer'])}"
+            by += ")"
+        return StoreChangedError(
+            f"{self.where} changed since it was opened: the generation {self.generation!r} this "
+            f"reader reads was replaced{by}; open the store again")
+
+    def _bad_tile(self, index, what, cause=None):
+        """The error for tile ``index`` whose ``what`` is not what the store
+        says: the store changed, or it is damaged."""
+        changed = self._changed()
+        if changed is not None:
+            return changed
+        detail = f" ({type(cause).__name__}: {cause})" if cause is not None else ""
+        return FormatError(f"{self.where}: tile {tuple(index)}: {what}{detail}; the store is "
+                           "damaged (voxelize it again with overwrite=True)")
 
     # ---------------------------------------------------------------- placement
     @property
@@ -526,12 +733,10 @@ class TiledGrid:
 
     # ---------------------------------------------------------------- tiles
     def _load_top(self):
-        """The top pyramid over the tiles (stored octree levels) as dense
-        occupancy arrays packed for the ray/tile search."""
-        dense = [self.tile_voxels > 0]
-        for k, s in enumerate(octree_shapes(self.tiles)[1:], start=1):
-            w = np.asarray(self.group[f"tiles/octree/{k}"][...], np.uint32)
-            dense.append(BitGrid(w, s).to_dense())
+        """The top pyramid over the tiles (its octree levels, checked against
+        the stored ones) as dense occupancy arrays packed for the ray/tile
+        search."""
+        dense = [self.tile_voxels > 0] + [g.to_dense() for g in self._octree[1:]]
         meta = np.zeros((len(dense), 4), np.int64)
         off = 0
         for k, d in enumerate(dense):
@@ -548,9 +753,18 @@ class TiledGrid:
             return np.zeros(words_shape(size), np.uint32)
         w0 = start[2] // WORD_BITS
         self.reads += 1
-        words = self._words[start[0]:start[0] + size[0], start[1]:start[1] + size[1],
-                            w0:w0 + words_shape(size)[2]]
-        return np.ascontiguousarray(words, np.uint32)
+        try:
+            words = self._words[start[0]:start[0] + size[0], start[1]:start[1] + size[1],
+                                w0:w0 + words_shape(size)[2]]
+        except Exception as exc:  # noqa: BLE001 - a checksum or decoding failure: said below
+            raise self._bad_tile(index, "its `words` chunk cannot be read", exc) from exc
+        words = np.ascontiguousarray(words, np.uint32)
+        # a missing chunk reads as zeros: the popcount must be the stored count
+        got = _devices.backend("cpu").count(words)
+        if got != self.tile_voxels[index]:
+            raise self._bad_tile(index, f"its `words` hold {got} voxels, but `tiles/voxels` says "
+                                        f"{int(self.tile_voxels[index])}")
+        return words
 
     def tile_grid(self, index):
         """Tile ``index`` as an in-memory BitGrid placed where it lies."""
@@ -580,8 +794,19 @@ class TiledGrid:
         if not self.has_pyramids or self.tile_voxels[index] == 0:
             return Hierarchy.build(grid)
         n = pyramid_words(size)
-        flat = np.asarray(self._pyramids[index[0], index[1], index[2], :n], np.uint32)
-        return unpack_pyramid(flat, grid)
+        try:
+            flat = np.asarray(self._pyramids[index[0], index[1], index[2], :n], np.uint32)
+        except Exception as exc:  # noqa: BLE001 - a checksum or decoding failure: said below
+            raise self._bad_tile(index, "its `pyramids` chunk cannot be read", exc) from exc
+        h = unpack_pyramid(flat, grid)
+        # the pyramid's coarsest level must be the OR of the tile's columns
+        # (a missing chunk reads as zeros)
+        top = h.levels[-1].words if len(h.levels) > 1 else h.octree[-1].words
+        want = (np.bitwise_or.reduce(grid.words.reshape(-1, grid.words.shape[2]), axis=0)
+                if len(h.levels) > 1 else Hierarchy.build(grid).octree[-1].words)
+        if not np.array_equal(top.reshape(-1), np.asarray(want).reshape(-1)):
+            raise self._bad_tile(index, "its stored pyramid does not match its words")
+        return h
 
     def to_grid(self):
         """The whole grid in memory (when it fits)."""
@@ -773,12 +998,43 @@ def _ray_tiles(q0, qd, tmax, flat, meta, pad):
     return out_r[:m].copy(), out_t[:m].copy(), out_p[:m].copy()
 
 
+def _complete_meta(group, where):
+    """``attrs["hivox"]`` of a complete store; for one that is not complete,
+    a clear error saying whether it is being written (and by whom) or its
+    voxelization was interrupted."""
+    meta = group.attrs.get("hivox")
+    h, state = writer_state(group)
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        if state == "writing":
+            raise StoreBusyError(f"{where} is being written by {describe(h)}; open it when that "
+                                 "voxelization has finished")
+        raise ValueError(f"{where} is not a hivox tiled grid (no hivox-tiled attributes in the "
+                         "store)")
+    if meta.get("complete") is True:
+        return dict(meta)
+    w = meta.get("writer") if isinstance(meta.get("writer"), dict) else None
+    if state == "writing":
+        raise StoreBusyError(f"{where} is being written by {describe(h)}; open it when that "
+                             "voxelization has finished")
+    who = describe(h or w) if (h or w) else "a process"
+    if state == "unknown":
+        raise ValueError(f"the tiled grid {where} is incomplete: it is being written by {who}, or "
+                         "that voxelization was interrupted (its host cannot be asked from here)")
+    raise ValueError(f"the tiled grid {where} is incomplete: its voxelization by {who} was "
+                     "interrupted (that process no longer writes it); voxelize it again with "
+                     "overwrite=True")
+
+
 def open_tiled(store, *, cache_tiles=64):
     """Open a tiled grid written by :func:`voxelize_tiled` (a path, zarr
-    store or group) for lazy reading: :class:`TiledGrid`."""
+    store or group) for lazy reading: :class:`TiledGrid`.  The store is
+    checked first (:mod:`hivox.scale.store`): a store being written, an
+    interrupted one, or one whose metadata disagree with its arrays is an
+    error naming the problem."""
     zarr = require_zarr("opening tiled grids")
     if isinstance(store, zarr.Group):
         return TiledGrid(store, cache_tiles=cache_tiles)
+    where = _where(store)
     if isinstance(store, (str, os.PathLike)):
         store = os.fspath(store)
         if not os.path.exists(store) and "://" not in store:
@@ -786,12 +1042,24 @@ def open_tiled(store, *, cache_tiles=64):
         if os.path.isfile(store):
             raise ValueError(f"{store} is a file; hivox.open reads tiled grids (Zarr folders) - "
                              "use hivox.load for .npz/.binvox/... files")
-    try:
-        group = zarr.open_group(store=store, mode="r")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError) as exc:
-        raise ValueError(f"{store!r} is not a Zarr group written by hivox.voxelize_tiled ({exc})") from None
-    return TiledGrid(group, cache_tiles=cache_tiles)
+    for attempt in range(8):
+        try:
+            group = zarr.open_group(store=store, mode="r")
+        except (FileNotFoundError, zarr.errors.GroupNotFoundError) as exc:
+            h, state = writer_state(store)
+            if state == "writing":
+                raise StoreBusyError(f"{where} is being written by {describe(h)}; open it when "
+                                     "that voxelization has finished") from None
+            raise ValueError(f"{where} is not a Zarr group written by hivox.voxelize_tiled "
+                             f"({exc})") from None
+        try:
+            return TiledGrid(group, cache_tiles=cache_tiles, where=where)
+        except StoreChangedError:
+            if attempt == 7:                  # replaced again and again while opening
+                raise
+            time.sleep(0.01 * (attempt + 1))  # a writer published a new grid: open that one
 
 
 __all__ = ["voxelize_tiled", "open_tiled", "TiledGrid", "bin_triangles", "voxelize_window",
-           "tile_task", "as_tile", "tile_window", "tiles_shape", "FORMAT", "VERSION"]
+           "tile_task", "as_tile", "tile_window", "tiles_shape", "FORMAT", "VERSION",
+           "StoreBusyError", "StoreChangedError"]
