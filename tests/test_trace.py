@@ -320,4 +320,241 @@ def test_bad_inputs():
         hivox.occluded(g, p, p, traversal="octree")
     with pytest.raises(ValueError, match="`device`"):
         hivox.occluded(g, p, p, device="tpu")
+    # no grid coordinate: 1e308 / 0.25 overflows (the kernels work in voxels)
+    fine = hivox.BitGrid.from_dense(np.ones((2, 2, 2), bool), pitch=0.25)
+    far = np.array([[1e308, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="`origins` row 0 .* float range"):
+        hivox.first_hit(fine, far, [[-1.0, 0, 0]])
+    with pytest.raises(ValueError, match="`ends` row 0 .* float range"):
+        hivox.occluded(fine, [[0.1, 0.1, 0.1]], -far)
+    assert hivox.first_hit(g, far, [[-1.0, 0, 0]])[1].tolist() == [[1, 0, 0]]
     assert hivox.occluded(g, np.zeros((0, 3)), np.zeros((0, 3))).shape == (0,)
+
+
+# ------------------------------------------------------------ extreme magnitudes
+#
+# Rays whose coordinates span the whole float64 range (1e-300 .. 1e308,
+# subnormals, mixed in one ray, origins 2**1000 voxels away) against an
+# EXACT reference: the world floats as Fractions, every slab parameter a
+# rational, so the reference never rounds.  Placements are exact in grid
+# units (origin 0 or dyadic, pitch a power of two), so the answer asked for
+# is the exact one; rays whose answer changes when every box grows or
+# shrinks by 2**-30 voxel (they graze an edge or a corner) are exempt.
+
+from fractions import Fraction  # noqa: E402
+
+EPS = Fraction(1, 2 ** 30)
+
+
+def _axis_params(o, d, n, eps):
+    """Per cell c = 0..n-1 of one axis: the exact parameter interval in
+    which the ray is inside [c - eps, c + 1 + eps] (None: always / never)."""
+    out = []
+    for c in range(n):
+        lo, hi = Fraction(c) - eps, Fraction(c + 1) + eps
+        if d == 0:
+            out.append(None if lo <= o <= hi else False)
+        else:
+            a, b = (lo - o) / d, (hi - o) / d
+            out.append((min(a, b), max(a, b)))
+    return out
+
+
+def exact_first_hit(dense, origin, pitch, o_w, d_w, t_max, eps=Fraction(0)):
+    """(t, voxel) of the first set voxel met by the exact ray (Fractions;
+    t = None: no hit), boxes grown by ``eps`` voxel."""
+    o = [(Fraction(float(o_w[a])) - Fraction(float(origin[a]))) / Fraction(float(pitch[a]))
+         for a in range(3)]
+    d = [(d_w[a] if isinstance(d_w[a], Fraction) else Fraction(float(d_w[a])))
+         / Fraction(float(pitch[a])) for a in range(3)]
+    tm = None if t_max == np.inf else Fraction(float(t_max))
+    per = [_axis_params(o[a], d[a], dense.shape[a], eps) for a in range(3)]
+    best = None
+    for i, j, k in np.argwhere(dense):
+        lo, hi = Fraction(0), tm
+        ok = True
+        for a, c in enumerate((i, j, k)):
+            p = per[a][c]
+            if p is False:
+                ok = False
+                break
+            if p is None:
+                continue
+            lo = max(lo, p[0])
+            hi = p[1] if hi is None else min(hi, p[1])
+        if ok and (hi is None or lo <= hi):
+            if best is None or lo < best[0]:
+                best = (lo, (int(i), int(j), int(k)))
+    return best if best is not None else (None, (-1, -1, -1))
+
+
+def _robust_exact(dense, origin, pitch, o, d, t_max):
+    a = exact_first_hit(dense, origin, pitch, o, d, t_max, EPS)
+    b = exact_first_hit(dense, origin, pitch, o, d, t_max, -EPS)
+    return (a[0] is None) == (b[0] is None) and a[1] == b[1]
+
+
+def _magnitude(draw, lo=-1074, hi=1020):
+    return draw(st.integers(lo, hi))
+
+
+@st.composite
+def extreme_rays(draw, shape):
+    """One ray (o, d) in grid units = world units (placement exact)."""
+    n = np.asarray(shape, float)
+    kind = draw(st.sampled_from(["scaled", "mixed", "far", "subnormal"]))
+    dyadic = st.integers(-16, 16).map(lambda v: v / 4.0)
+    o = np.array([draw(st.floats(-2.0, float(n[a]) + 2.0)) if draw(st.booleans())
+                  else draw(dyadic) % (n[a] + 2) for a in range(3)])
+    if kind == "scaled":                      # an ordinary direction times 2**k
+        u = np.array([draw(st.sampled_from([0.0, draw(st.floats(-1, 1))])) for _ in range(3)])
+        d = np.ldexp(u, _magnitude(draw, -1000, 1020))
+    elif kind == "mixed":                     # each component its own magnitude
+        d = np.array([0.0 if draw(st.booleans()) and a else
+                      draw(st.sampled_from([-1.0, 1.0])) * np.ldexp(draw(st.floats(0.5, 1.0)),
+                                                                    _magnitude(draw))
+                      for a in range(3)])
+    elif kind == "subnormal":
+        d = np.array([draw(st.integers(-3, 3)) * 5e-324 for _ in range(3)])
+    else:                                     # from 2**K voxels away along one axis
+        a = draw(st.integers(0, 2))
+        K = draw(st.integers(40, 1015))
+        m = _magnitude(draw, -400, 400)
+        sign = draw(st.sampled_from([-1.0, 1.0]))
+        o[a] = o[a] + sign * 2.0 ** K
+        d = np.array([np.ldexp(draw(dyadic), m - K) for _ in range(3)])
+        d[a] = -sign * 2.0 ** m
+    if not np.any(d):
+        d[draw(st.integers(0, 2))] = 1.0
+    return o, d
+
+
+@pytest.mark.parametrize("traversal", TRAVERSALS)
+@settings(max_examples=60)
+@given(data=st.data(), shape=st.tuples(st.integers(1, 6), st.integers(1, 6), st.integers(1, 40)),
+       density=st.sampled_from([0.05, 0.2]), seed=st.integers(0, 2 ** 31), pitch_exp=st.integers(-3, 3))
+def test_extreme_magnitudes_give_the_exact_answer(traversal, data, shape, density, seed, pitch_exp):
+    dense = random_dense(shape, density, seed)
+    pitch = np.full(3, 2.0 ** pitch_exp)
+    origin = np.array([0.0, -0.5, 2.0]) * pitch
+    g = hivox.BitGrid.from_dense(dense, origin=origin, pitch=pitch)
+    rays = [data.draw(extreme_rays(shape)) for _ in range(8)]
+    o = np.array([r[0] for r in rays]) * pitch + origin
+    d = np.array([r[1] for r in rays])
+    t, vox = hivox.first_hit(g, o, d, traversal=traversal)
+    for r in range(len(rays)):
+        if not _robust_exact(dense, origin, pitch, o[r], d[r], np.inf):
+            continue
+        t_ref, v_ref = exact_first_hit(dense, origin, pitch, o[r], d[r], np.inf)
+        assert (t_ref is None) == (t[r] == np.inf), (o[r], d[r], t[r], t_ref)
+        if t_ref is None:
+            assert tuple(vox[r]) == (-1, -1, -1)
+            continue
+        assert tuple(vox[r]) == v_ref, (o[r], d[r], vox[r], v_ref)
+        want = float(t_ref) if t_ref < Fraction(1.7976931348623157e308) else 1.7976931348623157e308
+        assert t[r] == pytest.approx(want, rel=1e-12, abs=1e-300), (o[r], d[r])
+
+
+@pytest.mark.parametrize("traversal", TRAVERSALS)
+@settings(max_examples=40)
+@given(data=st.data(), shape=st.tuples(st.integers(1, 6), st.integers(1, 6), st.integers(1, 40)),
+       seed=st.integers(0, 2 ** 31))
+def test_extreme_segments_give_the_exact_answer(traversal, data, shape, seed):
+    """``occluded`` of segments from extreme origins to extreme ends: the
+    segment is its two float end points, exactly (their difference is never
+    rounded in the reference)."""
+    dense = random_dense(shape, 0.15, seed)
+    g = hivox.BitGrid.from_dense(dense)
+    rays = [data.draw(extreme_rays(shape)) for _ in range(8)]
+    o = np.array([r[0] for r in rays])
+    scale = np.array([2.0 ** data.draw(st.integers(-60, 60)) for _ in rays])
+    with np.errstate(over="ignore"):
+        e = np.clip(o + np.array([r[1] for r in rays]) * scale[:, None], -1.7e308, 1.7e308)
+    # some segments end inside the grid, wherever they start
+    inside = np.array([data.draw(st.booleans()) for _ in rays])
+    e[inside] = np.array([[data.draw(st.floats(0, n)) for n in shape] for _ in range(inside.sum())]
+                         ).reshape(-1, 3)
+    got = hivox.occluded(g, o, e, traversal=traversal)
+    zero, one = np.zeros(3), np.ones(3)
+    for r in range(len(rays)):
+        seg = [Fraction(float(e[r, a])) - Fraction(float(o[r, a])) for a in range(3)]
+        if not _robust_exact(dense, zero, one, o[r], seg, 1.0):
+            continue
+        t_ref, _ = exact_first_hit(dense, zero, one, o[r], seg, 1.0)
+        assert got[r] == (t_ref is not None), (o[r], e[r])
+
+
+def test_huge_direction_no_hit_at_t0_off_the_ray():
+    """A direction of 1e308 overflowed the conversion to grid units and
+    reported a hit at t=0 on a voxel off the ray; both traversals now agree
+    on the exact answer."""
+    dense = np.zeros((6, 6, 8), bool)
+    dense[2, 2, 5] = True
+    dense[4, 0, 1] = True
+    g = hivox.BitGrid.from_dense(dense, pitch=0.5)
+    o = np.array([[0.25, 0.25, 2.75], [0.25, 0.25, 0.75], [2.75, 0.25, 0.75]])
+    d = np.array([[1e308, 1e308, 0.0], [1e308, -1e308, 0.0], [-1e308, 1e-300, 0.0]])
+    res = [hivox.first_hit(g, o, d, traversal=tr) for tr in TRAVERSALS]
+    for t, v in res:
+        np.testing.assert_array_equal(v, [[2, 2, 5], [-1, -1, -1], [4, 0, 1]])
+        assert t[0] == pytest.approx(0.75 / 1e308, rel=1e-14) and np.isinf(t[1])
+        assert t[2] == pytest.approx(0.25 / 1e308, rel=1e-14)
+    np.testing.assert_array_equal(res[0][0], res[1][0])
+    assert hivox.occluded(g, o[:1], o[:1] + [[1.0, 1.0, 0.0]]).all()
+
+
+def test_far_origins_walk_the_whole_row():
+    """From 2**1000 voxels away along -x the ray must still meet the first
+    set voxel of its row (cancellation in o + t d used to lose the row)."""
+    dense = np.zeros((9, 3, 5), bool)
+    dense[2, 1, 3] = dense[6, 1, 3] = True
+    g = hivox.BitGrid.from_dense(dense)
+    o = np.array([[2.0 ** 1000, 1.5, 3.5], [-1.5e308, 1.5, 3.5], [1e300, 1.5 + 2.0 ** -40, 3.5]])
+    d = np.array([[-1.0, 0, 0], [1e308, 0, 0], [-1.0, -2.0 ** -1040, 0]])
+    for tr in TRAVERSALS:
+        t, v = hivox.first_hit(g, o, d, traversal=tr)
+        np.testing.assert_array_equal(v, [[6, 1, 3], [2, 1, 3], [6, 1, 3]])
+        assert t[0] == 2.0 ** 1000 - 7 and t[1] == pytest.approx(1.5, rel=1e-15)
+        assert hivox.occluded(g, o[:1], o[:1] + [[-2.0 ** 1001, 0, 0]], traversal=tr).all()
+
+
+def test_t_max_scaled_with_the_direction():
+    """t_max is compared in the direction's own parameter whatever its
+    magnitude: a tiny direction with a huge t_max, a huge one with a tiny."""
+    dense = np.zeros((4, 1, 1), bool)
+    dense[3] = True
+    g = hivox.BitGrid.from_dense(dense)
+    o = np.array([[0.5, 0.5, 0.5]] * 4)
+    d = np.array([[1e-300, 0, 0], [1e-300, 0, 0], [1e300, 0, 0], [1e300, 0, 0]])
+    t, v = hivox.first_hit(g, o, d, np.array([2.6e300, 2.4e300, 2.6e-300, 2.4e-300]))
+    assert np.isfinite(t).tolist() == [True, False, True, False]
+    assert t[0] == pytest.approx(2.5e300) and t[2] == pytest.approx(2.5e-300)
+    # a direction that overflows in grid units (1e308 / 0.25)
+    g = hivox.BitGrid.from_dense(dense, pitch=0.25)
+    o = np.array([[0.125, 0.125, 0.125]] * 3)
+    d = np.array([[1e308, 0, 0]] * 3)
+    t, v = hivox.first_hit(g, o, d, np.array([7e-309, 6e-309, np.inf]))
+    assert np.isfinite(t).tolist() == [True, False, True]
+    assert t[0] == t[2] == pytest.approx(0.625 / 1e308, rel=1e-14)
+    np.testing.assert_array_equal(v[[0, 2]], [[3, 0, 0], [3, 0, 0]])
+
+
+@pytest.mark.parametrize("traversal", TRAVERSALS)
+def test_extreme_rays_cuda_matches_cpu(device, traversal):
+    """The CUDA kernels run the same scaled walk: bit for bit the CPU's."""
+    rng = np.random.default_rng(7)
+    dense = random_dense((5, 6, 40), 0.1, 3)
+    g = hivox.BitGrid.from_dense(dense, origin=(0.5, -1.0, 2.0), pitch=0.25)
+    o = rng.uniform(-2, 8, (24, 3))
+    # origins as far as grid coordinates go: (p - origin) / pitch must be a float
+    o[:6, 0] = [1e300, -1e300, 2.0 ** 900, 4e307, -4.4e307, 5e-324]
+    d = rng.normal(size=(24, 3)) * np.ldexp(1.0, rng.integers(-1070, 1020, (24, 1)))
+    d[6:10] = [[1e308, 1e308, 0], [5e-324, -5e-324, 1e-300], [-1e308, 1e-300, 0], [0, 0, 1e308]]
+    t, v = hivox.first_hit(g, o, d, device=device, traversal=traversal)
+    t_cpu, v_cpu = hivox.first_hit(g, o, d, traversal=traversal)
+    np.testing.assert_array_equal(t, t_cpu)
+    np.testing.assert_array_equal(v, v_cpu)
+    with np.errstate(over="ignore"):
+        e = np.clip(o + d, -4.4e307, 4.4e307)
+    np.testing.assert_array_equal(hivox.occluded(g, o, e, device=device, traversal=traversal),
+                                  hivox.occluded(g, o, e, traversal=traversal))

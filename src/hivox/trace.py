@@ -7,7 +7,15 @@ robustness rules are documented in :mod:`hivox._kernels.traverse`.  The
 answers are exact for the closed geometry of :mod:`hivox.grid`: a set voxel
 is its closed box, a segment is closed, so touching a face, an edge or a
 corner counts.  Rounding can only matter for rays passing within about
-1e-12 voxel of a voxel edge or corner.
+1e-12 voxel of a voxel edge or corner (relative to the grid's extent; for
+an origin far outside the grid, relative to the distance its ray travels
+across the other axes to reach the grid).  That holds for coordinates of
+any magnitude: directions of 1e-300 or 1e308, subnormal components,
+origins 2^1000 voxels away and any ``t_max`` (the kernels scale each
+direction by a power of two and walk far rays from where they enter the
+grid, see :mod:`hivox._kernels.traverse`).  Origins and ends must have
+float grid coordinates: ``(p - origin) / pitch`` beyond the float range is
+refused.
 
 ``traversal="flat"`` runs the baseline the benchmark compares against: the
 same walk at the finest level only (a column DDA over level 0, with the same
@@ -83,7 +91,7 @@ def pack(h, traversal="hierarchical", device=None):
     if device is not None:
         device = _devices.backend(device).require("trace", "ray queries").name
     if traversal == "flat":                  # the finest level only: no pyramid needed
-        grid = h.grid if isinstance(h, Hierarchy) else h
+        grid = _grid_of(h)
         levels = [grid]
     else:
         h = as_hierarchy(h)
@@ -100,6 +108,27 @@ def pack(h, traversal="hierarchical", device=None):
 
 def _as_rays(a, name):
     return as_points(a, name)
+
+
+def _grid_of(h):
+    return h.grid if isinstance(h, Hierarchy) else h
+
+
+def check_in_range(grid, points, name):
+    """Refuse points whose grid coordinates ``(p - origin) / pitch`` are
+    beyond the float range (possible only for a pitch below 1, within a
+    factor of the pitch of the float range's end): the kernels place every
+    point in grid units."""
+    if points.shape[0] == 0:
+        return
+    with np.errstate(over="ignore", invalid="ignore"):
+        g = (points - np.asarray(grid.origin, np.float64)) / np.asarray(grid.pitch, np.float64)
+    bad = ~np.isfinite(g)
+    if bad.any():
+        r = int(np.argwhere(bad)[0, 0])
+        raise ValueError(f"`{name}` row {r} is {points[r].tolist()}: beyond the float range in "
+                         f"the grid's voxels ((p - origin) / pitch overflows with pitch "
+                         f"{np.asarray(grid.pitch).tolist()})")
 
 
 def as_ray_pair(origins, other, other_name):
@@ -138,7 +167,8 @@ def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
         The occupancy; a BitGrid's cached ``hierarchy()`` is used.
     origins, ends : (R, 3) float arrays
         Segment end points in world coordinates (anywhere: inside, outside or
-        on the grid; ``origins[i] == ends[i]`` is a point query).
+        on the grid, any float whose grid coordinate is one;
+        ``origins[i] == ends[i]`` is a point query).
     device : {None, "cpu", "cuda", "cuda:N"}
         Where the rays are traced; default the hierarchy's device (a
         hierarchy on another device is copied there for the call).
@@ -153,6 +183,8 @@ def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
     """
     _check_h(h)
     o, e = as_ray_pair(origins, ends, "ends")
+    check_in_range(_grid_of(h), o, "origins")
+    check_in_range(_grid_of(h), e, "ends")
     _check_traversal(traversal)
     p = pack(h, traversal, device)
     return _backend(p.device).occluded(p, o, e)
@@ -166,10 +198,10 @@ def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="h
     ----------
     h : Hierarchy or BitGrid
     origins, directions : (R, 3) float arrays
-        World coordinates.  Directions are used AS GIVEN, not normalized:
-        ``t`` is the ray parameter, a world distance only for unit
-        directions.  A zero direction asks whether the origin lies in a set
-        voxel (``t = 0``).
+        World coordinates.  Directions are used AS GIVEN, not normalized,
+        of any magnitude: ``t`` is the ray parameter, a world distance only
+        for unit directions.  A zero direction asks whether the origin lies
+        in a set voxel (``t = 0``).
     t_max : float or (R,) floats, optional
         Largest parameter searched (``>= 0``, may be ``inf``, the default).
     device, traversal : as in :func:`occluded`
@@ -178,17 +210,20 @@ def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="h
     -------
     t : (R,) float64 ndarray
         Parameter where the ray enters the first set voxel's closed box
-        (0 when the origin is inside one); ``inf`` where none is met.
+        (0 when the origin is inside one); ``inf`` where none is met.  A hit
+        whose parameter is beyond the float range (a direction of 1e-320
+        voxel per unit, say) is reported at the largest float, 1.8e308.
     voxel : (R, 3) int64 ndarray
         Index of that voxel (one of them when several are entered at the same
         ``t``); -1 where none.
     """
     _check_h(h)
     o, d = as_ray_pair(origins, directions, "directions")
+    check_in_range(_grid_of(h), o, "origins")
     tm = np.ascontiguousarray(as_t_max(t_max, o.shape[0]))
     _check_traversal(traversal)
     p = pack(h, traversal, device)
     return _backend(p.device).first_hit(p, o, d, tm)
 
 
-__all__ = ["occluded", "first_hit", "pack", "Pyramid", "TRAVERSALS"]
+__all__ = ["occluded", "first_hit", "pack", "Pyramid", "TRAVERSALS", "check_in_range"]

@@ -26,7 +26,11 @@ closed box does the closed segment meet first (or at all)?
 Algorithm
 ---------
 1. Clip ``[0, t1]`` to the closed grid box ``[0, nx] x [0, ny] x [0, nz]``
-   (slab test): ``[t_lo, t_hi]``; empty means no hit.
+   (slab test, ``clip``): ``[t_lo, t_hi]``; empty means no hit.  Before
+   that, a ray of any magnitude is brought into a safe range without
+   changing its answer (SCALE: a power-of-two factor on the direction), and
+   a ray starting outside the box is walked from where it enters it (FAR
+   ORIGINS); both are described where they are done, below ``trace``.
 2. Walk the pyramid top-down without recursion.  The whole state is the
    current level ``L``, the current column ``(I, J)`` of that level, the
    parameter ``t_in`` (and height ``z_in``) where the ray entered it, and
@@ -368,17 +372,13 @@ def _sides(o, d, n):
 
 
 @jit
-def trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, first):
+def trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, t_lo, t_hi, first):
     """The first (``first=True``) or any set voxel met by the closed ray
-    ``o + t d``, ``t`` in ``[0, t1]``, whose point at ``t1`` is ``e`` (grid
-    units).  Returns ``(hit, t, i, j, k)``; ``t = inf`` and ``-1`` when none.
-    ``top`` is the level the walk starts at (``len(levels) - 1`` for the
-    hierarchical traversal, 0 for the flat baseline)."""
-    t_lo, t_hi = _slab(ox, dx, meta[0, 1], 0.0, t1)
-    t_lo, t_hi = _slab(oy, dy, meta[0, 2], t_lo, t_hi)
-    t_lo, t_hi = _slab(oz, dz, nz, t_lo, t_hi)
-    if not t_lo <= t_hi:
-        return False, INF, -1, -1, -1
+    ``o + t d``, ``t`` in ``[t_lo, t_hi]`` (its clip to the grid, ``clip``),
+    whose point at ``t1`` is ``e`` (grid units).  Returns
+    ``(hit, t, i, j, k)``; ``t = inf`` and ``-1`` when none.  ``top`` is the
+    level the walk starts at (``len(levels) - 1`` for the hierarchical
+    traversal, 0 for the flat baseline)."""
     # the side runs as one 4-bit set (bit 2 * side_y + side_x): a single
     # small loop counter instead of two nested loops keeps registers low
     runs_x = _sides(ox, dx, meta[0, 1])
@@ -409,42 +409,293 @@ def trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, first)
     return found, best_t, bi, bj, bk
 
 
+# ------------------------------------------------------- scale and far origins
+#
+# The walk above needs parameters and positions that neither overflow nor
+# underflow: a direction of 1e308 voxels per unit makes every exit parameter
+# subnormal (ties and the order of faces are lost), one of 1e-300 makes
+# them overflow, and an origin 2^1000 voxels away makes ``o + t d`` cancel
+# to nothing inside the grid.  So every ray is first brought into a safe
+# range by operations that change no answer:
+#
+# - SCALE: the direction is multiplied by a power of two, 2^-q (exact), so
+#   that its largest component lies in [1, 4); the walk's parameter is then
+#   s = t 2^q, and t_max and the answer convert exactly (``_ldexp``; only a
+#   subnormal result rounds).  A direction already within [2^-64, 2^64],
+#   from an origin within 2^900 voxels, is used as given (q = 0: the common
+#   case costs a few compares, and gives the bits scaling would).  Only
+#   components below 2^-1022 of the largest lose bits (to rounding, or to 0:
+#   they move the ray by less than 2^-1000 voxel across the grid).
+#   A segment is scaled only to be cut to the grid's box when longer than
+#   2^64 voxels (``_cut``); what is left is walked as given, ``t`` in [0, 1].
+# - FAR ORIGINS: a ray starting outside the grid's box by more than the
+#   box's largest extent N (``_far``) is walked from the point where it
+#   enters the box (``box_point``): on the axis it enters through, that
+#   coordinate IS the box face (no cancellation, however far the origin); on
+#   the others it is ``o + t_lo d``, rounded once, so an entry point is
+#   accurate to a few ulps of the distance travelled across the other axes
+#   to reach the grid.  A ray's parameters are then counted from the entry
+#   and ``t_lo`` added back once; a segment becomes the one from its entry
+#   point to its end.  A nearer origin is walked from as given: its
+#   positions ``o + t d`` carry a few ulps of 3 N, as inside the grid.
+#
+# The renderer's shadow segments start at surface points of the grid's
+# scene and are walked as given (``segment_occluded``: no extra registers
+# in its ray kernel); the query kernels take any ray
+# (``any_segment_occluded``, ``first_hit_row``).
+
+DBL_MAX = 1.7976931348623157e308
+SAFE_LO = 2.0 ** -64                     # directions walked as given: largest component
+SAFE_HI = 2.0 ** 64                      # in [SAFE_LO, SAFE_HI] ...
+SAFE_ORIGIN = 2.0 ** 900                 # ... from origins within SAFE_ORIGIN voxels
+
+
+@jit(inline="always")
+def _largest(x, y, z):
+    return max(abs(x), abs(y), abs(z))
+
+
+@jit(inline="always")
+def _exponent(x):
+    """e with x = f 2^e, 0.5 <= |f| < 1 (frexp's; 0 for x = 0)."""
+    return math.frexp(x)[1]
+
+
+@jit(inline="always")
+def _ldexp(x, k):
+    """x 2^k: exact unless the result is subnormal; +-inf where it
+    overflows (``math.ldexp`` raises there in pure Python, the simulator)."""
+    if x != 0.0 and _exponent(x) + k > 1024:
+        return INF if x > 0.0 else -INF
+    return math.ldexp(x, k)
+
+
+@jit(inline="always")
+def _as_given(m):
+    """Whether a ray direction whose largest component is m is walked
+    unscaled (q = 0): from an origin within SAFE_ORIGIN voxels no parameter
+    of the walk can then overflow, and none underflows but for crossings
+    within 2^-1000 voxel of the origin."""
+    return m == 0.0 or SAFE_LO <= m <= SAFE_HI
+
+
+@jit(inline="always")
+def _scale(dx, dy, dz, m):
+    """``(dx', dy', dz', q)``: d = d' 2^q with the largest component m of d
+    put into [1, 2) (SCALE)."""
+    q = _exponent(m) - 1
+    return _ldexp(dx, -q), _ldexp(dy, -q), _ldexp(dz, -q), q
+
+
+@jit(inline="always")
+def _axis_exponent(dw, p):
+    """The exponent of dw / p without forming it (-2^30 for dw = 0)."""
+    if dw == 0.0:
+        return -(1 << 30)
+    return _exponent(dw) - _exponent(p)
+
+
+@jit(inline="always")
+def _axis_scaled(dw, p, q):
+    """(dw / p) 2^-q from the mantissas, where dw / p itself may overflow
+    or be subnormal: one rounding, that of the quotient of the mantissas
+    (bit for bit dw / p 2^-q whenever both are normal numbers)."""
+    if dw == 0.0:
+        return dw
+    return _ldexp(math.frexp(dw)[0] / math.frexp(p)[0], _axis_exponent(dw, p) - q)
+
+
+@jit
+def _grid_direction_scaled(dwx, dwy, dwz, px, py, pz):
+    """``grid_direction``'s scaled case (its own function: the common case
+    compiles without it)."""
+    q = max(_axis_exponent(dwx, px), _axis_exponent(dwy, py), _axis_exponent(dwz, pz)) - 1
+    if q < -(1 << 29):                   # a zero direction
+        return dwx / px, dwy / py, dwz / pz, 0
+    return _axis_scaled(dwx, px, q), _axis_scaled(dwy, py, q), _axis_scaled(dwz, pz, q), q
+
+
+@jit
+def grid_direction(dwx, dwy, dwz, px, py, pz, ox, oy, oz):
+    """``(dx', dy', dz', q)``: the world direction d in grid units,
+    d / pitch = d' 2^q: d / pitch itself (q = 0) when ``_as_given`` from an
+    origin o within SAFE_ORIGIN voxels, else formed from the mantissas with
+    its largest component in [1, 4) (SCALE: no overflow, and only components
+    below 2^-1022 of the largest round)."""
+    dx = dwx / px
+    dy = dwy / py
+    dz = dwz / pz
+    if (_as_given(_largest(dx, dy, dz)) and _largest(ox, oy, oz) <= SAFE_ORIGIN
+            and (dx != 0.0 or dwx == 0.0) and (dy != 0.0 or dwy == 0.0)
+            and (dz != 0.0 or dwz == 0.0)):
+        return dx, dy, dz, 0             # the common case: d / pitch, no component lost
+    return _grid_direction_scaled(dwx, dwy, dwz, px, py, pz)
+
+
+@jit
+def clip(meta, nz, ox, oy, oz, dx, dy, dz, t1):
+    """``[0, t1]`` clipped to the grid's closed box (the slab test): empty
+    (``t_lo > t_hi``) when the ray misses it."""
+    t_lo, t_hi = _slab(ox, dx, meta[0, 1], 0.0, t1)
+    t_lo, t_hi = _slab(oy, dy, meta[0, 2], t_lo, t_hi)
+    return _slab(oz, dz, nz, t_lo, t_hi)
+
+
+@jit(inline="always")
+def _box_axis(o, d, n, t, leaving):
+    """One coordinate of the ray's point at ``t``, where it enters
+    (``leaving=False``) or leaves its clip to the box: the face itself when
+    it crosses this axis' face at ``t`` (the slab's own quotient, compared
+    bit for bit), else ``o + t d``."""
+    if d == 0.0:
+        return o                         # d = +/-0: never 0 * t
+    face = n * 1.0 if (d > 0.0) == leaving else 0.0
+    if (face - o) / d == t:
+        return face
+    return o + t * d
+
+
+@jit
+def box_point(meta, nz, ox, oy, oz, dx, dy, dz, t, leaving):
+    """The point where the ray enters (``leaving=False``, at ``t = t_lo``) or
+    leaves (at ``t = t_hi``) the grid's box (FAR ORIGINS above)."""
+    return (_box_axis(ox, dx, meta[0, 1], t, leaving), _box_axis(oy, dy, meta[0, 2], t, leaving),
+            _box_axis(oz, dz, nz, t, leaving))
+
+
+@jit
+def _cut(meta, nz, ox, oy, oz, ex, ey, ez):
+    """A segment longer than SAFE_HI voxels cut to the grid's box:
+    ``(meets, o', e')``, the ends moved to where it enters and leaves the
+    box, clipped along its direction scaled (SCALE; from ``e / 2 - o / 2``,
+    exact halves, where ``e - o`` overflows).  What is left is at most the
+    box's diagonal long: the walk then takes it as given."""
+    dx = ex - ox
+    dy = ey - oy
+    dz = ez - oz
+    m = _largest(dx, dy, dz)
+    half = 0
+    if m > DBL_MAX:                      # e - o overflowed
+        dx = 0.5 * ex - 0.5 * ox
+        dy = 0.5 * ey - 0.5 * oy
+        dz = 0.5 * ez - 0.5 * oz
+        m = _largest(dx, dy, dz)
+        half = 1
+    dx, dy, dz, q = _scale(dx, dy, dz, m)
+    t1 = _ldexp(1.0, q + half)
+    t_lo, t_hi = clip(meta, nz, ox, oy, oz, dx, dy, dz, t1)
+    if not t_lo <= t_hi:
+        return False, ox, oy, oz, ex, ey, ez
+    if t_hi < t1:
+        ex, ey, ez = box_point(meta, nz, ox, oy, oz, dx, dy, dz, t_hi, True)
+    if t_lo > 0.0:
+        ox, oy, oz = box_point(meta, nz, ox, oy, oz, dx, dy, dz, t_lo, False)
+    return True, ox, oy, oz, ex, ey, ez
+
+
 @jit
 def segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez):
     """Whether the closed segment o-e (grid units) meets a set voxel's
-    closed box."""
-    hit, t, i, j, k = trace(pyr, meta, top, nz, nw, ox, oy, oz, ex - ox, ey - oy, ez - oz,
-                            ex, ey, ez, 1.0, False)
+    closed box, the segment walked as given: the ray ``o + t (e - o)``,
+    ``t`` in ``[0, 1]``.  Exact for a segment no longer than SAFE_HI voxels
+    from an origin whose distance to the grid is not much larger than the
+    grid (the renderer's shadow segments, from surface points of the
+    grid's scene); ``any_segment_occluded`` takes any."""
+    dx = ex - ox
+    dy = ey - oy
+    dz = ez - oz
+    t_lo, t_hi = clip(meta, nz, ox, oy, oz, dx, dy, dz, 1.0)
+    if not t_lo <= t_hi:
+        return False
+    hit, t, i, j, k = trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, 1.0,
+                            t_lo, t_hi, False)
     return hit
+
+
+@jit(inline="always")
+def _far(meta, nz, ox, oy, oz):
+    """Whether the point lies farther outside the grid's box than the box's
+    largest extent N, along some axis (FAR ORIGINS)."""
+    n = max(meta[0, 1], meta[0, 2], nz)
+    return (ox < -n or oy < -n or oz < -n or ox > meta[0, 1] + n or oy > meta[0, 2] + n
+            or oz > nz + n)
+
+
+@jit
+def any_segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez):
+    """``segment_occluded`` of any closed segment o-e with finite grid
+    coordinates: one longer than SAFE_HI voxels is first cut to the grid's
+    box (SCALE), one starting far outside the box is walked from its entry
+    point to ``e`` (FAR ORIGINS)."""
+    if _largest(ex - ox, ey - oy, ez - oz) > SAFE_HI:   # one shorter than SAFE_LO needs
+        meets, ox, oy, oz, ex, ey, ez = _cut(meta, nz, ox, oy, oz, ex, ey, ez)  # nothing
+        if not meets:
+            return False
+    if _far(meta, nz, ox, oy, oz):
+        dx = ex - ox
+        dy = ey - oy
+        dz = ez - oz
+        t_lo, t_hi = clip(meta, nz, ox, oy, oz, dx, dy, dz, 1.0)
+        if not t_lo <= t_hi:
+            return False
+        ox, oy, oz = box_point(meta, nz, ox, oy, oz, dx, dy, dz, t_lo, False)
+    return segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez)
 
 
 @jit
 def occluded_row(pyr, meta, top, nz, nw, origin, pitch, starts, ends, r):
-    """``segment_occluded`` for world segment r of (R, 3) arrays."""
+    """``any_segment_occluded`` for world segment r of (R, 3) arrays (whose
+    grid coordinates are finite: the front end checks)."""
     ox = (starts[r, 0] - origin[0]) / pitch[0]
     oy = (starts[r, 1] - origin[1]) / pitch[1]
     oz = (starts[r, 2] - origin[2]) / pitch[2]
     ex = (ends[r, 0] - origin[0]) / pitch[0]
     ey = (ends[r, 1] - origin[1]) / pitch[1]
     ez = (ends[r, 2] - origin[2]) / pitch[2]
-    return segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez)
+    return any_segment_occluded(pyr, meta, top, nz, nw, ox, oy, oz, ex, ey, ez)
 
 
 @jit
 def first_hit_row(pyr, meta, top, nz, nw, origin, pitch, origins, directions, t_max, r):
-    """``trace(first=True)`` for world ray r of (R, 3) arrays; ``t`` is the
-    parameter along the direction as given (grid units change nothing)."""
+    """``trace(first=True)`` for world ray r of (R, 3) arrays (whose origin's
+    grid coordinates are finite: the front end checks).  The direction is
+    scaled (SCALE) and a far ray walked from its entry point (FAR ORIGINS);
+    ``t`` is the parameter along the direction as given (grid units change
+    nothing), the largest float for a hit whose parameter is beyond the
+    float range (it is a hit: inf means none).  One function down to
+    ``trace``, the scaled case in its own (``_grid_direction_scaled``): the
+    common case compiles as tightly as a plain walk."""
     ox = (origins[r, 0] - origin[0]) / pitch[0]
     oy = (origins[r, 1] - origin[1]) / pitch[1]
     oz = (origins[r, 2] - origin[2]) / pitch[2]
-    dx = directions[r, 0] / pitch[0]
-    dy = directions[r, 1] / pitch[1]
-    dz = directions[r, 2] / pitch[2]
+    dx, dy, dz, q = grid_direction(directions[r, 0], directions[r, 1], directions[r, 2],
+                                   pitch[0], pitch[1], pitch[2], ox, oy, oz)
     t1 = t_max[r]
+    if q != 0:
+        t1 = _ldexp(t1, q)               # the walk's parameter s = t 2^q
+    t_lo, t_hi = clip(meta, nz, ox, oy, oz, dx, dy, dz, t1)
+    if not t_lo <= t_hi:
+        return False, INF, -1, -1, -1
+    s0 = 0.0
+    if t_lo > 0.0 and _far(meta, nz, ox, oy, oz):
+        # walk from the entry point, parameters counted from there
+        s0 = t_lo
+        ox, oy, oz = box_point(meta, nz, ox, oy, oz, dx, dy, dz, t_lo, False)
+        t1 = t1 - s0                     # inf stays inf
+        t_lo, t_hi = clip(meta, nz, ox, oy, oz, dx, dy, dz, t1)
+        if not t_lo <= t_hi:
+            return False, INF, -1, -1, -1
     if t1 == INF:
         ex, ey, ez = ox, oy, oz          # never used as an end: only d == 0 reaches t = inf
     else:
         ex = ox + t1 * dx if dx != 0.0 else ox
         ey = oy + t1 * dy if dy != 0.0 else oy
         ez = oz + t1 * dz if dz != 0.0 else oz
-    return trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1, True)
+    hit, s, i, j, k = trace(pyr, meta, top, nz, nw, ox, oy, oz, dx, dy, dz, ex, ey, ez, t1,
+                            t_lo, t_hi, True)
+    if not hit:
+        return False, INF, -1, -1, -1
+    s = s0 + s
+    if q != 0:
+        s = _ldexp(s, -q)
+    return True, min(s, DBL_MAX), i, j, k
