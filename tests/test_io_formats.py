@@ -19,11 +19,10 @@ from ref_io import exposed_face_count
 HAVE = {m: importlib.util.find_spec(m) is not None for m in ("trimesh", "tifffile", "nrrd", "PIL")}
 NEEDS = {"obj": "trimesh", "glb": "trimesh", "stl": "trimesh", "tif": "tifffile", "nrrd": "nrrd"}
 
-# placement kept exactly / to float32 / not at all
-EXACT = {"npz", "ply", "obj", "tif", "nrrd"}
-FLOAT32 = {"glb", "stl"}
+# placement kept exactly / not at all (the voxel meshes store theirs: the
+# obj and ply comments, the glb scene extras, the stl header)
+EXACT = {"npz", "ply", "obj", "glb", "stl", "tif", "nrrd"}
 NO_PLACEMENT = {"vox", "npy"}
-CROPPED = {"glb", "stl"}      # placement inferred from the mesh: the set voxels' box
 
 
 def _formats():
@@ -54,29 +53,19 @@ def test_round_trip(tmp_path, rng, name):
         path = tmp_path / f"{label}.{name}"
         hivox.save(g, path)
         back = hivox.load(path)
-        if name in CROPPED:
-            lo = np.argwhere(dense).min(axis=0)
-            hi = np.argwhere(dense).max(axis=0) + 1
-            dense = dense[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
-            origin = g.origin + lo * g.pitch
-        else:
-            origin = g.origin
         assert back.shape == dense.shape, label
         np.testing.assert_array_equal(back.to_dense(), dense, err_msg=label)
         if name in EXACT:
-            np.testing.assert_array_equal(back.origin, origin)
+            np.testing.assert_array_equal(back.origin, g.origin)
             np.testing.assert_array_equal(back.pitch, g.pitch)
         elif name == "binvox":                    # pitch = (pitch * d) / d: one rounding
-            np.testing.assert_array_equal(back.origin, origin)
+            np.testing.assert_array_equal(back.origin, g.origin)
             np.testing.assert_allclose(back.pitch, g.pitch, rtol=1e-15)
-        elif name in FLOAT32:
-            np.testing.assert_allclose(back.origin, origin, rtol=0, atol=1e-6)
-            np.testing.assert_allclose(back.pitch, g.pitch, rtol=1e-5)
         else:
             np.testing.assert_array_equal(back.pitch, 1.0)
 
 
-@pytest.mark.parametrize("name", [p for p in _formats() if p.values[0] not in CROPPED])
+@pytest.mark.parametrize("name", _formats())
 def test_empty_grid_round_trip(tmp_path, name):
     g = hivox.BitGrid.empty((4, 4, 4) if name == "binvox" else (3, 5, 2), origin=(1, 2, 3), pitch=0.5)
     path = tmp_path / f"empty.{name}"
@@ -118,10 +107,16 @@ def test_voxel_faces_closed_outward_and_counted(rng, shape, p):
     dense = rng.random(shape) < p
     g = hivox.BitGrid.from_dense(dense, origin=(1.0, -1.0, 2.0), pitch=(0.5, 0.25, 2.0))
     v, f = voxel_faces(g)
-    assert len(f) == 2 * exposed_face_count(dense)
     if not len(f):
+        assert exposed_face_count(dense) == 0
         return
     tri = v[f]
+    # the triangles cover the exposed faces, each once (two triangles a face,
+    # more for the faces split at a pinched edge: tests/test_io_meshes.py)
+    tg = (tri - g.origin) / g.pitch
+    area = 0.5 * np.linalg.norm(np.cross(tg[:, 1] - tg[:, 0], tg[:, 2] - tg[:, 0]), axis=1)
+    np.testing.assert_allclose(area.sum(), exposed_face_count(dense), rtol=1e-12)
+    assert len(f) >= 2 * exposed_face_count(dense)
     # signed volume (divergence theorem) = set voxels x voxel volume: closed, wound outward
     vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
     np.testing.assert_allclose(vol, dense.sum() * np.prod(g.pitch), rtol=1e-12)
@@ -181,9 +176,8 @@ def test_vox_layout_and_palette(tmp_path):
     dense[2, 1, 3] = True
     hivox.save(hivox.BitGrid.from_dense(dense), tmp_path / "g.vox", color=(10, 20, 30))
     chunks = _vox_chunks((tmp_path / "g.vox").read_bytes())
-    ids = [c for c, _ in chunks]
-    assert ids[:2] == [b"SIZE", b"XYZI"] and b"nTRN" in ids and b"nGRP" in ids and b"nSHP" in ids
-    assert ids[-1] == b"RGBA"
+    # one plain model: no scene graph for a grid that fits one
+    assert [c for c, _ in chunks] == [b"SIZE", b"XYZI", b"RGBA"]
     assert struct.unpack("<iii", chunks[0][1]) == (3, 2, 4)
     assert chunks[1][1] == struct.pack("<i", 1) + bytes([2, 1, 3, 1])
     assert chunks[-1][1][:4] == bytes([10, 20, 30, 255]) and len(chunks[-1][1]) == 1024
@@ -226,6 +220,76 @@ def test_vox_reader_places_models_by_their_centre(tmp_path):
     np.testing.assert_array_equal(g.origin, [0, -1, -1])
     assert g.shape == (12, 3, 3)
     np.testing.assert_array_equal(g.indices(), [[0, 1, 1], [9, 0, 0]])
+
+
+def _plain_vox(path):
+    """The voxels of a plain .vox file read the way readers that predate the
+    scene graph do (py-vox-io: every chunk must be PACK, SIZE, XYZI, RGBA or
+    MATT, models first, the palette last): (size, xyz, palette or None)."""
+    chunks = _vox_chunks(path.read_bytes())
+    ids = [c for c, _ in chunks]
+    assert set(ids) <= {b"PACK", b"SIZE", b"XYZI", b"RGBA", b"MATT"}, ids
+    assert ids[:2] == [b"SIZE", b"XYZI"] and b"RGBA" not in ids[:-1]
+    size = struct.unpack("<iii", chunks[0][1])
+    (k,) = struct.unpack_from("<i", chunks[1][1])
+    xyzi = np.frombuffer(chunks[1][1], np.uint8, count=4 * k, offset=4).reshape(k, 4)
+    return size, xyzi[:, :3], chunks[-1][1] if ids[-1] == b"RGBA" else None
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 33), (256, 2, 3), (2, 256, 256)])
+def test_vox_grids_that_fit_one_model_are_plain_files(tmp_path, rng, shape):
+    dense = rng.random(shape) < 0.3
+    g = hivox.BitGrid.from_dense(dense)
+    hivox.save(g, tmp_path / "g.vox")
+    size, xyz, palette = _plain_vox(tmp_path / "g.vox")
+    assert size == shape and len(palette) == 1024
+    want = np.zeros(shape, bool)
+    want[tuple(xyz.T.astype(np.int64))] = True
+    np.testing.assert_array_equal(want, dense)
+    back = hivox.load(tmp_path / "g.vox")
+    assert back == g                          # origin 0, pitch 1: a plain model at its own coordinates
+
+
+def test_vox_without_a_palette(tmp_path):
+    g = hivox.BitGrid.from_dense(np.ones((2, 2, 2), bool))
+    hivox.save(g, tmp_path / "g.vox", color=None)
+    assert [c for c, _ in _vox_chunks((tmp_path / "g.vox").read_bytes())] == [b"SIZE", b"XYZI"]
+    assert hivox.load(tmp_path / "g.vox") == g
+
+
+@pytest.mark.parametrize("shape", [(257, 1, 1), (1, 1, 300), (2, 600, 2)])
+def test_vox_splits_only_grids_past_256(tmp_path, shape):
+    dense = np.zeros(shape, bool)
+    dense[0, 0, 0] = dense[-1, -1, -1] = True
+    hivox.save(hivox.BitGrid.from_dense(dense), tmp_path / "g.vox")
+    ids = [c for c, _ in _vox_chunks((tmp_path / "g.vox").read_bytes())]
+    assert ids.count(b"SIZE") == np.prod([-(-s // 256) for s in shape])
+    assert b"nTRN" in ids and b"nSHP" in ids and b"nGRP" in ids
+    back = hivox.load(tmp_path / "g.vox")
+    assert back.shape == shape and back.count() == 2
+    np.testing.assert_array_equal(back.origin, 0.0)
+    np.testing.assert_array_equal(back.to_dense(), dense)
+
+
+def test_vox_plain_file_reads_in_py_vox_io(tmp_path, rng):
+    pyvox = pytest.importorskip("pyvox.parser")
+    dense = rng.random((7, 4, 40)) < 0.4
+    hivox.save(hivox.BitGrid.from_dense(dense), tmp_path / "g.vox", color=(10, 20, 30))
+    vox = pyvox.VoxParser(str(tmp_path / "g.vox")).parse()
+    (model,) = vox.models
+    assert tuple(model.size) == dense.shape
+    assert sorted((v.x, v.y, v.z) for v in model.voxels) == sorted(map(tuple, np.argwhere(dense)))
+    assert {v.c for v in model.voxels} == {1} and tuple(vox.palette[0]) == (10, 20, 30, 255)
+
+
+def test_vox_bad_color_is_refused_before_writing(tmp_path):
+    g = hivox.BitGrid.from_dense(np.ones((2, 2, 2), bool))
+    for color in [(1, 2), (0, 0, 300), "red", 5]:
+        with pytest.raises(ValueError, match="`color`"):
+            hivox.save(g, tmp_path / "g.vox", color=color)
+    with pytest.raises(FileNotFoundError, match="`path`"):
+        hivox.save(g, tmp_path / "missing" / "g.vox")
+    assert os.listdir(tmp_path) == []
 
 
 # --------------------------------------------------------------------- registry

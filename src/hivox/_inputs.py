@@ -12,27 +12,31 @@ Method codes
 0 conservative, 1 paper, 2 single-axis (see :mod:`hivox.voxelize`).
 """
 
+from __future__ import annotations
+
 import math
+from typing import Any
 
 import numpy as np
 
 from numba import prange
 
 from ._jit import jit, pjit
+from ._typing import ArrayLike, LatticeLike, NDArray, Resolution, Shape, ShapeLike, Vec3
 
 METHODS = {"conservative": 0, "paper": 1, "single-axis": 2}
 SAMPLING_METHODS = ("paper", "single-axis")
 DEFAULT_RESOLUTION = 128
 
 
-def check_method(method, name="method"):
+def check_method(method: str, name: str = "method") -> int:
     """The kernel code of voxelization method ``method``."""
     if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"`{name}` must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
     return METHODS[method]
 
 
-def is_gpu_array(a):
+def is_gpu_array(a: object) -> bool:
     """Whether ``a`` is a GPU array rather than host memory: it exports
     ``__cuda_array_interface__``, is a numba device array (the numba-cuda
     simulator's too), or says through DLPack that it lives on a CUDA device."""
@@ -49,7 +53,7 @@ def is_gpu_array(a):
     return False
 
 
-def as_points(points, name, width=3):
+def as_points(points: ArrayLike, name: str, width: int = 3) -> NDArray[np.float64]:
     """Validate an (N, width) finite float array (host arrays only)."""
     try:
         a = np.asarray(points)
@@ -66,7 +70,7 @@ def as_points(points, name, width=3):
     return a
 
 
-def finite_bounds(a, name):
+def finite_bounds(a: NDArray[np.float64], name: str) -> NDArray[np.float64] | None:
     """Bounding box (2, 3) of the (N, 3) float64 array ``a``, computed in the
     same parallel pass that checks every value is finite (ValueError naming
     ``name`` and the first bad row otherwise); None when ``a`` is empty."""
@@ -83,7 +87,7 @@ def finite_bounds(a, name):
     return np.stack([lo, hi])
 
 
-def as_faces(faces, n_vertices, name="faces"):
+def as_faces(faces: ArrayLike, n_vertices: int, name: str = "faces") -> NDArray[np.int64]:
     try:
         a = np.asarray(faces)
     except (ValueError, TypeError) as exc:   # ragged rows: NumPy refuses to make an array
@@ -108,7 +112,7 @@ def as_faces(faces, n_vertices, name="faces"):
 
 # --------------------------------------------------------------- placement
 
-def _numbers(value, name, what):
+def _numbers(value: object, name: str, what: str) -> NDArray[np.float64]:
     """``value`` as a float64 array; a TypeError naming ``name`` for
     anything that is not numbers (strings, ragged lists, None...)."""
     if isinstance(value, (str, bytes)):
@@ -152,7 +156,7 @@ def as_bounds(bounds, points):
 MAX_AXIS = 1 << 62          # voxels per axis: indices are int64
 
 
-def as_resolution(resolution):
+def as_resolution(resolution: object) -> int | tuple[int, ...]:
     """``resolution`` as an int (N^3 grid) or a 3-tuple of ints; a TypeError
     or ValueError naming it otherwise (strings, fractions, infinities)."""
     if isinstance(resolution, (str, bytes)):
@@ -192,7 +196,7 @@ def as_resolution(resolution):
     return out
 
 
-def as_pitch(pitch):
+def as_pitch(pitch: object) -> NDArray[np.float64]:
     """``pitch`` as (3,) positive finite float64; a TypeError or ValueError
     naming it otherwise."""
     p = _numbers(pitch, "pitch", "a positive number or 3 positive numbers")
@@ -203,7 +207,7 @@ def as_pitch(pitch):
     return p
 
 
-def pitch_shape(extent, pitch):
+def pitch_shape(extent: NDArray[np.float64], pitch: NDArray[np.float64]) -> Shape:
     """The shape ``ceil(extent / pitch)`` (at least 1 per axis) of a grid of
     voxels of ``pitch`` over ``extent``, in exact integers: a pitch so small
     that the quotient overflows gives a (huge) shape, which the memory check
@@ -227,7 +231,7 @@ def pitch_shape(extent, pitch):
     return tuple(shape)
 
 
-def check_placement(resolution=None, pitch=None):
+def check_placement(resolution: object = None, pitch: object = None) -> None:
     """The placement arguments' types and ranges, checked before a grid is
     placed (the messages :func:`place` gives for them, raised up front)."""
     if resolution is not None and pitch is not None:
@@ -238,7 +242,10 @@ def check_placement(resolution=None, pitch=None):
         as_pitch(pitch)
 
 
-def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True):
+def place(points: NDArray[np.float64], *, resolution: Resolution | None = None,
+          pitch: ArrayLike | None = None, bounds: ArrayLike | None = None,
+          lattice: LatticeLike | None = None,
+          check_memory: bool = True) -> tuple[Shape, Vec3, Vec3]:
     """Grid placement ``(shape, origin, pitch)`` for the voxelizers.
 
     - ``resolution=N``: N^3 cubic voxels over the cube enclosing ``bounds``,
@@ -248,10 +255,37 @@ def place(points, *, resolution=None, pitch=None, bounds=None, check_memory=True
       largest pitch of the other axes, centred.
     - ``pitch=h`` (or 3 values): shape ``ceil(extent / h)`` per axis (at
       least 1), origin at the ``bounds`` min.
+
     ``bounds`` defaults to the bounding box of ``points``.
+
+    ``lattice`` picks where the voxel boxes lie, so that a grid lines up
+    with another tool's voxels (it needs ``pitch``, the other tool's voxel
+    size, and takes no ``resolution``):
+
+    - ``None`` or ``"hivox"``: the placements above (the default).
+    - ``"open3d"``: Open3D's ``VoxelGrid.create_from_triangle_mesh(mesh,
+      voxel_size)`` and ``create_from_point_cloud``: origin at ``min -
+      pitch / 2``, ``round((max + pitch/2 - (min - pitch/2)) / pitch)``
+      voxels per axis (C++ ``std::round``), the same float arithmetic, so
+      hivox's voxel ``(i, j, k)`` is Open3D's grid index ``(i, j, k)`` with
+      the same ``origin`` and ``voxel_size``.
+    - ``"trimesh"``: ``trimesh``'s ``mesh.voxelized(pitch)``: voxel centres on
+      the integer multiples of ``pitch``, from ``round(min / pitch)`` to
+      ``round(max / pitch)`` (NumPy's rounding), so ``grid.transform`` is the
+      transform of trimesh's ``VoxelGrid`` (to the last bit where a float
+      origin allows it, else one ulp off; the index of the centre ``m *
+      pitch`` is ``m - round(min / pitch)``).
+    - a point ``(x, y, z)``: voxel corners on ``point + Z^3 * pitch``; the
+      grid is the fewest such voxels whose union covers ``bounds`` (grids
+      placed with the same point and pitch share one lattice).
+
+    On a lattice the grid is never nudged: ``bounds`` a hair outside it (at
+    most rounding) clip as any geometry outside a grid does.
     ``check_memory=False`` skips the check that the words fit in memory
     (:func:`hivox.voxelize_tiled` places grids it never holds whole).
     """
+    if lattice is not None and not (isinstance(lattice, str) and lattice == "hivox"):
+        return _place_on_lattice(points, resolution, pitch, bounds, lattice, check_memory)
     if resolution is not None and pitch is not None:
         raise ValueError("give `resolution` or `pitch`, not both")
     b = as_bounds(bounds, points)
@@ -322,7 +356,78 @@ def _cover(lo, hi, shape, origin, pitch):
     return origin, pitch
 
 
-def alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):
+LATTICES = ("hivox", "open3d", "trimesh")
+
+
+def _std_round(x):
+    """C++ ``std::round`` of a non-negative float: halves away from zero."""
+    f = math.floor(x)
+    return int(f) + (1 if x - f >= 0.5 else 0)
+
+
+def _origin_for_centre(centre, half):
+    """An origin o, within a few ulps of ``centre - half``, with ``o + half
+    == centre`` exactly where one exists (so ``BitGrid.transform``, which
+    adds half a pitch, gives ``centre`` to the last bit; where o's ulp is
+    coarser than the centre's, every other centre has no such o)."""
+    o = centre - half
+    for _ in range(4):
+        if o + half == centre:
+            return o
+        o = np.nextafter(o, np.inf if o + half < centre else -np.inf)
+    return centre - half
+
+
+def _place_on_lattice(points, resolution, pitch, bounds, lattice, check_memory):
+    """``place`` for ``lattice="open3d"``, ``"trimesh"`` or an anchor point."""
+    if isinstance(lattice, str):
+        if lattice not in LATTICES:
+            raise ValueError(f"`lattice` must be one of {', '.join(map(repr, LATTICES))} or a "
+                             f"point (x, y, z), got {lattice!r}")
+        anchor = None
+    else:
+        try:
+            anchor = np.asarray(lattice, dtype=np.float64)
+        except (TypeError, ValueError):
+            anchor = None
+        if anchor is None or anchor.shape != (3,) or not np.all(np.isfinite(anchor)):
+            raise ValueError(f"`lattice` must be one of {', '.join(map(repr, LATTICES))} or a "
+                             f"finite point (x, y, z), got {lattice!r}")
+    if resolution is not None:
+        raise ValueError(f"lattice={lattice!r} is set by `pitch` (the voxel size): leave "
+                         "`resolution` unset")
+    if pitch is None:
+        raise ValueError(f"lattice={lattice!r} needs `pitch` (the voxel size"
+                         + (", Open3D's voxel_size)" if lattice == "open3d" else ")"))
+    h = as_pitch(pitch)
+    lo, hi = as_bounds(bounds, points)
+    if anchor is None and lattice == "open3d":
+        origin = lo - h * 0.5
+        size = (hi + h * 0.5) - origin
+        shape = tuple(max(1, _std_round(size[a] / h[a])) for a in range(3))
+    elif anchor is None:                                     # trimesh
+        first = np.round(lo / h)
+        last = np.round(hi / h)
+        shape = tuple(int(n) for n in last - first + 1)
+        origin = np.array([_origin_for_centre(first[a] * h[a], 0.5 * h[a]) for a in range(3)])
+    else:
+        k = np.floor((lo - anchor) / h)
+        origin = anchor + k * h
+        for a in range(3):      # the fewest lattice voxels whose union covers [lo, hi]
+            while (lo[a] - origin[a]) / h[a] < 0.0:
+                k[a] -= 1
+                origin[a] = anchor[a] + k[a] * h[a]
+            while (lo[a] - (anchor[a] + (k[a] + 1) * h[a])) / h[a] >= 0.0:
+                k[a] += 1
+                origin[a] = anchor[a] + k[a] * h[a]
+        shape = tuple(max(1, int(math.ceil((hi[a] - origin[a]) / h[a]))) for a in range(3))
+    shape = check_shape(shape, "pitch", check_memory)
+    return shape, np.asarray(origin, dtype=np.float64), h
+
+
+def alpha_inputs(uv: ArrayLike | None, texture: ArrayLike | None, faces: NDArray[np.int64],
+                 n_vertices: int, alpha_threshold: float, method: str
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float32]] | tuple[None, None]:
     """Per-corner (F, 3, 2) float64 texture coordinates and the (H, W) float32
     alpha image of alpha-tested triangles, or (None, None) without them."""
     if uv is None and texture is None:
@@ -354,7 +459,7 @@ def alpha_inputs(uv, texture, faces, n_vertices, alpha_threshold, method):
     return np.ascontiguousarray(u), np.ascontiguousarray(alpha)
 
 
-def check_out_placement(resolution, pitch, bounds, name="out"):
+def check_out_placement(resolution: object, pitch: object, bounds: object, name: str = "out") -> None:
     """A given ``out`` (or ``like``) grid fixes the placement: the placement
     arguments must then be left unset."""
     if resolution is not None or pitch is not None or bounds is not None:
@@ -367,18 +472,18 @@ def check_out_placement(resolution, pitch, bounds, name="out"):
 WORD_BITS = 32
 
 
-def words_shape(shape):
+def words_shape(shape: Shape) -> Shape:
     """Shape ``(nx, ny, ceil(nz / 32))`` of the words of a grid of ``shape``."""
     nx, ny, nz = shape
     return (nx, ny, -(-nz // WORD_BITS))
 
 
-def words_nbytes(shape):
+def words_nbytes(shape: Shape) -> int:
     s = words_shape(shape)
     return 4 * s[0] * s[1] * s[2]
 
 
-def _read(path):
+def _read(path: str) -> str | None:
     try:
         with open(path) as fh:
             return fh.read()
@@ -386,7 +491,7 @@ def _read(path):
         return None
 
 
-def _proc_status(field):
+def _proc_status(field: str) -> int | None:
     """A ``kB`` field of /proc/self/status in bytes (None when unknown)."""
     text = _read("/proc/self/status") or ""
     for line in text.splitlines():
@@ -398,7 +503,7 @@ def _proc_status(field):
     return None
 
 
-def _cgroup_limits(root="/sys/fs/cgroup"):
+def _cgroup_limits(root: str = "/sys/fs/cgroup") -> list[tuple[int, str]]:
     """``(bytes left, where)`` of every cgroup memory limit above this
     process: v2 ``memory.max`` minus the usage that cannot be reclaimed
     (``memory.current`` less the inactive page cache of ``memory.stat``),
@@ -467,7 +572,7 @@ def _cgroup_limits(root="/sys/fs/cgroup"):
     return out
 
 
-def memory_limits():
+def memory_limits() -> list[tuple[int, str]]:
     """Every limit on how much more this process can allocate, as
     ``(bytes, what)`` pairs: the system's ``MemAvailable``, the cgroup
     limits (:func:`_cgroup_limits`), ``RLIMIT_AS`` less the address space in
@@ -507,7 +612,7 @@ def memory_limits():
     return out
 
 
-def memory_limit():
+def memory_limit() -> tuple[int, str] | tuple[None, None]:
     """``(bytes, what)``: the smallest of :func:`memory_limits`, or
     ``(None, None)`` when none is known."""
     limits = memory_limits()
@@ -516,13 +621,13 @@ def memory_limit():
     return min(limits, key=lambda x: x[0])
 
 
-def available_memory():
+def available_memory() -> int | None:
     """Bytes this process can still allocate: the smallest of the available
     memory, the cgroup limits and the rlimits (None when unknown)."""
     return memory_limit()[0]
 
 
-def human_bytes(n):
+def human_bytes(n: int | float) -> str:
     """``12.5 GiB``, for any size (integer arithmetic: a size past the
     float range is ``1.23E+290 PiB``, not an OverflowError)."""
     n = int(n)
@@ -537,7 +642,20 @@ def human_bytes(n):
     return f"{Decimal(n) / Decimal(1024 ** 5):.2E} PiB"
 
 
-def check_shape(shape, name="shape", check_memory=True):
+def check_fits(nbytes: int, needs: str, detail: str = "", advice: str = "") -> int:
+    """The one host-memory check, made before anything is allocated: a
+    ``MemoryError`` when ``nbytes`` exceed what this process may still
+    allocate (:func:`memory_limit`), reading "{needs} {nbytes}{detail}, but
+    only {bytes} of memory is available ({the limit}){advice}".  Returns
+    ``nbytes``."""
+    have, what = memory_limit()
+    if have is not None and nbytes > have:
+        raise MemoryError(f"{needs} {human_bytes(nbytes)}{detail}, but only {human_bytes(have)} "
+                          f"of memory is available ({what}){advice}")
+    return nbytes
+
+
+def check_shape(shape: ShapeLike, name: str = "shape", check_memory: bool = True) -> Shape:
     """Validate a grid shape and (unless ``check_memory=False``, for tiled
     grids that never hold all their words) that its words fit in memory
     (the smallest of the limits of :func:`memory_limits`)."""
@@ -548,13 +666,8 @@ def check_shape(shape, name="shape", check_memory=True):
     if len(shape) != 3 or min(shape) < 1:
         raise ValueError(f"`{name}` must be three positive integers, got {shape!r}")
     if check_memory:
-        need = words_nbytes(shape)
-        have, what = memory_limit()
-        if have is not None and need > have:
-            raise MemoryError(
-                f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs {human_bytes(need)} of words, "
-                f"but only {human_bytes(have)} of memory is available ({what}); lower the "
-                f"resolution or use hivox.voxelize_tiled")
+        check_fits(words_nbytes(shape), f"a {shape[0]}x{shape[1]}x{shape[2]} grid needs",
+                   " of words", "; lower the resolution or use hivox.voxelize_tiled")
     return shape
 
 
@@ -586,9 +699,13 @@ def _cpu_items(verts, faces, origin_x, pitch_x, nx, out):
         out[f] = 0 if r1 < r0 else (r1 - r0) // CPU_ROWS_PER_ITEM + 1
 
 
-def voxelization_bytes(shape, device_kind="cpu", *, vertices=None, faces=None, origin=None,
-                       pitch=None, n_vertices=None, n_faces=None, uv=False, alpha_bytes=0,
-                       queue_items=1 << 18):
+def voxelization_bytes(shape: Shape, device_kind: str = "cpu", *,
+                       vertices: NDArray[np.float64] | None = None,
+                       faces: NDArray[np.int64] | None = None,
+                       origin: NDArray[np.float64] | None = None,
+                       pitch: NDArray[np.float64] | None = None, n_vertices: int | None = None,
+                       n_faces: int | None = None, uv: bool = False, alpha_bytes: int = 0,
+                       queue_items: int = 1 << 18) -> dict[str, int]:
     """Peak bytes a triangle voxelization into a new ``shape`` grid
     allocates, on each memory: ``{"host": bytes, "gpu": bytes}``.
 
@@ -635,22 +752,20 @@ def voxelization_bytes(shape, device_kind="cpu", *, vertices=None, faces=None, o
     return {"host": words + grid_units + 16 * (nf + 1) + CPU_ITEM_BYTES * items, "gpu": 0}
 
 
-def check_voxelization_memory(shape, device_kind="cpu", *, gpu_free=None, **counts):
+def check_voxelization_memory(shape: Shape, device_kind: str = "cpu", *, gpu_free: int | None = None,
+                              **counts: Any) -> dict[str, int]:
     """Refuse, before anything is allocated, a voxelization whose peak
     (:func:`voxelization_bytes`) exceeds what this process may still
-    allocate (:func:`memory_limit`: the available memory, the cgroup limits,
+    allocate (:func:`check_fits`: the available memory, the cgroup limits,
     ``RLIMIT_AS``) or, for ``cuda``, the GPU's free memory ``gpu_free``.
     The MemoryError says how much is needed and what to do instead."""
     need = voxelization_bytes(shape, device_kind, **counts)
     nx, ny, nz = shape
-    have, what = memory_limit()
-    if have is not None and need["host"] > have:
-        raise MemoryError(
-            f"voxelizing a {nx}x{ny}x{nz} grid needs {human_bytes(need['host'])} of memory "
-            f"({human_bytes(words_nbytes(shape))} of words and "
-            f"{human_bytes(need['host'] - words_nbytes(shape)) if device_kind == 'cpu' else 'the rest'}"
-            f" of scratch), but only {human_bytes(have)} is available ({what}); lower the "
-            f"resolution or use hivox.voxelize_tiled")
+    words = words_nbytes(shape)
+    scratch = human_bytes(need["host"] - words) if device_kind == "cpu" else "the rest"
+    check_fits(need["host"], f"voxelizing a {nx}x{ny}x{nz} grid needs",
+               f" of memory ({human_bytes(words)} of words and {scratch} of scratch)",
+               "; lower the resolution or use hivox.voxelize_tiled")
     if device_kind == "cuda" and gpu_free is not None and need["gpu"] > gpu_free:
         raise MemoryError(
             f"voxelizing a {nx}x{ny}x{nz} grid on the GPU needs {human_bytes(need['gpu'])} of "
@@ -686,7 +801,8 @@ def _bounds_rows(points, lo, hi, bad):
         bad[c] = first
 
 
-def bounds_and_first_bad(points):
+def bounds_and_first_bad(points: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
     """(lo, hi, first non-finite row or -1) of an (N, 3) float64 array, in
     one parallel pass."""
     chunks = max(1, min(64, points.shape[0] // 4096))
@@ -712,12 +828,12 @@ def first_bits_past(words, past):
 
 # ------------------------------------------------------------ level storage
 
-def levels_size(shapes):
+def levels_size(shapes: list[Shape]) -> int:
     """Words of arrays of ``shapes`` stored back to back (see level_views)."""
     return sum(int(np.prod(s)) for s in shapes)
 
 
-def level_views(flat, shapes):
+def level_views(flat: Any, shapes: list[Shape]) -> list[Any]:
     """Views of the 1-D word array ``flat`` as arrays of ``shapes``, back to
     back from its start (the storage of a hierarchy's levels)."""
     views, lo = [], 0
@@ -728,7 +844,7 @@ def level_views(flat, shapes):
     return views
 
 
-def levels_shapes(shape):
+def levels_shapes(shape: Shape) -> list[tuple[int, int, int]]:
     """Shapes of the xy-mip pyramid's levels 0..K (see :mod:`hivox.hierarchy`)."""
     nx, ny, nz = shape
     out = [(nx, ny, nz)]
@@ -738,7 +854,7 @@ def levels_shapes(shape):
     return out
 
 
-def octree_shapes(shape):
+def octree_shapes(shape: Shape) -> list[Shape]:
     """Shapes of the octree's levels 0.. until 1 x 1 x 1."""
     out = [tuple(shape)]
     while max(out[-1]) > 1:

@@ -25,21 +25,39 @@ half way between set and unset voxel centres (Lewiner's topologically
 consistent cases, which close on the zero padding).
 """
 
+from __future__ import annotations
+
+from typing import Literal, overload
+
 import numpy as np
 
 from .. import _devices
 from .._inputs import as_faces, as_points
 from ..io.mesh import load_mesh
+from .._typing import ArrayLike, Device, Fill, Mesh, NDArray, Offset, Surface, Vec3
 from ..grid import BitGrid
 
 SURFACES = ("faces", "marching_cubes")
+OFFSETS = ("outer", "mid")
 
 
 class RepairWarning(UserWarning):
-    """The repaired solid is probably not what was meant (nothing enclosed)."""
+    """The repaired solid is probably not what was meant: nothing is
+    enclosed, or a closing (``close=K``) left holes open (see
+    ``CLOSED_FRACTION``)."""
 
 
 PAD = 2           # empty voxels around the mesh (plus ``close``), so the outside is connected
+
+#: ``repair(close=K)`` warns when the interior it encloses (solid voxels that
+#: are not surface voxels) is less than this fraction of the interior that a
+#: parity vote of the input finds (``fill="vote"``: the majority of the
+#: parities along x, y and z, which a few holes do not change): then holes
+#: wider than about ``2K`` voxels let the outside flood in, and the result is
+#: mostly the thickened surface.  A closing only ever adds to what the flood
+#: of the input encloses, so comparing with that flood says nothing once the
+#: input leaks; the vote is the hole-tolerant estimate to compare with.
+CLOSED_FRACTION = 0.5
 
 
 def _placement(vertices, resolution, pad):
@@ -54,7 +72,7 @@ def _placement(vertices, resolution, pad):
     return tuple(int(s) for s in shape), origin, h
 
 
-def well_composed(solid):
+def well_composed(solid: NDArray[np.bool_]) -> tuple[NDArray[np.bool_], int]:
     """Add voxels to the dense bool array ``solid`` (a copy) until it has no
     critical configuration: no 2x2 square around an edge holding exactly one
     diagonal pair (C1), and no 2x2x2 cube holding exactly one antipodal pair
@@ -104,7 +122,8 @@ def well_composed(solid):
         added += changed
 
 
-def marching_cubes_surface(solid, origin, pitch):
+def marching_cubes_surface(solid: NDArray[np.bool_], origin: ArrayLike, pitch: Vec3
+                           ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     try:
         from skimage.measure import marching_cubes
     except ImportError:
@@ -118,7 +137,7 @@ def marching_cubes_surface(solid, origin, pitch):
     return vertices.astype(np.float64), faces
 
 
-def dilate(a, r):
+def dilate(a: NDArray[np.bool_], r: int) -> NDArray[np.bool_]:
     """Dense bool ``a`` dilated by the (2r+1)^3 box (separable shifts)."""
     out = a.copy()
     for axis in range(3):
@@ -139,8 +158,46 @@ def _exterior(shell):
     return BitGrid(outside, g.shape).to_dense()
 
 
-def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=0,
-           offset="outer", surface="faces", device="cpu", return_grid=False):
+def _check_closing(vertices, faces, grid, shell, inner, close):
+    """Warn (RepairWarning) when the closing enclosed far less than a parity
+    vote of the input finds inside (the rule of ``CLOSED_FRACTION``)."""
+    import warnings
+
+    from .fill import NotWatertightWarning, interior
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotWatertightWarning)   # it is broken: that is the point
+        voted = interior(vertices, faces, fill="vote", like=grid).to_dense() & ~shell
+    expected, got = int(voted.sum()), int(inner.sum())
+    if expected and got < CLOSED_FRACTION * expected:
+        warnings.warn(
+            f"close={close} enclosed {got} interior voxels, only {100.0 * got / expected:.0f} % of "
+            f"the {expected} that a parity vote of the input finds inside: holes wider than about "
+            f"{2 * close} voxels are still open and the result is mostly the thickened surface; "
+            f"pass a larger close, a lower resolution, or fill='winding'", RepairWarning,
+            stacklevel=3)
+
+
+@overload
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = ..., *, resolution: int = ...,
+           fill: Fill = ..., close: int = ..., offset: Offset = ..., surface: Surface = ...,
+           device: Device = ..., return_grid: Literal[False] = ...
+           ) -> tuple[NDArray[np.float64], NDArray[np.int64]]: ...
+@overload
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = ..., *, resolution: int = ...,
+           fill: Fill = ..., close: int = ..., offset: Offset = ..., surface: Surface = ...,
+           device: Device = ..., return_grid: Literal[True]
+           ) -> tuple[NDArray[np.float64], NDArray[np.int64], BitGrid]: ...
+@overload
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = ..., *, resolution: int = ...,
+           fill: Fill = ..., close: int = ..., offset: Offset = ..., surface: Surface = ...,
+           device: Device = ..., return_grid: bool = ...
+           ) -> (tuple[NDArray[np.float64], NDArray[np.int64]]
+                 | tuple[NDArray[np.float64], NDArray[np.int64], BitGrid]): ...
+def repair(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *, resolution: int = 128,
+           fill: Fill = "flood", close: int = 0, offset: Offset = "outer",
+           surface: Surface = "faces", device: Device = "cpu", return_grid: bool = False
+           ) -> (tuple[NDArray[np.float64], NDArray[np.int64]]
+                 | tuple[NDArray[np.float64], NDArray[np.int64], BitGrid]):
     """A watertight, manifold, outward-oriented mesh rebuilt from a broken one.
 
     Parameters
@@ -158,7 +215,8 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         With "flood": also close holes up to about ``2 * close`` voxels wide
         (a morphological closing of radius ``close`` voxels: the shell is
         dilated before the flood, the outside dilated back after it; also
-        fills concave gaps narrower than that).
+        fills concave gaps narrower than that).  Warns (``RepairWarning``)
+        when the closing left holes open (``CLOSED_FRACTION``).
     offset : {"outer", "mid"}
         ``"outer"``: keep the whole shell of surface voxels (the output
         contains the input; volume error up to ``area * 2 * sqrt(3) *
@@ -190,7 +248,7 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         raise ValueError(f"`surface` must be one of {', '.join(map(repr, SURFACES))}, got {surface!r}")
     if fill not in FILLS:
         raise ValueError(f"`fill` must be one of {', '.join(map(repr, FILLS))}, got {fill!r}")
-    if offset not in ("outer", "mid"):
+    if offset not in OFFSETS:
         raise ValueError(f"`offset` must be 'outer' or 'mid', got {offset!r}")
     for name, value, low in (("resolution", resolution, 1), ("close", close, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -226,6 +284,8 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
         if offset == "mid":
             raise ValueError(advice + "; offset='mid' would return nothing")
         warnings.warn(advice + "; the result is the thickened surface", RepairWarning, stacklevel=2)
+    elif close:
+        _check_closing(vertices, faces, grid, shell, inner, close)
     if offset == "mid":
         d_out = distance_field(BitGrid.from_dense(outside, origin, h))
         d_in = distance_field(BitGrid.from_dense(inner, origin, h))
@@ -241,4 +301,4 @@ def repair(mesh_or_vertices, faces=None, *, resolution=128, fill="flood", close=
     return out_v, out_f
 
 
-__all__ = ["repair", "RepairWarning", "well_composed", "dilate"]
+__all__ = ["repair", "RepairWarning", "CLOSED_FRACTION", "well_composed", "dilate"]

@@ -178,7 +178,7 @@ def read_holder(path):
     return h if isinstance(h, dict) else None
 
 
-_LOCAL = {}                     # in-process locks of stores that are not folders
+_LOCAL: dict[tuple[int, str], threading.Lock] = {}  # in-process locks of stores that are not folders
 _LOCAL_GUARD = threading.Lock()
 
 

@@ -41,8 +41,14 @@ and names that level on screen when it is not 0
 
 Testing.  ``window.hivoxViewer`` in the page exposes the camera uniforms and
 a debug read-back (the hit cell of every pixel, as integers), so a test can
-cast the same rays with :func:`hivox.first_hit` and compare exactly.
+cast the same rays with :func:`hivox.first_hit` and compare exactly;
+``benchmark(n)`` gives the milliseconds of each of n finished frames, the
+camera orbiting between them (``bench/bench_viewer.py``).
 """
+
+from __future__ import annotations
+
+from typing import Any
 
 from .camera import default_camera, grid_uniforms, pixel_rays
 from .notebook import NotebookView, repr_html, show
@@ -50,7 +56,7 @@ from .page import (DEFAULT_MAX_BYTES, DEFAULT_MAX_TEXTURE_SIZE, choose_level, pa
                    texture_bytes, write_page)
 
 
-def __getattr__(name):
+def __getattr__(name: str) -> Any:
     # the HTTP server (http.server, webbrowser) is imported on first use, so
     # `import hivox` (which re-exports `show`) stays light
     if name in ("serve", "ViewerServer"):

@@ -27,14 +27,16 @@ BLOCK = 256         # consecutive work items a lane takes at a time
 
 @pjit
 def _item_counts(verts, faces, nx, i0, i1, counts):
-    for f in prange(faces.shape[0]):
+    for f_ in prange(faces.shape[0]):
+        f = np.int64(f_)
         r0, r1 = R.window_rows(verts, faces, f, nx, i0, i1)
         counts[f] = 0 if r0 > r1 else (r1 - r0) // ROWS_PER_ITEM + 1
 
 
 @pjit
 def _expand_items(offsets, item_face, item_piece):
-    for f in prange(offsets.shape[0] - 1):
+    for f_ in prange(offsets.shape[0] - 1):
+        f = np.int64(f_)
         for p in range(offsets[f + 1] - offsets[f]):
             item_face[offsets[f] + p] = f
             item_piece[offsets[f] + p] = p
@@ -61,9 +63,11 @@ def work_items(verts, faces, nx, i0=0, i1=None):
     return expand_items(counts)
 
 
-@jit
-def _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
-                   i0, j0, k0, method, uv, alpha, threshold, use_alpha):
+@jit(inline="always")
+def _run_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+              method, uv, alpha, threshold, use_alpha):
+    """Lane ``lane``'s blocks of BLOCK items, each the shared per-item body
+    on its rows of the window (i0, j0, k0) of an nx x ny x nz grid."""
     n = item_face.shape[0]
     i1 = i0 + words.shape[0] - 1
     for blk in range(lane, (n + BLOCK - 1) // BLOCK, lanes):
@@ -76,17 +80,46 @@ def _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, 
                                 method, uv, alpha, threshold, use_alpha)
 
 
+@jit
+def _grid_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
+               uv, alpha, threshold, use_alpha):
+    # the whole grid: window (0, 0, 0) of the words' own shape, as constants
+    # the compiler folds into the per-item body (8 % faster than the same
+    # body with the window as variables, measured on the knot and the tree)
+    _run_lane(lane, lanes, verts, faces, item_face, item_piece, words, words.shape[0],
+              words.shape[1], nz, 0, 0, 0, method, uv, alpha, threshold, use_alpha)
+
+
+@jit
+def _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
+                 i0, j0, k0, method, uv, alpha, threshold, use_alpha):
+    _run_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+              method, uv, alpha, threshold, use_alpha)
+
+
+# Blocks of BLOCK items are dealt round-robin to ``lanes`` parallel lanes
+# (prange gives each thread a contiguous range of lanes): balanced and
+# cache-friendly.  Bits are set with atomic OR, so lanes never lose each
+# other's bits.  The lane body is a separate function: Numba compiles code
+# inside a prange body markedly slower (measured 1.7x).  Two drivers of the
+# one lane body: whole grids, and windows (tiles; compiled only when used).
+
 @pjit
-def _voxelize_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0, method,
-                    uv, alpha, threshold, use_alpha, lanes):
-    """Blocks of BLOCK items are dealt round-robin to ``lanes`` parallel
-    lanes (prange gives each thread a contiguous range of lanes): balanced
-    and cache-friendly.  Bits are set with atomic OR, so lanes never lose
-    each other's bits.  The lane body is a separate function: Numba compiles
-    code inside a prange body markedly slower (measured 1.7x)."""
-    for lane in prange(lanes):
-        _voxelize_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
-                       i0, j0, k0, method, uv, alpha, threshold, use_alpha)
+def _voxelize_grid_items(verts, faces, item_face, item_piece, words, nz, method,
+                         uv, alpha, threshold, use_alpha, lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
+        _grid_lane(lane, lanes, verts, faces, item_face, item_piece, words, nz, method,
+                   uv, alpha, threshold, use_alpha)
+
+
+@pjit
+def _voxelize_window_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0,
+                           method, uv, alpha, threshold, use_alpha, lanes):
+    for lane_ in prange(lanes):
+        lane = np.int64(lane_)
+        _window_lane(lane, lanes, verts, faces, item_face, item_piece, words, nx, ny, nz,
+                     i0, j0, k0, method, uv, alpha, threshold, use_alpha)
 
 
 def alpha_stand_ins(uv, alpha):
@@ -114,14 +147,20 @@ def voxelize_window(verts, faces, words, shape, start, method, uv=None, alpha=No
         return words
     uv, alpha, use_alpha = alpha_stand_ins(uv, alpha)
     lanes = 8 * numba.get_num_threads()
-    _voxelize_items(verts, faces, item_face, item_piece, words, nx, ny, nz, i0, j0, k0, method,
-                    uv, alpha, np.float32(threshold), use_alpha, lanes)
+    if (i0, j0, k0) == (0, 0, 0) and words.shape[:2] == (nx, ny) and 32 * words.shape[2] >= nz:
+        _voxelize_grid_items(verts, faces, item_face, item_piece, words, nz, method,
+                             uv, alpha, np.float32(threshold), use_alpha, lanes)
+    else:
+        _voxelize_window_items(verts, faces, item_face, item_piece, words, nx, ny, nz,
+                               i0, j0, k0, method, uv, alpha, np.float32(threshold), use_alpha,
+                               lanes)
     return words
 
 
 @pjit
 def _point_indices(points, nx, ny, nz, out):
-    for p in prange(points.shape[0]):
+    for p_ in prange(points.shape[0]):
+        p = np.int64(p_)
         out[p, 0] = R.depth_index(points[p, 0], nx)
         out[p, 1] = R.depth_index(points[p, 1], ny)
         out[p, 2] = R.depth_index(points[p, 2], nz)
@@ -152,7 +191,8 @@ def voxelize_points(points, words, shape):
 
 @pjit
 def _to_grid_units(points, origin, pitch, out):
-    for p in prange(points.shape[0]):
+    for p_ in prange(points.shape[0]):
+        p = np.int64(p_)
         for a in range(3):
             out[p, a] = (points[p, a] - origin[a]) / pitch[a]
 
