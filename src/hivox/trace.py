@@ -226,4 +226,4 @@ def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="h
     return _backend(p.device).first_hit(p, o, d, tm)
 
 
-__all__ = ["occluded", "first_hit", "pack", "Pyramid", "TRAVERSALS", "check_in_range"]
+__all__ = ["occluded", "first_hit", "pack", "Pyramid", "TRAVERSALS"]
