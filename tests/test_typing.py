@@ -40,7 +40,6 @@ PENDING = {
     "hivox.rendering.shadows": "render_shadows and its scene",
     "hivox.rendering.ao": "ambient_occlusion, render_grid_ao",
     "hivox.scale.tiled": "voxelize_tiled, open, TiledGrid",
-    "hivox.scale.store": "the tiled store (being written)",
 }
 
 #: internal modules whose annotations are still to come (mypy's per-module

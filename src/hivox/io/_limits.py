@@ -20,7 +20,7 @@ import zipfile
 
 import numpy as np
 
-from .._inputs import available_memory, human_bytes
+from .._inputs import check_fits
 from . import FormatError
 
 #: Deflate (zlib, gzip, zip) cannot inflate more than 1032 bytes per byte of
@@ -61,13 +61,9 @@ def check_grid(shape, path, claim):
 
 def check_bytes(nbytes, path, what):
     """Raise ``MemoryError`` naming ``path`` when ``nbytes`` (for ``what``)
-    exceed the memory available."""
-    have = available_memory()
-    if have is not None and nbytes > have:
-        raise MemoryError(f"{path}: {what} needs {human_bytes(nbytes)}, but only "
-                          f"{human_bytes(have)} of "
-                          f"memory is available")
-    return nbytes
+    exceed the memory this process may still allocate (the one check,
+    :func:`hivox._inputs.check_fits`, which names the binding limit)."""
+    return check_fits(nbytes, f"{path}: {what} needs")
 
 
 @contextlib.contextmanager

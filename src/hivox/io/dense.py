@@ -92,11 +92,11 @@ def read_npy(path: PathLike) -> BitGrid:
     if len(shape) != 3 or min(shape, default=0) < 1:
         raise FormatError(f"{path}: .npy array must be 3D and non-empty, got shape {shape}")
     _check_dtype(dtype, path)
-    shape = _check(shape, path)
     need = offset + dtype.itemsize * shape[0] * shape[1] * shape[2]
     have = os.path.getsize(path)
     if have < need:
         raise FormatError(f"{path}: .npy body is truncated ({have} bytes, the header needs {need})")
+    shape = _check(shape, path)
     a = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape,
                   order="F" if fortran else "C")
     try:
@@ -166,8 +166,8 @@ def read_tif(path: PathLike) -> BitGrid:
         assert dtype is not None   # read with the series
         _check_dtype(dtype, path)
         nz, ny, nx = shp
-        shape = _check((nx, ny, nz), path)
         _check_tif_size(tif, series, nx * ny * nz * dtype.itemsize, path)
+        shape = _check((nx, ny, nz), path)
         try:
             with allocating(path, "the TIFF volume"):
                 data = series.asarray().reshape(nz, ny, nx)
@@ -225,11 +225,10 @@ def _check_tif_chain(path):
 
 
 def _check_tif_size(tif, series, nbytes, path):
-    """The volume's dense bytes against memory and against the file: no more
-    than the file holds when every page is stored uncompressed, no more than
-    :data:`MAX_TIFF_RATIO` times it otherwise (tifffile allocates the whole
-    volume before it reads a strip)."""
-    check_bytes(nbytes, path, f"the TIFF volume {tuple(series.shape)} {series.dtype}")
+    """The volume's dense bytes against the file, then against memory: no
+    more than the file holds when every page is stored uncompressed, no more
+    than :data:`MAX_TIFF_RATIO` times it otherwise (tifffile allocates the
+    whole volume before it reads a strip)."""
     size = os.path.getsize(path)
     try:
         compressed = any(int(getattr(p, "compression", 1)) != 1 for p in series.pages
@@ -241,6 +240,7 @@ def _check_tif_size(tif, series, nbytes, path):
         raise FormatError(f"{path}: TIFF header claims a {tuple(series.shape)} {series.dtype} "
                           f"volume ({nbytes} bytes), more than the file's {size} "
                           f"{'compressed ' if compressed else ''}bytes can hold")
+    check_bytes(nbytes, path, f"the TIFF volume {tuple(series.shape)} {series.dtype}")
 
 
 def _meta_vec(meta, key, default):
@@ -282,14 +282,14 @@ def read_nrrd(path: PathLike) -> BitGrid:
                               f"{header.get('sizes')!r}") from None
         if dimension != 3 or len(sizes) != 3 or min(sizes) < 1:
             raise FormatError(f"{path}: NRRD volume must have 3 axes, got sizes {sizes}")
-        shape = _check(sizes, path)
         try:
             pitch, origin = _nrrd_placement(header, path)
         except (TypeError, ValueError) as exc:
             if isinstance(exc, FormatError):
                 raise
             raise FormatError(f"{path}: invalid NRRD placement fields ({exc})") from None
-        data = _nrrd_data(header, fh, path, shape)
+        data = _nrrd_data(header, fh, path, tuple(sizes))
+    shape = _check(sizes, path)             # the words, once the data is known to be there
     return BitGrid(_pack_array(data, shape, path), shape, origin, pitch)
 
 
@@ -324,7 +324,7 @@ def _nrrd_int(header, keys, path, default):
 
 def _nrrd_data(header, fh, path, shape):
     """The (x, y, z) voxel array of the body at ``fh``, its size checked
-    against memory and the file before it is read (see the module
+    against the file, then against memory, before it is read (see the module
     docstring for the encodings read)."""
     for key in ("data file", "datafile"):
         if key in header:
@@ -343,7 +343,7 @@ def _nrrd_data(header, fh, path, shape):
         dtype = dtype.newbyteorder("<" if endian == "little" else ">")
     n = shape[0] * shape[1] * shape[2]
     nbytes = n * dtype.itemsize
-    check_bytes(nbytes, path, f"the NRRD volume {shape} {kind}")
+    volume = f"the NRRD volume {shape} {kind}"    # checked against memory once the file holds it
     line_skip = _nrrd_int(header, ("line skip", "lineskip"), path, 0)
     byte_skip = _nrrd_int(header, ("byte skip", "byteskip"), path, 0)
     if line_skip < 0 or byte_skip < -1:
@@ -359,6 +359,7 @@ def _nrrd_data(header, fh, path, shape):
         if start < fh.tell() or size - start < nbytes:
             raise FormatError(f"{path}: NRRD raw data is truncated: sizes {shape} of {kind} need "
                               f"{nbytes} bytes, the file holds {max(0, size - start)}")
+        check_bytes(nbytes, path, volume)
         fh.seek(start)
         raw = read_exactly(fh, nbytes, path, what)
     elif encoding in ("gzip", "gz", "bzip2", "bz2"):
@@ -369,6 +370,7 @@ def _nrrd_data(header, fh, path, shape):
         if gz and nbytes + byte_skip > MAX_DEFLATE_RATIO * (size - fh.tell()) + 1024:
             raise FormatError(f"{path}: NRRD sizes {shape} of {kind} need {nbytes} bytes, more "
                               f"than the file's {size - fh.tell()} gzip bytes can hold")
+        check_bytes(nbytes, path, volume)
         decoder = zlib.decompressobj(zlib.MAX_WBITS | 16) if gz else bz2.BZ2Decompressor()
         raw = read_exactly(_Inflating(fh, decoder, path, encoding), nbytes + byte_skip, path,
                            what)[byte_skip:]
@@ -380,6 +382,7 @@ def _nrrd_data(header, fh, path, shape):
         if n > left // 2 + 1:
             raise FormatError(f"{path}: NRRD ascii data is truncated: sizes {shape} need {n} "
                               f"numbers, the file's {left} bytes hold at most {left // 2 + 1}")
+        check_bytes(nbytes, path, volume)
         check_bytes(8 * (left // 2 + 1) + left, path, what)
         text = fh.read().decode("ascii", "replace")
         try:

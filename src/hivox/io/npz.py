@@ -34,7 +34,7 @@ import numpy as np
 
 from ..grid import BitGrid, words_nbytes, words_shape
 from . import FormatError
-from ._limits import (MAX_NPY_HEADER, allocating, check_bytes, check_grid, check_zip_member,
+from ._limits import (MAX_NPY_HEADER, allocating, check_grid, check_zip_member,
                       npy_nbytes, read_exactly, read_npy_header, zip_directory)
 from .atomic import atomic_open
 from .._typing import PathLike
@@ -127,9 +127,8 @@ def _grid_from(zf, path, file_bytes):
     infos = {m: zf.getinfo(m + ".npy") for m in MEMBERS}
     for m, info in infos.items():
         check_zip_member(info, path, file_bytes, None if m == "words" else MAX_SMALL_MEMBER)
-    # the words may be as large as memory holds (their shape is not known yet)
-    check_bytes(infos["words"].file_size - 12 - MAX_NPY_HEADER, path,
-                "the .npz member 'words' (as its zip entry declares)")
+    # the words' declared size is held to the words of the shape, whose
+    # memory check_grid checks, before a byte of them is read
 
     # the small members: header, declared size, then their few values
     values = {m: _small_member(zf, infos[m], m, path) for m in MEMBERS if m != "words"}
