@@ -172,12 +172,9 @@ def test_tiny_pitch_says_how_big_the_grid_would_be(no_kernels):
     assert "pitch" in msg or "PiB" in msg
 
 
-# the checks of place() that live in the placement arguments' own helpers
+# the checks of place() live in the placement arguments' own helpers
 # (as_resolution, as_pitch, pitch_shape): voxelize_tiled calls them before it
-# places a grid; hivox.voxelize once place() calls them (the tests below then
-# pass: remove their xfail mark)
-PLACE_WIRING = pytest.mark.xfail(strict=True, reason="place() must call as_resolution / as_pitch "
-                                                     "/ pitch_shape (hivox._inputs)")
+# places a grid, hivox.voxelize through place()
 BAD_PLACEMENT = [
     (dict(resolution=np.inf), ValueError, "`resolution` must be finite"),
     (dict(resolution=float("nan")), ValueError, "`resolution` must be finite"),
@@ -208,7 +205,6 @@ def test_voxelize_tiled_placement_names_the_argument(kw, exc, match, tmp_path):
         hivox.voxelize_tiled(TRI_V, TRI_F, store=tmp_path / "g.zarr", **kw)
 
 
-@PLACE_WIRING
 @pytest.mark.parametrize("kw, exc, match", BAD_PLACEMENT)
 def test_voxelize_placement_names_the_argument(no_kernels, kw, exc, match):
     _raises(exc, match, TRI_V, TRI_F, **kw)

@@ -109,8 +109,6 @@ def test_estimate_is_enough_under_rlimit_as(child_env):
     assert out["ends"] == [1, 1]
 
 
-@pytest.mark.xfail(strict=True, reason="hivox.voxelize must call "
-                                       "_inputs.check_voxelization_memory before it allocates")
 def test_voxelize_refuses_what_does_not_fit_under_rlimit_as(child_env):
     out = _child(child_env, "voxelize", fraction=0.5)
     assert not out["ok"] and "voxelize_tiled" in out["error"], out

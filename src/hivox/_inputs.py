@@ -292,24 +292,12 @@ def place(points: NDArray[np.float64], *, resolution: Resolution | None = None,
     lo, hi = b
     extent = hi - lo
     if pitch is not None:
-        p = np.asarray(pitch, dtype=np.float64)
-        if p.ndim == 0:
-            p = np.full(3, float(p))
-        if p.shape != (3,) or not np.all(np.isfinite(p)) or np.any(p <= 0):
-            raise ValueError(f"`pitch` must be a positive number or 3 positive numbers, got {pitch!r}")
-        shape = tuple(max(1, int(math.ceil(e / h - 1e-9))) for e, h in zip(extent, p))
-        shape = check_shape(shape, check_memory=check_memory)
+        p = as_pitch(pitch)
+        shape = check_shape(pitch_shape(extent, p), check_memory=check_memory)
         return (shape,) + _cover(lo, hi, shape, lo.copy(), p)
-    if resolution is None:
-        resolution = DEFAULT_RESOLUTION
-    res = np.asarray(resolution)
-    if res.dtype == object or not np.issubdtype(res.dtype, np.integer) and not (
-            np.issubdtype(res.dtype, np.floating) and np.all(res == np.round(res))):
-        raise TypeError(f"`resolution` must be a positive integer or 3 positive integers, got {resolution!r}")
-    if res.ndim == 0:
-        n = int(res)
-        if n < 1:
-            raise ValueError(f"`resolution` must be positive, got {resolution!r}")
+    res = as_resolution(DEFAULT_RESOLUTION if resolution is None else resolution)
+    if isinstance(res, int):
+        n = res
         size = float(extent.max())
         if size == 0.0:
             raise ValueError(f"`bounds` are empty (zero extent on every axis: {b.tolist()}); "
@@ -318,9 +306,7 @@ def place(points: NDArray[np.float64], *, resolution: Resolution | None = None,
         centre = 0.5 * (lo + hi)
         shape = check_shape((n, n, n), "resolution", check_memory)
         return (shape,) + _cover(lo, hi, shape, centre - 0.5 * n * h, np.full(3, h))
-    if res.shape != (3,) or np.any(res < 1):
-        raise ValueError(f"`resolution` must be a positive integer or 3 positive integers, got {resolution!r}")
-    shape = check_shape(tuple(int(r) for r in res), "resolution", check_memory)
+    shape = check_shape(res, "resolution", check_memory)
     n = np.asarray(shape, dtype=np.float64)
     p = extent / n
     if np.all(p == 0.0):

@@ -30,21 +30,44 @@ import numpy as np
 from . import _devices
 from ._typing import ArrayLike, Device, Fill, LatticeLike, Mesh, Method, Resolution
 from ._inputs import (METHODS, SAMPLING_METHODS, alpha_inputs, as_faces, as_points,  # noqa: F401
-                      check_method, check_out_placement, is_gpu_array, place)
+                      check_method, check_out_placement, check_voxelization_memory,
+                      is_gpu_array, place)
 from .io.mesh import load_mesh
 from .grid import BitGrid
 
 
-def _target(backend, out, points, resolution, pitch, bounds, lattice):
-    """The grid to write: ``out`` cleared, or a new grid placed on ``points``."""
+def _target(backend, out, points, resolution, pitch, bounds, lattice, faces=None, uv=None,
+            alpha=None):
+    """The grid to write: ``out`` cleared, or a new grid placed on ``points``
+    (with ``faces``: once the triangle voxelization's peak memory is known
+    to fit, :func:`_check_memory`)."""
     if out is None:
         shape, origin, p = place(points, resolution=resolution, pitch=pitch, bounds=bounds,
                                  lattice=lattice)
+        if faces is not None:
+            _check_memory(backend, shape, points, faces, origin, p, uv, alpha)
         return BitGrid.empty(shape, origin, p, device=backend.grid_device)
     _check_out(backend, out, resolution, pitch, bounds, lattice)
     _devices.backend(out.device).clear(out.words)
     out.invalidate()
     return out
+
+
+def _check_memory(backend, shape, vertices, faces, origin, pitch, uv, alpha):
+    """Refuse, before the grid is allocated, a triangle voxelization whose
+    peak (words and the driver's scratch) does not fit what this process
+    may allocate (:func:`hivox._inputs.check_voxelization_memory`).  The
+    bound that counts one work item per 8 grid rows per triangle is checked
+    first (no pass over the mesh); only when it does not fit are the rows
+    each triangle spans counted."""
+    kind = _devices.kind(backend.name)
+    counts = dict(n_vertices=vertices.shape[0], n_faces=faces.shape[0], uv=uv is not None,
+                  alpha_bytes=0 if alpha is None else int(alpha.nbytes))
+    try:
+        check_voxelization_memory(shape, kind, **counts)
+    except MemoryError:
+        check_voxelization_memory(shape, kind, vertices=vertices, faces=faces, origin=origin,
+                                  pitch=pitch, **counts)
 
 
 def _check_out(backend, out, resolution, pitch, bounds, lattice=None):
@@ -154,7 +177,7 @@ def voxelize(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *,
     vertices = as_points(vertices, "vertices")
     faces = as_faces(faces, vertices.shape[0])
     uv_c, alpha = alpha_inputs(uv, texture, faces, vertices.shape[0], alpha_threshold, method)
-    grid = _target(backend, out, vertices, resolution, pitch, bounds, lattice)
+    grid = _target(backend, out, vertices, resolution, pitch, bounds, lattice, faces, uv_c, alpha)
     backend.voxelize_triangles_into(grid, _grid_units(backend, vertices, grid), faces, code,
                                     uv_c, alpha, float(alpha_threshold))
     return fill_into(grid, vertices, faces, fill)
