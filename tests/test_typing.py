@@ -37,8 +37,6 @@ MODULES = ("hivox.io.binvox", "hivox.io.npz", "hivox.io.ply", "hivox.io.vox", "h
 #: modules whose annotations are still to come: shrink this list, never grow it
 PENDING = {
     "hivox.trace": "occluded, first_hit",
-    "hivox.rendering.shadows": "render_shadows and its scene",
-    "hivox.rendering.ao": "ambient_occlusion, render_grid_ao",
     "hivox.scale.tiled": "voxelize_tiled, open, TiledGrid",
     "hivox.scale.store": "the tiled store (being written)",
 }

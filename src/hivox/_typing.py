@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike, NDArray
 
 __all__ = ["ArrayLike", "DTypeLike", "NDArray", "PathLike", "Device", "Words", "Shape", "ShapeLike", "Resolution", "Vec3",
+           "Ground",
            "Method", "Lattice", "LatticeLike", "Fill", "Rule", "Surface", "Offset", "Axis",
            "Pyramid", "RenderMethod", "Sampling",
            "ConservativeRaster", "GLWriter", "Primitive", "MeshMode", "Projection", "Mesh"]
@@ -46,6 +47,11 @@ Resolution: TypeAlias = SupportsIndex | Sequence[SupportsIndex]
 
 #: Three float64 numbers: an origin, a pitch, a point, a direction.
 Vec3: TypeAlias = NDArray[np.float64]
+
+#: ``ground=`` of the soft-shadow and ambient-occlusion renderers: a receiver
+#: quad under the object (True), none (False), or receiver triangles
+#: ``(vertices, faces)``.
+Ground: TypeAlias = bool | tuple[ArrayLike, ArrayLike]
 
 #: A mesh: ``(V, 3)`` vertices (with ``faces``), a trimesh object or
 #: anything with ``vertices`` and ``faces``, or a mesh file's path.

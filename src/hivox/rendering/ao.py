@@ -29,14 +29,25 @@ same estimate (``hivox render --ao``), the grid being both what is seen and
 what occludes.
 """
 
+from __future__ import annotations
+
 import math
 import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 
 from .. import _devices
 from .._inputs import as_points
+from .._typing import (ArrayLike, Axis, Device, Ground, Mesh, Method, NDArray, PathLike,
+                       Pyramid, Resolution)
+from .camera import Camera
 from .shadows import DEFAULT_METHOD, VoxelScene
+
+if TYPE_CHECKING:
+    from ..grid import BitGrid
+    from ..hierarchy import Hierarchy
 
 DEFAULT_IMAGE_SIZE = (1024, 768)
 DEFAULT_RADIUS = 0.5           # max_distance default: this fraction of the bounding radius
@@ -68,7 +79,7 @@ def _sample_params(rays):
     return p
 
 
-def hemisphere_directions(normals, rays, seed=0):
+def hemisphere_directions(normals: ArrayLike, rays: int, seed: int = 0) -> NDArray[np.float64]:
     """(P * rays, 3) cosine-weighted unit directions around each normal,
     ``rays`` per normal (rows ``p * rays .. p * rays + rays - 1``): the AO
     renderer's own sampling (:mod:`hivox._kernels.vbuffer`), point p
@@ -81,7 +92,9 @@ def hemisphere_directions(normals, rays, seed=0):
     return _devices.backend("cpu").trace.hemisphere(_sample_params(rays), int(seed), n, rays)
 
 
-def ao_segments(points, normals, *, rays=16, max_distance=1.0, offset=0.0, seed=0):
+def ao_segments(points: ArrayLike, normals: ArrayLike, *, rays: int = 16,
+                max_distance: float = 1.0, offset: float = 0.0, seed: int = 0
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(starts, ends) of the AO segments: from ``points + offset * normals``
     along :func:`hemisphere_directions`, ``max_distance`` long."""
     p = np.asarray(points, np.float64)
@@ -92,7 +105,9 @@ def ao_segments(points, normals, *, rays=16, max_distance=1.0, offset=0.0, seed=
     return starts, starts + max_distance * d
 
 
-def occlusion(h, points, normals, *, rays=16, max_distance=1.0, bias=2.0, seed=0, device=None):
+def occlusion(h: BitGrid | Hierarchy, points: ArrayLike, normals: ArrayLike, *, rays: int = 16,
+              max_distance: float = 1.0, bias: float = 2.0, seed: int = 0,
+              device: Device | None = None) -> NDArray[np.float64]:
     """Ambient visibility (fraction of escaping rays, in [0, 1]) at surface
     points with unit normals (both (P, 3), world units), through the grid or
     hierarchy ``h``; segments start ``bias`` voxels off the surface."""
@@ -134,7 +149,8 @@ class AOScene(VoxelScene):
     STATE = "AO_STATE"
     PASS = "ao"
 
-    def __init__(self, mesh_or_scene, *, max_distance=None, **kw):
+    def __init__(self, mesh_or_scene: Mesh, *, max_distance: float | None = None,
+                 **kw: Any) -> None:
         super().__init__(mesh_or_scene, **kw)
         self.max_distance = _max_distance(self.bounds, max_distance)
         self.params_arr[11] = self.max_distance
@@ -146,7 +162,8 @@ class AOScene(VoxelScene):
             self.d_uv, self.d_texture, self.d_colours, self.d_params, self.width, self.height,
             rays, seed, chunks=chunks, **launch)
 
-    def ao_rays(self, keys, rays, seed=0, pixels=None):
+    def ao_rays(self, keys: Any, rays: int, seed: int = 0,
+                pixels: ArrayLike | None = None) -> tuple[NDArray[Any], ...]:
         """The renderer's own AO segments for covered ``pixels`` (flat
         indices; default all covered): ``(pixels, points, normals, starts,
         ends)``, ``rays`` rows per pixel; points and normals in world units,
@@ -164,16 +181,50 @@ class AOScene(VoxelScene):
             pixels)
         return (pixels,) + out
 
-    def render(self, rays=16, seed=0, progress=False):
+    def render(self, rays: int = 16, seed: int = 0,
+               progress: bool = False) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """(image (H, W, 3) float32, ambient visibility (H, W) float32, -1 off
         the surfaces) on the host."""
         return self._frame(_check_rays(rays), seed, progress)
 
 
-def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,
-                      method=DEFAULT_METHOD, bias=None, device="cpu",
-                      image_size=DEFAULT_IMAGE_SIZE, seed=0, ground=True, camera=None, grid=None,
-                      output=None, return_info=False, up="z", **shading):
+@overload
+def ambient_occlusion(mesh_or_scene: Mesh, *, rays: int = ..., max_distance: float | None = ...,
+                      resolution: Resolution = ..., method: Method = ...,
+                      bias: float | None = ..., device: Device = ...,
+                      image_size: Sequence[int] = ..., seed: int = ...,
+                      ground: Ground = ..., camera: Camera | None = ...,
+                      grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
+                      return_info: Literal[False] = ..., up: Axis = ..., **shading: Any
+                      ) -> NDArray[np.float32]: ...
+@overload
+def ambient_occlusion(mesh_or_scene: Mesh, *, rays: int = ..., max_distance: float | None = ...,
+                      resolution: Resolution = ..., method: Method = ...,
+                      bias: float | None = ..., device: Device = ...,
+                      image_size: Sequence[int] = ..., seed: int = ...,
+                      ground: Ground = ..., camera: Camera | None = ...,
+                      grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
+                      return_info: Literal[True], up: Axis = ..., **shading: Any
+                      ) -> tuple[NDArray[np.float32], dict[str, Any]]: ...
+@overload
+def ambient_occlusion(mesh_or_scene: Mesh, *, rays: int = ..., max_distance: float | None = ...,
+                      resolution: Resolution = ..., method: Method = ...,
+                      bias: float | None = ..., device: Device = ...,
+                      image_size: Sequence[int] = ..., seed: int = ...,
+                      ground: Ground = ..., camera: Camera | None = ...,
+                      grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
+                      return_info: bool = ..., up: Axis = ..., **shading: Any
+                      ) -> (NDArray[np.float32]
+                          | tuple[NDArray[np.float32], dict[str, Any]]): ...
+def ambient_occlusion(mesh_or_scene: Mesh, *, rays: int = 16, max_distance: float | None = None,
+                      resolution: Resolution = 128, method: Method = DEFAULT_METHOD,
+                      bias: float | None = None, device: Device = "cpu",
+                      image_size: Sequence[int] = DEFAULT_IMAGE_SIZE, seed: int = 0,
+                      ground: Ground = True, camera: Camera | None = None,
+                      grid: BitGrid | Hierarchy | None = None, output: PathLike | None = None,
+                      return_info: bool = False, up: Axis = "z", **shading: Any
+                      ) -> (NDArray[np.float32]
+                          | tuple[NDArray[np.float32], dict[str, Any]]):
     """Render the ambient occlusion of a mesh through its voxel hierarchy.
 
     Parameters
@@ -220,10 +271,12 @@ def ambient_occlusion(mesh_or_scene, *, rays=16, max_distance=None, resolution=1
                        scene=scene)
 
 
-def compare_with_embree(mesh_or_scene, *, rays=16, max_distance=None, resolution=128,
-                        method=DEFAULT_METHOD, bias=None, device="cpu",
-                        image_size=DEFAULT_IMAGE_SIZE, seed=0, max_pixels=None, eps=1e-5,
-                        scene=None, **kw):
+def compare_with_embree(mesh_or_scene: Mesh, *, rays: int = 16, max_distance: float | None = None,
+                        resolution: Resolution = 128, method: Method = DEFAULT_METHOD,
+                        bias: float | None = None, device: Device = "cpu",
+                        image_size: Sequence[int] = DEFAULT_IMAGE_SIZE, seed: int = 0,
+                        max_pixels: int | None = None, eps: float = 1e-5,
+                        scene: AOScene | None = None, **kw: Any) -> dict[str, Any]:
     """Accuracy of the voxel AO against exact triangle ray tracing (Embree)
     of the SAME rays: the renderer's own segments (``AOScene.ao_rays``),
     started at the true surface point pushed off by ``eps`` x the scene
@@ -268,9 +321,13 @@ def compare_with_embree(mesh_or_scene, *, rays=16, max_distance=None, resolution
                 ao_voxels=ao_v, ao_exact=ao_e, pixel_index=pixels, scene=scene)
 
 
-def render_grid_ao(grid, *, rays=16, max_distance=None, bias=1e-3, strength=0.85, seed=0,
-                   azimuth=None, elevation=None, size=512, up="z", level=None, pyramid="octree",
-                   color=None, background=None, margin=0.05):
+def render_grid_ao(grid: BitGrid, *, rays: int = 16, max_distance: float | None = None,
+                   bias: float = 1e-3, strength: float = 0.85, seed: int = 0,
+                   azimuth: float | None = None, elevation: float | None = None,
+                   size: int | Sequence[int] = 512, up: Axis = "z", level: int | None = None,
+                   pyramid: Pyramid = "octree", color: Sequence[float] | None = None,
+                   background: Sequence[int] | None = None, margin: float = 0.05
+                   ) -> NDArray[np.uint8]:
     """:func:`hivox.rendering.preview.render`'s traced picture of ``grid``, darkened by ambient
     occlusion: each visible voxel face's point casts ``rays`` hemisphere
     segments (``max_distance`` default: 8 voxels) through the grid itself;

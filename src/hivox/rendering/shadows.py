@@ -68,19 +68,32 @@ light is a square above the other side, sized to give clearly soft
 penumbrae: see :meth:`Camera.auto` and :meth:`AreaLight.auto`.
 """
 
+from __future__ import annotations
+
 import dataclasses
 import math
 import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias, cast, overload
 
 import numpy as np
 
 from .. import _devices
+from .._typing import (ArrayLike, Axis, Device, Ground, Mesh, Method, NDArray, PathLike,
+                       Resolution, Vec3)
 from .._inputs import (SAMPLING_METHODS, as_faces, as_points, levels_shapes, place,
                        words_shape)
 from ..io.mesh import load_mesh
 from .camera import Camera, orbit_direction, vec3 as _vec
 
+if TYPE_CHECKING:
+    from ..grid import BitGrid
+    from ..hierarchy import Hierarchy
+
 DEFAULT_IMAGE_SIZE = (1024, 768)
+
+# what ``chunks=`` takes: wraps the list of pixel ranges (a progress bar)
+_Chunks: TypeAlias = Callable[[list[tuple[int, int]]], Iterable[tuple[int, int]]]
 
 
 # ------------------------------------------------------------------ light
@@ -90,18 +103,19 @@ class AreaLight:
     """A rectangular area light ``corner + a edge1 + b edge2``, ``a, b`` in
     ``[0, 1]``, of RGB ``colour``."""
 
-    corner: tuple
-    edge1: tuple
-    edge2: tuple
-    colour: tuple = (1.0, 1.0, 1.0)
+    corner: tuple[float, ...]
+    edge1: tuple[float, ...]
+    edge2: tuple[float, ...]
+    colour: tuple[float, ...] = (1.0, 1.0, 1.0)
 
     @property
-    def centre(self):
+    def centre(self) -> Vec3:
         return (np.asarray(self.corner, float) + 0.5 * np.asarray(self.edge1, float)
                 + 0.5 * np.asarray(self.edge2, float))
 
     @classmethod
-    def facing(cls, centre, target, size, colour=(1.0, 1.0, 1.0)):
+    def facing(cls, centre: ArrayLike, target: ArrayLike, size: float,
+               colour: Sequence[float] = (1.0, 1.0, 1.0)) -> AreaLight:
         """A ``size`` x ``size`` square centred on ``centre``, facing ``target``."""
         c = _vec(centre, "centre")
         n = _vec(target, "target") - c
@@ -114,7 +128,8 @@ class AreaLight:
         return cls(tuple(c - 0.5 * e1 - 0.5 * e2), tuple(e1), tuple(e2), tuple(colour))
 
     @classmethod
-    def auto(cls, bounds, *, azimuth=35.0, elevation=58.0, distance=2.2, size=0.45, up="z"):
+    def auto(cls, bounds: ArrayLike, *, azimuth: float = 35.0, elevation: float = 58.0,
+             distance: float = 2.2, size: float = 0.45, up: Axis = "z") -> AreaLight:
         """A square of ``size`` x the bounding radius, ``distance`` radii from
         the centre of ``bounds``, at ``azimuth``/``elevation`` degrees around
         the ``up`` axis (:func:`hivox.rendering.camera.orbit_direction`)."""
@@ -125,7 +140,7 @@ class AreaLight:
         return cls.facing(centre + distance * radius * direction, centre, size * radius)
 
 
-def strata(spp):
+def strata(spp: int) -> tuple[int, int]:
     """(strata_x, strata_y) of the jittered light-sample grid: exact for
     powers of two (512 = 32 x 16), otherwise the first spp cells of a
     near-square grid."""
@@ -138,7 +153,7 @@ def strata(spp):
 
 # ------------------------------------------------------------------ scene loading
 
-def load_scene(mesh_or_scene):
+def load_scene(mesh_or_scene: Mesh) -> tuple[Any, Any, Any, Any, str]:
     """(vertices, faces, uv or None, texture or None, name)."""
     from .. import scenes
     if isinstance(mesh_or_scene, str) and mesh_or_scene in scenes.SCENES:
@@ -194,10 +209,10 @@ def _check_size(image_size):
 # the plane on its centre line along one axis, so its corners are within
 # sqrt(1 + 1/4 + 1/4) = sqrt(1.5) = 1.22
 DEFAULT_BIAS = {"conservative": 2.0, "paper": 1.25, "single-axis": 1.25}
-DEFAULT_METHOD = "paper"
+DEFAULT_METHOD: Method = "paper"
 
 
-def default_bias(method, bias=None):
+def default_bias(method: Method, bias: float | None = None) -> float:
     """The shadow-ray start offset in voxels: ``bias``, or the smallest round
     number above the reach of a flat surface's own voxels for ``method``
     (2 for conservative voxels, 1.25 for the sampling methods)."""
@@ -256,12 +271,20 @@ class VoxelScene:
     """
 
     STATE: str | None = None   # the name of the pass's per-pixel state rows in _kernels.vbuffer
+    # given by the subclasses: the pass's name (in ``seconds``) and its launch
+    # ``_pass(samples, seed, chunks, launch) -> (image, visible)``
+    PASS: str
+    _pass: Callable[[int, int, _Chunks | None, dict[str, Any]], tuple[Any, Any]]
 
-    def __init__(self, mesh_or_scene, *, camera=None, resolution=128, method=DEFAULT_METHOD,
-                 bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE, ground=True,
-                 traversal="hierarchical", grid=None, colour=(0.78, 0.78, 0.8),
-                 ground_colour=(0.92, 0.9, 0.85), background=(0.62, 0.7, 0.82), ambient=0.12,
-                 alpha_threshold=0.5, up="z"):
+    def __init__(self, mesh_or_scene: Mesh, *, camera: Camera | None = None,
+                 resolution: Resolution = 128, method: Method = DEFAULT_METHOD,
+                 bias: float | None = None, device: Device = "cpu",
+                 image_size: Sequence[int] = DEFAULT_IMAGE_SIZE, ground: Ground = True,
+                 traversal: str = "hierarchical", grid: BitGrid | Hierarchy | None = None,
+                 colour: ArrayLike = (0.78, 0.78, 0.8),
+                 ground_colour: ArrayLike = (0.92, 0.9, 0.85),
+                 background: ArrayLike = (0.62, 0.7, 0.82), ambient: float = 0.12,
+                 alpha_threshold: float = 0.5, up: Axis = "z") -> None:
         from .. import trace
         self.backend = _devices.backend(device).require("render", "voxel-traced renderer")
         self.device = self.backend.name
@@ -274,7 +297,7 @@ class VoxelScene:
             raise ValueError(f"`traversal` must be one of "
                              f"{', '.join(map(repr, trace.TRAVERSALS))}, got {traversal!r}")
         self.traversal = traversal
-        self.seconds = {}
+        self.seconds: dict[str, float] = {}
         v, f, uv, tex, self.name = load_scene(mesh_or_scene)
         v = as_points(v, "vertices")
         f = as_faces(f, v.shape[0])
@@ -328,7 +351,7 @@ class VoxelScene:
         from .._kernels import vbuffer
         tr = self.backend.trace
         self.buffers = tr.frame_buffers(self.device, self.width, self.height, nf,
-                                        getattr(vbuffer, self.STATE), N_CONSTS)
+                                        getattr(vbuffer, cast(str, self.STATE)), N_CONSTS)
         d = self.buffers.consts
         (self.d_cam, self.d_light, self.d_light_g, self.d_params) = (
             d[a:b] for a, b in CONSTS.values())
@@ -339,7 +362,7 @@ class VoxelScene:
         self._clean = [True, True]  # which buffers hold no fragment
         self._queue_dirty = False   # a raster not followed by a frame kernel
         self._marks = None
-        self.keys = None
+        self.keys: Any = None      # the last raster's visibility buffer
 
     # ------------------------------------------------------------ occluders
     @staticmethod
@@ -384,15 +407,15 @@ class VoxelScene:
         from ..voxelize import voxelize
         voxelize(v, f, method=self.method, device=self.device, out=self.grid, **self._vox_kw)
 
-    def pyramid_placement(self):
+    def pyramid_placement(self) -> tuple[Vec3, Vec3]:
         """(origin, pitch) of the occluder grid, as host arrays."""
         return np.asarray(self.grid.origin, np.float64), np.asarray(self.grid.pitch, np.float64)
 
-    def host_grid(self):
+    def host_grid(self) -> BitGrid:
         """The occluder voxels on the host."""
         return self.grid.to("cpu")
 
-    def unit_grid(self):
+    def unit_grid(self) -> BitGrid:
         """The occluder grid placed at origin 0 with pitch 1 (grid units), on
         the host: what ``shadow_rays``' segments are queried against."""
         from ..grid import BitGrid
@@ -416,7 +439,7 @@ class VoxelScene:
     def _upload_consts(self):
         self.backend.trace.upload(self.buffers.consts, self.consts)
 
-    def set_camera(self, camera):
+    def set_camera(self, camera: Camera) -> None:
         """Move the camera (the next frame's view; a small upload)."""
         if not isinstance(camera, Camera):
             raise TypeError(f"`camera` must be a hivox.rendering.camera.Camera, got {type(camera).__name__}")
@@ -429,7 +452,7 @@ class VoxelScene:
             raise
         self._upload_consts()
 
-    def update_mesh(self, vertices):
+    def update_mesh(self, vertices: ArrayLike) -> None:
         """Move the object's vertices (same faces): re-voxelize them into the
         same words, rebuild the pyramid in place and upload them; the grid's
         placement, the receivers, the camera and the light stay."""
@@ -457,7 +480,7 @@ class VoxelScene:
             self._samples = samples
             self._upload_consts()
 
-    def params(self, samples):
+    def params(self, samples: int) -> NDArray[np.float64]:
         """The shading parameters for ``samples`` rays per pixel (a copy)."""
         p = self.params_arr.copy()
         p[3], p[4] = strata(samples)
@@ -465,7 +488,7 @@ class VoxelScene:
         return p
 
     # ------------------------------------------------------------ passes
-    def rasterize(self):
+    def rasterize(self) -> Any:
         """The visibility buffer of the current camera and mesh (flat int64
         keys on the scene's device, resident: valid until the next frame's
         raster): raster into the free buffer (cleared by the last frame
@@ -484,7 +507,8 @@ class VoxelScene:
         self._queue_dirty = True
         return self.keys
 
-    def shade(self, samples, seed=0, chunks=None, **launch):
+    def shade(self, samples: int, seed: int = 0, chunks: _Chunks | None = None,
+              **launch: Any) -> tuple[Any, Any]:
         """The scene's pass over the last raster's visibility buffer:
         (image (H*W, 3), visible (H*W,)), the resident outputs (NumPy on the
         CPU, device arrays on CUDA).  ``launch``: the CUDA schedule
@@ -497,7 +521,8 @@ class VoxelScene:
         self._queue_dirty = False
         return out
 
-    def draw(self, samples, seed=0, chunks=None, **launch):
+    def draw(self, samples: int, seed: int = 0, chunks: _Chunks | None = None,
+             **launch: Any) -> tuple[Any, Any]:
         """One frame on the device, nothing waited for: the raster and the
         pass; returns the resident outputs (see :meth:`shade`), overwritten
         by the next frame."""
@@ -522,11 +547,11 @@ class VoxelScene:
         image, visible = tr.host(image).copy(), tr.host(visible).copy()
         return image.reshape(self.height, self.width, 3), visible.reshape(self.height, self.width)
 
-    def host_keys(self, keys=None):
+    def host_keys(self, keys: Any = None) -> NDArray[np.int64]:
         keys = self.keys if keys is None else keys
         return keys if isinstance(keys, np.ndarray) else keys.copy_to_host()
 
-    def compose(self, keys, visible):
+    def compose(self, keys: Any, visible: ArrayLike) -> NDArray[np.float32]:
         """(H, W, 3) image for a given (H*W,) visible fraction (CPU), shaded
         as the shadow renderer does."""
         light = self.light_arr
@@ -546,7 +571,8 @@ class ShadowScene(VoxelScene):
     STATE = "PIXEL_STATE"
     PASS = "shadows"
 
-    def __init__(self, mesh_or_scene, *, light=None, **kw):
+    def __init__(self, mesh_or_scene: Mesh, *, light: AreaLight | None = None,
+                 **kw: Any) -> None:
         if light is not None and not isinstance(light, AreaLight):
             raise TypeError(f"`light` must be a hivox.rendering.shadows.AreaLight, "
                             f"got {type(light).__name__}")
@@ -566,7 +592,7 @@ class ShadowScene(VoxelScene):
         o, h = self.pyramid_placement()
         self.light_g[:] = np.concatenate([(arr[0:3] - o) / h, arr[3:6] / h, arr[6:9] / h])
 
-    def set_light(self, light):
+    def set_light(self, light: AreaLight) -> None:
         """Move the light (the next frame's; a small upload)."""
         if not isinstance(light, AreaLight):
             raise TypeError(f"`light` must be a hivox.rendering.shadows.AreaLight, "
@@ -580,7 +606,8 @@ class ShadowScene(VoxelScene):
             self.d_verts, self.d_faces, self.d_uv, self.d_texture, self.d_colours, self.d_params,
             self.width, self.height, spp, seed, chunks=chunks, **launch)
 
-    def shadow_rays(self, keys, spp, seed=0, pixels=None):
+    def shadow_rays(self, keys: Any, spp: int, seed: int = 0,
+                    pixels: ArrayLike | None = None) -> tuple[NDArray[Any], ...]:
         """The renderer's own shadow segments for covered ``pixels`` (flat
         indices; default all covered): ``(pixels, points, normals, starts,
         ends, ends_world, lit)``, ``spp`` rows per pixel.  ``starts`` (biased)
@@ -597,7 +624,8 @@ class ShadowScene(VoxelScene):
             self.params(spp), o, h, self.width, self.height, _check_spp(spp), int(seed), pixels)
         return (pixels,) + out
 
-    def render(self, spp=16, seed=0, progress=False):
+    def render(self, spp: int = 16, seed: int = 0,
+               progress: bool = False) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """(image (H, W, 3) float32, visible (H, W) float32) on the host."""
         return self._frame(_check_spp(spp), seed, progress)
 
@@ -615,10 +643,47 @@ def _progress(progress, name):
     return wrap
 
 
-def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution=128,
-                   method=DEFAULT_METHOD, bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE,
-                   seed=0, ground=True, traversal="hierarchical", grid=None, output=None,
-                   progress=False, return_info=False, up="z", **shading):
+@overload
+def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = ...,
+                   light: AreaLight | None = ..., spp: int = ..., resolution: Resolution = ...,
+                   method: Method = ..., bias: float | None = ...,
+                   device: Device = ..., image_size: Sequence[int] = ...,
+                   seed: int = ..., ground: Ground = ..., traversal: str = ...,
+                   grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
+                   progress: bool = ..., return_info: Literal[False] = ..., up: Axis = ...,
+                   **shading: Any
+                   ) -> NDArray[np.float32]: ...
+@overload
+def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = ...,
+                   light: AreaLight | None = ..., spp: int = ..., resolution: Resolution = ...,
+                   method: Method = ..., bias: float | None = ...,
+                   device: Device = ..., image_size: Sequence[int] = ...,
+                   seed: int = ..., ground: Ground = ..., traversal: str = ...,
+                   grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
+                   progress: bool = ..., return_info: Literal[True], up: Axis = ...,
+                   **shading: Any
+                   ) -> tuple[NDArray[np.float32], dict[str, Any]]: ...
+@overload
+def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = ...,
+                   light: AreaLight | None = ..., spp: int = ..., resolution: Resolution = ...,
+                   method: Method = ..., bias: float | None = ...,
+                   device: Device = ..., image_size: Sequence[int] = ...,
+                   seed: int = ..., ground: Ground = ..., traversal: str = ...,
+                   grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
+                   progress: bool = ..., return_info: bool = ..., up: Axis = ...,
+                   **shading: Any
+                   ) -> (NDArray[np.float32]
+                       | tuple[NDArray[np.float32], dict[str, Any]]): ...
+def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = None,
+                   light: AreaLight | None = None, spp: int = 16, resolution: Resolution = 128,
+                   method: Method = DEFAULT_METHOD, bias: float | None = None,
+                   device: Device = "cpu", image_size: Sequence[int] = DEFAULT_IMAGE_SIZE,
+                   seed: int = 0, ground: Ground = True, traversal: str = "hierarchical",
+                   grid: BitGrid | Hierarchy | None = None, output: PathLike | None = None,
+                   progress: bool = False, return_info: bool = False, up: Axis = "z",
+                   **shading: Any
+                   ) -> (NDArray[np.float32]
+                       | tuple[NDArray[np.float32], dict[str, Any]]):
     """Render ray-traced soft shadows of a mesh through its voxel hierarchy.
 
     Parameters
@@ -693,7 +758,10 @@ def render_shadows(mesh_or_scene, *, camera=None, light=None, spp=16, resolution
 
 # ------------------------------------------------------------------ exact reference
 
-def embree_occluded(vertices, faces, starts, ends, uv=None, alpha=None, threshold=0.5):
+def embree_occluded(vertices: NDArray[Any], faces: NDArray[Any], starts: NDArray[Any],
+                    ends: NDArray[Any], uv: NDArray[Any] | None = None,
+                    alpha: NDArray[Any] | None = None, threshold: float = 0.5
+                    ) -> NDArray[np.bool_]:
     """Exact answers for shadow segments by triangle ray tracing with Embree
     (``embreex``, optional): whether each segment ``starts -> ends`` meets a
     triangle; with per-corner ``uv`` (F, 3, 2) and an ``alpha`` image, hits
@@ -713,6 +781,7 @@ def embree_occluded(vertices, faces, starts, ends, uv=None, alpha=None, threshol
         return np.zeros(0, np.bool_)
     if alpha is None:
         return scene.run(o, d, dists=np.ones(n, np.float32), query="OCCLUDED") != -1
+    uv = cast("NDArray[Any]", uv)      # alpha-tested hits need the uv
     occ = np.zeros(n, np.bool_)
     active = np.arange(n)
     t_start = np.zeros(n)
@@ -743,9 +812,11 @@ def embree_occluded(vertices, faces, starts, ends, uv=None, alpha=None, threshol
     return occ
 
 
-def compare_with_embree(mesh_or_scene, *, spp=16, resolution=128, method=DEFAULT_METHOD,
-                        bias=None, device="cpu", image_size=DEFAULT_IMAGE_SIZE, seed=0,
-                        max_pixels=None, eps=1e-5, scene=None, **kw):
+def compare_with_embree(mesh_or_scene: Mesh, *, spp: int = 16, resolution: Resolution = 128,
+                        method: Method = DEFAULT_METHOD, bias: float | None = None,
+                        device: Device = "cpu", image_size: Sequence[int] = DEFAULT_IMAGE_SIZE,
+                        seed: int = 0, max_pixels: int | None = None, eps: float = 1e-5,
+                        scene: ShadowScene | None = None, **kw: Any) -> dict[str, Any]:
     """Accuracy of the voxel shadows against exact triangle ray tracing of
     the SAME shadow rays (Embree, from the true surface point pushed off by
     ``eps`` x the scene radius to the same light samples).
@@ -801,13 +872,13 @@ def compare_with_embree(mesh_or_scene, *, spp=16, resolution=128, method=DEFAULT
 
 # ------------------------------------------------------------------ PNG
 
-def to_srgb8(image):
+def to_srgb8(image: ArrayLike) -> NDArray[np.uint8]:
     """(H, W, 3) linear floats -> uint8 sRGB (gamma 1/2.2, clipped)."""
     a = np.clip(np.nan_to_num(np.asarray(image, np.float64)), 0.0, 1.0)
     return (np.power(a, 1.0 / 2.2) * 255.0 + 0.5).astype(np.uint8)
 
 
-def write_png(path, image):
+def write_png(path: PathLike, image: ArrayLike) -> PathLike:
     """Write an (H, W, 3) linear float image as an 8-bit sRGB PNG (the shared
     writer of :mod:`hivox.io.png`: atomic, Pillow optional)."""
     from ..io.png import write_png as _write
