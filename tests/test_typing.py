@@ -36,8 +36,6 @@ MODULES = ("hivox.io.binvox", "hivox.io.npz", "hivox.io.ply", "hivox.io.vox", "h
 
 #: modules whose annotations are still to come: shrink this list, never grow it
 PENDING = {
-    "hivox.trace": "occluded, first_hit",
-    "hivox.scale.tiled": "voxelize_tiled, open, TiledGrid",
 }
 
 #: internal modules whose annotations are still to come (mypy's per-module
@@ -177,6 +175,7 @@ def _agreements():
         ("Axis", "hivox.rendering.camera:AXES"), ("Axis", "hivox.cli:AXIS_NAMES"),
         ("Pyramid", "hivox.viewer.page:PYRAMIDS"), ("Pyramid", "hivox.rendering.preview:PYRAMIDS"),
         ("RenderMethod", "hivox.rendering.preview:RENDER_METHODS"),
+        ("Traversal", "hivox.trace:TRAVERSALS"),
         ("Sampling", "hivox.backends.gl._pipeline:SAMPLINGS"),
         ("ConservativeRaster", "hivox.backends.gl._pipeline:CONSERVATIVE_RASTERS"),
         ("GLWriter", "hivox.backends.gl._pipeline:WRITERS"),

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, DTypeLike, NDArray
 __all__ = ["ArrayLike", "DTypeLike", "NDArray", "PathLike", "Device", "Words", "Shape", "ShapeLike", "Resolution", "Vec3",
            "Ground",
            "Method", "Lattice", "LatticeLike", "Fill", "Rule", "Surface", "Offset", "Axis",
-           "Pyramid", "RenderMethod", "Sampling",
+           "Pyramid", "RenderMethod", "Sampling", "Traversal",
            "ConservativeRaster", "GLWriter", "Primitive", "MeshMode", "Projection", "Mesh"]
 
 #: A file system path: a string or an ``os.PathLike`` (``pathlib.Path``).
@@ -84,6 +84,9 @@ Axis: TypeAlias = Literal["x", "y", "z"]
 #: The hierarchy's two pyramids, as pictures and the viewer name them:
 #: ``hivox.viewer.page.PYRAMIDS`` and ``hivox.rendering.preview.PYRAMIDS``.
 Pyramid: TypeAlias = Literal["octree", "xy"]
+
+#: The ray walks of ``hivox.trace.TRAVERSALS``: the pyramid, or the finest level only.
+Traversal: TypeAlias = Literal["hierarchical", "flat"]
 
 #: How ``render`` finds what each pixel sees: ``hivox.rendering.preview.RENDER_METHODS``.
 RenderMethod: TypeAlias = Literal["auto", "trace", "project"]

@@ -26,12 +26,15 @@ separate arrays); the copy is about 1.33x the grid's words, small next to a
 real batch of rays.  Results come back as NumPy arrays on the host.
 """
 
+from typing import Any
+
 import numpy as np
 
 from . import _devices
 from ._inputs import as_points
 from .grid import BitGrid
 from .hierarchy import Hierarchy
+from ._typing import ArrayLike, Device, NDArray, Traversal
 
 TRAVERSALS = ("hierarchical", "flat")
 
@@ -44,7 +47,8 @@ class Pyramid:
 
     __slots__ = ("pyr", "meta", "top", "nz", "nw", "origin", "pitch", "device", "shape")
 
-    def __init__(self, pyr, meta, top, shape, origin, pitch, device):
+    def __init__(self, pyr: Any, meta: Any, top: int, shape: tuple[int, int, int], origin: Any,
+                 pitch: Any, device: str) -> None:
         self.pyr = pyr
         self.meta = meta
         self.top = int(top)
@@ -83,7 +87,8 @@ def _check_traversal(traversal):
                          f"got {traversal!r}")
 
 
-def pack(h, traversal="hierarchical", device=None):
+def pack(h: Hierarchy | BitGrid, traversal: Traversal = "hierarchical",
+         device: Device | None = None) -> Pyramid:
     """Pack hierarchy ``h`` (or a BitGrid's) for the kernels, on ``device``
     (default the hierarchy's)."""
     _check_h(h)
@@ -158,7 +163,9 @@ def _backend(device):
     return _devices.backend(device).trace
 
 
-def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
+def occluded(h: Hierarchy | BitGrid, origins: ArrayLike, ends: ArrayLike, *,
+             device: Device | None = None, traversal: Traversal = "hierarchical"
+             ) -> NDArray[np.bool_]:
     """Whether each closed segment meets a set voxel.
 
     Parameters
@@ -190,7 +197,10 @@ def occluded(h, origins, ends, *, device=None, traversal="hierarchical"):
     return _backend(p.device).occluded(p, o, e)
 
 
-def first_hit(h, origins, directions, t_max=np.inf, *, device=None, traversal="hierarchical"):
+def first_hit(h: Hierarchy | BitGrid, origins: ArrayLike, directions: ArrayLike,
+              t_max: ArrayLike = np.inf, *, device: Device | None = None,
+              traversal: Traversal = "hierarchical"
+              ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """The first set voxel along each ray ``origins + t * directions``,
     ``0 <= t <= t_max``.
 

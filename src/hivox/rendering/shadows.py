@@ -80,7 +80,7 @@ import numpy as np
 
 from .. import _devices
 from .._typing import (ArrayLike, Axis, Device, Ground, Mesh, Method, NDArray, PathLike,
-                       Resolution, Vec3)
+                       Resolution, Traversal, Vec3)
 from .._inputs import (SAMPLING_METHODS, as_faces, as_points, levels_shapes, place,
                        words_shape)
 from ..io.mesh import load_mesh
@@ -280,7 +280,7 @@ class VoxelScene:
                  resolution: Resolution = 128, method: Method = DEFAULT_METHOD,
                  bias: float | None = None, device: Device = "cpu",
                  image_size: Sequence[int] = DEFAULT_IMAGE_SIZE, ground: Ground = True,
-                 traversal: str = "hierarchical", grid: BitGrid | Hierarchy | None = None,
+                 traversal: Traversal = "hierarchical", grid: BitGrid | Hierarchy | None = None,
                  colour: ArrayLike = (0.78, 0.78, 0.8),
                  ground_colour: ArrayLike = (0.92, 0.9, 0.85),
                  background: ArrayLike = (0.62, 0.7, 0.82), ambient: float = 0.12,
@@ -648,7 +648,7 @@ def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = ...,
                    light: AreaLight | None = ..., spp: int = ..., resolution: Resolution = ...,
                    method: Method = ..., bias: float | None = ...,
                    device: Device = ..., image_size: Sequence[int] = ...,
-                   seed: int = ..., ground: Ground = ..., traversal: str = ...,
+                   seed: int = ..., ground: Ground = ..., traversal: Traversal = ...,
                    grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
                    progress: bool = ..., return_info: Literal[False] = ..., up: Axis = ...,
                    **shading: Any
@@ -658,7 +658,7 @@ def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = ...,
                    light: AreaLight | None = ..., spp: int = ..., resolution: Resolution = ...,
                    method: Method = ..., bias: float | None = ...,
                    device: Device = ..., image_size: Sequence[int] = ...,
-                   seed: int = ..., ground: Ground = ..., traversal: str = ...,
+                   seed: int = ..., ground: Ground = ..., traversal: Traversal = ...,
                    grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
                    progress: bool = ..., return_info: Literal[True], up: Axis = ...,
                    **shading: Any
@@ -668,7 +668,7 @@ def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = ...,
                    light: AreaLight | None = ..., spp: int = ..., resolution: Resolution = ...,
                    method: Method = ..., bias: float | None = ...,
                    device: Device = ..., image_size: Sequence[int] = ...,
-                   seed: int = ..., ground: Ground = ..., traversal: str = ...,
+                   seed: int = ..., ground: Ground = ..., traversal: Traversal = ...,
                    grid: BitGrid | Hierarchy | None = ..., output: PathLike | None = ...,
                    progress: bool = ..., return_info: bool = ..., up: Axis = ...,
                    **shading: Any
@@ -678,7 +678,7 @@ def render_shadows(mesh_or_scene: Mesh, *, camera: Camera | None = None,
                    light: AreaLight | None = None, spp: int = 16, resolution: Resolution = 128,
                    method: Method = DEFAULT_METHOD, bias: float | None = None,
                    device: Device = "cpu", image_size: Sequence[int] = DEFAULT_IMAGE_SIZE,
-                   seed: int = 0, ground: Ground = True, traversal: str = "hierarchical",
+                   seed: int = 0, ground: Ground = True, traversal: Traversal = "hierarchical",
                    grid: BitGrid | Hierarchy | None = None, output: PathLike | None = None,
                    progress: bool = False, return_info: bool = False, up: Axis = "z",
                    **shading: Any

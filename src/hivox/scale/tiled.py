@@ -65,6 +65,8 @@ import contextlib
 import os
 import time
 from collections import OrderedDict
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import prange
@@ -79,6 +81,11 @@ from .._optional import require
 from ..grid import BitGrid
 from ..io import FormatError
 from ..io.mesh import load_mesh
+from .._typing import (ArrayLike, Device, Mesh, Method, NDArray, Resolution, Shape, ShapeLike,
+                       Words)
+
+if TYPE_CHECKING:
+    from ..hierarchy import Hierarchy
 from .store import (StoreBusyError, StoreChangedError, WriterLock, check_array, check_meta,
                     describe, new_generation, present_chunks, writer_state)
 
@@ -97,14 +104,16 @@ def require_zarr(what="tiled grids"):
     return zarr
 
 
-def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=None, threshold=0.5,
-                    device="cpu"):
+def voxelize_window(verts: NDArray[np.float64], faces: NDArray[np.int64], shape: Shape,
+                    start: Sequence[int], size: Sequence[int], method: int,
+                    uv: NDArray[np.float64] | None = None, alpha: NDArray[np.float32] | None = None,
+                    threshold: float = 0.5, device: Device = "cpu") -> Words:
     """Words (size[0], size[1], ceil(size[2]/32)) of the window of a
     ``shape`` grid starting at voxel ``start`` (start[2] a multiple of 32),
     from triangles with vertices in the whole grid's units, on ``device``:
     the backend's one triangle driver, which takes the whole grid as the
     window (0, 0, 0), so a tiled grid holds exactly the untiled voxels."""
-    words = np.zeros(words_shape(size), np.uint32)
+    words = np.zeros(words_shape(tuple(size)), np.uint32)
     if faces.shape[0]:
         _devices.backend(device).require("tiles", "tiled voxelization").voxelize_window(
             verts, faces, words, shape, start, method, uv, alpha, threshold)
@@ -113,7 +122,7 @@ def voxelize_window(verts, faces, shape, start, size, method, uv=None, alpha=Non
 
 # ================================================================== tiling
 
-def as_tile(tile, shape):
+def as_tile(tile: ShapeLike, shape: Shape) -> Shape:
     """The tile shape for a grid of ``shape``: each axis clamped to the grid;
     z a multiple of 32 unless one tile spans all of z."""
     t = np.asarray(tile)
@@ -131,11 +140,12 @@ def as_tile(tile, shape):
     return t
 
 
-def tiles_shape(shape, tile):
+def tiles_shape(shape: Shape, tile: Shape) -> Shape:
     return tuple(-(-int(n) // int(t)) for n, t in zip(shape, tile))
 
 
-def tile_window(index, shape, tile):
+def tile_window(index: Sequence[int], shape: Shape, tile: Shape
+                ) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """(start, size) in voxels of tile ``index`` (3 ints)."""
     start = tuple(int(a) * int(t) for a, t in zip(index, tile))
     size = tuple(min(int(t), int(n) - s) for t, n, s in zip(tile, shape, start))
@@ -178,7 +188,9 @@ def _bin_fill(t0, t1, nt, offsets, pair_tile, pair_face):
                     p += 1
 
 
-def bin_triangles(verts, faces, shape, tile, pad=BIN_PAD):
+def bin_triangles(verts: NDArray[np.float64], faces: NDArray[np.int64], shape: Shape, tile: Shape,
+                  pad: float = BIN_PAD
+                  ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """Which tiles each triangle may touch: its closed bounding box (grid
     units), padded by ``pad`` voxel, against the closed tile boxes.
 
@@ -249,8 +261,11 @@ def unpack_pyramid(flat, grid):
 
 # ================================================================ the task
 
-def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=None, threshold=0.5,
-              pyramids=True, device="cpu", run=""):
+def tile_task(store: Any, index: Sequence[int], verts: NDArray[np.float64],
+              faces: NDArray[np.int64], shape: Shape, tile: Shape, method: int,
+              uv: NDArray[np.float64] | None = None, alpha: NDArray[np.float32] | None = None,
+              threshold: float = 0.5, pyramids: bool = True, device: Device = "cpu",
+              run: str = "") -> tuple[tuple[int, ...], int]:
     """Voxelize tile ``index`` (3 ints) from ``faces`` (the ones binned to
     it; ``verts`` in the whole grid's units) and write its chunks into the
     generation ``run`` of the Zarr group ``store`` (its ``<run>/words`` and
@@ -276,7 +291,7 @@ def tile_task(store, index, verts, faces, shape, tile, method, uv=None, alpha=No
     return tuple(index), int(voxels)
 
 
-_ARRAYS = OrderedDict()
+_ARRAYS: OrderedDict[Any, Any] = OrderedDict()
 
 
 def _arrays(store, run):
@@ -400,10 +415,13 @@ def _drop_old(root, generation, previous, exclusive):
             del root[key]
 
 
-def voxelize_tiled(mesh_or_vertices, faces=None, *, store, resolution=None, pitch=None, bounds=None,
-                   tile=DEFAULT_TILE, method="conservative", device="cpu", client=None, uv=None,
-                   texture=None, alpha_threshold=0.5, pyramids=True, overwrite=False,
-                   progress=False, wait=0.0):
+def voxelize_tiled(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *, store: Any,
+                   resolution: Resolution | None = None, pitch: ArrayLike | None = None,
+                   bounds: ArrayLike | None = None, tile: ShapeLike = DEFAULT_TILE,
+                   method: Method = "conservative", device: Device = "cpu", client: Any = None,
+                   uv: ArrayLike | None = None, texture: ArrayLike | None = None,
+                   alpha_threshold: float = 0.5, pyramids: bool = True, overwrite: bool = False,
+                   progress: bool = False, wait: float = 0.0) -> TiledGrid:
     """Voxelize a mesh tile by tile into a Zarr store: for grids larger than
     memory, bit-identical to :func:`hivox.voxelize` with the same arguments.
 
@@ -567,7 +585,7 @@ class TiledGrid:
     :class:`hivox.scale.store.StoreChangedError`.
     """
 
-    def __init__(self, group, *, cache_tiles=64, where=None):
+    def __init__(self, group: Any, *, cache_tiles: int = 64, where: str | None = None) -> None:
         zarr = require_zarr()
         if not isinstance(group, zarr.Group):
             raise TypeError(f"expected a zarr.Group, got {type(group).__name__}")
@@ -585,7 +603,7 @@ class TiledGrid:
                 raise changed from exc
             raise
         self.cache_tiles = int(cache_tiles)
-        self._cache = OrderedDict()
+        self._cache: OrderedDict[tuple[int, ...], Hierarchy] = OrderedDict()
         self.reads = 0
 
     def _open(self, m):
@@ -712,22 +730,22 @@ class TiledGrid:
 
     # ---------------------------------------------------------------- placement
     @property
-    def bounds(self):
+    def bounds(self) -> NDArray[np.float64]:
         return np.stack([self.origin, self.origin + np.asarray(self.shape) * self.pitch])
 
     @property
-    def nbytes(self):
+    def nbytes(self) -> int:
         """Bytes of the whole grid's words (what loading it would take)."""
         return words_nbytes(self.shape)
 
-    def count(self):
+    def count(self) -> int:
         return int(self.tile_voxels.sum())
 
-    def nonempty_tiles(self):
+    def nonempty_tiles(self) -> NDArray[np.int64]:
         """(K, 3) indices of the tiles holding set voxels."""
         return np.argwhere(self.tile_voxels > 0)
 
-    def tile_window(self, index):
+    def tile_window(self, index: Sequence[int]) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """(start, size) in voxels of tile ``index``."""
         return tile_window(index, self.shape, self.tile)
 
@@ -745,7 +763,7 @@ class TiledGrid:
         flat = np.concatenate([d.ravel() for d in dense]).astype(np.uint8)
         return flat, meta
 
-    def tile_words(self, index):
+    def tile_words(self, index: Sequence[int]) -> Words:
         """Words of tile ``index`` (an empty tile is zeros, not read)."""
         index = tuple(int(i) for i in index)
         start, size = self.tile_window(index)
@@ -766,11 +784,11 @@ class TiledGrid:
                                         f"{int(self.tile_voxels[index])}")
         return words
 
-    def tile_grid(self, index):
+    def tile_grid(self, index: Sequence[int]) -> BitGrid:
         """Tile ``index`` as an in-memory BitGrid placed where it lies."""
         return self._cached(tuple(int(i) for i in index)).grid
 
-    def tile_hierarchy(self, index):
+    def tile_hierarchy(self, index: Sequence[int]) -> Hierarchy:
         """Tile ``index``'s :class:`hivox.Hierarchy`, from the stored per-tile
         pyramid (built from its words when the store has none)."""
         return self._cached(tuple(int(i) for i in index))
@@ -808,7 +826,7 @@ class TiledGrid:
             raise self._bad_tile(index, "its stored pyramid does not match its words")
         return h
 
-    def to_grid(self):
+    def to_grid(self) -> BitGrid:
         """The whole grid in memory (when it fits)."""
         words = np.zeros(words_shape(check_shape(self.shape)), np.uint32)
         for index in self.nonempty_tiles():
@@ -819,7 +837,7 @@ class TiledGrid:
         return BitGrid(words, self.shape, self.origin, self.pitch)
 
     # ---------------------------------------------------------------- queries
-    def contains(self, points):
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
         """Whether each world point (P, 3) lies in a set voxel (the rules of
         :meth:`hivox.BitGrid.contains`); reads only the tiles holding points."""
         pts = as_points(points, "points")
@@ -884,7 +902,7 @@ class TiledGrid:
         scale = self.pitch * np.asarray(self.tile, np.float64)
         return (origins - self.origin) / scale, vectors / scale
 
-    def occluded(self, origins, ends):
+    def occluded(self, origins: ArrayLike, ends: ArrayLike) -> NDArray[np.bool_]:
         """:func:`hivox.occluded` on the tiled grid: whether each closed
         segment meets a set voxel.  Tiles are read front to back along the
         segments, and a segment stops reading once it is occluded."""
@@ -900,7 +918,8 @@ class TiledGrid:
         self._walk(q0, qd, np.ones(o.shape[0]), visit, lambda rays, _t: out[rays])
         return out
 
-    def first_hit(self, origins, directions, t_max=np.inf):
+    def first_hit(self, origins: ArrayLike, directions: ArrayLike, t_max: ArrayLike = np.inf
+                  ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """:func:`hivox.first_hit` on the tiled grid: ``(t, voxel)`` of the
         first set voxel along each ray (voxel indices of the whole grid).
         Tiles are read in the order the rays enter them; a ray stops once it
@@ -924,7 +943,7 @@ class TiledGrid:
         self._walk(q0, qd, tm, visit, lambda rays, next_t: best_t[rays] < next_t)
         return best_t, best_v
 
-    def close(self):
+    def close(self) -> None:
         self._cache.clear()
 
     def __repr__(self):
@@ -1025,7 +1044,7 @@ def _complete_meta(group, where):
                      "overwrite=True")
 
 
-def open_tiled(store, *, cache_tiles=64):
+def open_tiled(store: Any, *, cache_tiles: int = 64) -> TiledGrid:
     """Open a tiled grid written by :func:`voxelize_tiled` (a path, zarr
     store or group) for lazy reading: :class:`TiledGrid`.  The store is
     checked first (:mod:`hivox.scale.store`): a store being written, an
@@ -1058,6 +1077,7 @@ def open_tiled(store, *, cache_tiles=64):
             if attempt == 7:                  # replaced again and again while opening
                 raise
             time.sleep(0.01 * (attempt + 1))  # a writer published a new grid: open that one
+    raise AssertionError("unreachable: the last attempt returns or raises")
 
 
 __all__ = ["voxelize_tiled", "open_tiled", "TiledGrid", "bin_triangles", "voxelize_window",
