@@ -238,6 +238,27 @@ def test_ray_queries_match_in_memory(stored):
     np.testing.assert_array_equal(v2, v2_ref)
 
 
+@pytest.mark.parametrize("scale", [5e-324, 1e-321, 1e-300, 1e300, 1e305])
+def test_ray_queries_of_any_magnitude_match_in_memory(stored, scale):
+    """Directions far from 1 (down to subnormals, up to near overflow) find
+    the same first voxel as the whole grid: the tile search scales each
+    direction by a power of two before converting it to tile units."""
+    path, grid = stored
+    rng = np.random.default_rng(11)
+    lo, hi = grid.bounds
+    o = rng.uniform(lo - 0.3, hi + 0.3, (400, 3))
+    c = grid.indices()[rng.integers(0, grid.count(), 400)]
+    d = (grid.origin + (c + 0.5) * grid.pitch - o) * scale       # aimed at set voxels
+    tg = hivox.open(path)
+    t, v = tg.first_hit(o, d)
+    t_ref, v_ref = hivox.first_hit(grid, o, d)
+    assert (v_ref[:, 0] >= 0).sum() > 100
+    np.testing.assert_array_equal(v, v_ref)
+    np.testing.assert_allclose(t, t_ref, rtol=1e-12)
+    e = np.clip(o + d, -1e308, 1e308)
+    np.testing.assert_array_equal(tg.occluded(o, e), hivox.occluded(grid, o, e))
+
+
 def test_ray_queries_read_only_the_tiles_on_the_rays(stored):
     path, grid = stored
     tg = hivox.open(path)

@@ -869,7 +869,9 @@ class TiledGrid:
         """(ray, tile linear index, entry t) of every (ray, non-empty tile)
         whose padded closed box the ray meets, sorted by ray then t."""
         flat, meta = self._top
-        ray, tl, t = _ray_tiles(q0, qd, tmax, flat, meta, QUERY_PAD)
+        # tiles padded by QUERY_PAD, and by the rounding of positions along a
+        # ray far from the grid (its tile search is then wide, never wrong)
+        ray, tl, t = _ray_tiles(q0, qd, tmax, flat, meta, QUERY_PAD + self._rounding(q0))
         order = np.lexsort((t, ray))
         return ray[order], tl[order], t[order]
 
@@ -898,9 +900,43 @@ class TiledGrid:
                 active = active[~stop(active, t[pos[active]])]
         return None
 
-    def _rays_in_tile_units(self, origins, vectors):
+    def _rays_in_tile_units(self, origins, vectors, t_max):
+        """The rays in tile units for the tile search, each direction scaled
+        by a power of two (exact) so its largest component is in [1, 2):
+        ``(q0, qd, t_max, e, slack)`` with the search's parameter ``t * 2**-e``
+        (``t_max`` scaled alike) and ``slack``, per ray, a bound on the
+        rounding of a tile's entry parameter.  The tile queries themselves
+        take the world rays as given (:func:`hivox.first_hit` scales them its
+        own way); only the order tiles are read in, and when a ray stops,
+        use these, so a tiny, huge or far ray reads the same tiles as any
+        other and never stops before a nearer hit."""
         scale = self.pitch * np.asarray(self.tile, np.float64)
-        return (origins - self.origin) / scale, vectors / scale
+        with np.errstate(over="ignore", under="ignore"):
+            q0 = (origins - self.origin) / scale
+            # the direction in tile units, computed without overflow or underflow
+            m = np.max(np.abs(vectors), axis=1)
+            _, e0 = np.frexp(np.where(m > 0, m, 1.0))
+            qd = np.ldexp(vectors, -e0[:, None]) / scale
+            mq = np.max(np.abs(qd), axis=1)
+            _, e1 = np.frexp(np.where(mq > 0, mq, 1.0))
+            qd = np.ldexp(qd, 1 - e1[:, None])
+            e = 1 - e1 - e0                          # qd = (vectors / scale) * 2**e
+            tm = np.ldexp(np.asarray(t_max, np.float64), -e)
+        return q0, qd, tm, e, self._rounding(q0)
+
+    def _rounding(self, q0):
+        """Per ray (tile units, direction scaled into [1, 2)): a bound on the
+        rounding of a position or an entry parameter along it, which grows
+        with the origin's distance from the grid."""
+        return (np.max(np.abs(q0), axis=1) + float(max(self.tiles)) + 2.0) * 2.0 ** -48
+
+    def _stop_before(self, best_t, e, slack):
+        """``stop(rays, next_t)`` of :meth:`_walk`: a ray is done once its best
+        hit comes before the next tile's entry, less the rounding slack."""
+        def stop(rays, next_t):
+            with np.errstate(over="ignore", under="ignore"):
+                return np.ldexp(best_t[rays], -e[rays]) < next_t - slack[rays]
+        return stop
 
     def occluded(self, origins: ArrayLike, ends: ArrayLike) -> NDArray[np.bool_]:
         """:func:`hivox.occluded` on the tiled grid: whether each closed
@@ -910,12 +946,18 @@ class TiledGrid:
         from ..trace import occluded as trace_occluded
         o, e = as_ray_pair(origins, ends, "ends")
         out = np.zeros(o.shape[0], np.bool_)
-        q0, qd = self._rays_in_tile_units(o, e - o)
+        with np.errstate(over="ignore"):
+            seg = e - o
+        if not np.all(np.isfinite(seg)):       # ends far apart: halves, exactly representable
+            seg = e * 0.5 - o * 0.5
+            q0, qd, tm, _, _ = self._rays_in_tile_units(o, seg, np.full(o.shape[0], 2.0))
+        else:
+            q0, qd, tm, _, _ = self._rays_in_tile_units(o, seg, np.ones(o.shape[0]))
 
         def visit(index, rays):
             out[rays] |= trace_occluded(self.tile_hierarchy(index), o[rays], e[rays])
 
-        self._walk(q0, qd, np.ones(o.shape[0]), visit, lambda rays, _t: out[rays])
+        self._walk(q0, qd, tm, visit, lambda rays, _t: out[rays])
         return out
 
     def first_hit(self, origins: ArrayLike, directions: ArrayLike, t_max: ArrayLike = np.inf
@@ -930,7 +972,7 @@ class TiledGrid:
         tm = as_t_max(t_max, o.shape[0])
         best_t = np.full(o.shape[0], np.inf)
         best_v = np.full((o.shape[0], 3), -1, np.int64)
-        q0, qd = self._rays_in_tile_units(o, d)
+        q0, qd, tm_s, e, slack = self._rays_in_tile_units(o, d, tm)
 
         def visit(index, rays):
             t, v = trace_first_hit(self.tile_hierarchy(index), o[rays], d[rays], tm[rays])
@@ -940,7 +982,7 @@ class TiledGrid:
             start, _ = self.tile_window(index)
             best_v[r] = v[better] + np.asarray(start, np.int64)
 
-        self._walk(q0, qd, tm, visit, lambda rays, next_t: best_t[rays] < next_t)
+        self._walk(q0, qd, tm_s, visit, self._stop_before(best_t, e, slack))
         return best_t, best_v
 
     def close(self) -> None:
@@ -959,7 +1001,7 @@ class TiledGrid:
 @jit
 def _ray_tiles(q0, qd, tmax, flat, meta, pad):
     """Every (ray, tile, entry t) with the tile non-empty and its closed box,
-    padded by ``pad`` tile, met by the ray (tile units): a descent of the
+    padded by ``pad[ray]`` tile, met by the ray (tile units): a descent of the
     top pyramid (octree over tile occupancy) from its 1x1x1 root, skipping
     empty nodes without looking below them."""
     n_levels = meta.shape[0]
@@ -985,9 +1027,9 @@ def _ray_tiles(q0, qd, tmax, flat, meta, pad):
                 continue
             size = 1 << k
             t = box_entry(q0[r, 0], q0[r, 1], q0[r, 2], qd[r, 0], qd[r, 1], qd[r, 2], tmax[r],
-                             I * size - pad, J * size - pad, K * size - pad,
-                             min((I + 1) * size, nt0) + pad, min((J + 1) * size, nt1) + pad,
-                             min((K + 1) * size, nt2) + pad)
+                             I * size - pad[r], J * size - pad[r], K * size - pad[r],
+                             min((I + 1) * size, nt0) + pad[r], min((J + 1) * size, nt1) + pad[r],
+                             min((K + 1) * size, nt2) + pad[r])
             if t < 0.0:
                 continue
             if k == 0:
