@@ -90,7 +90,7 @@ class BitGrid:
     words : (nx, ny, ceil(nz/32)) uint32 array
         The packed columns; used as is (not copied).  A CUDA device array for
         grids on the GPU.  Host words with bits set past ``nz`` are refused
-        (:func:`check_words`).
+        (``hivox.grid.check_words``).
     shape : (3,) ints
     origin : (3,) float, optional
         World position of the min corner of voxel (0, 0, 0); default 0.

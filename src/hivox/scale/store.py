@@ -3,7 +3,7 @@ in its own generation published in one step, chunks with checksums, and
 metadata cross-checked against the arrays before a store is read.
 
 The rules (what :func:`hivox.voxelize_tiled` and :func:`hivox.open` promise)
----------------------------------------------------------------------------
+-----------------------------------------------------------------------------
 One writer at a time
     A store on a local file system is written under an exclusive lock: the
     file ``<store>.lock`` beside the store folder, held with ``flock`` for

@@ -24,7 +24,7 @@ together hold exactly its words.  ``tz`` must be a multiple of 32 (a tile
 holds whole words) unless one tile spans all of z.
 
 Store layout (a Zarr v3 group, format version 2)
------------------------------------------------
+------------------------------------------------
 ``attrs["hivox"]``
     ``format`` ("hivox-tiled"), ``version``, ``generation`` (the group that
     holds the grid), ``shape``, ``origin``, ``pitch``, ``tile``, ``tiles``
