@@ -146,7 +146,7 @@ class ParallelDriver:
 #: the compile time it announces: CPU seconds measured per kernel family with
 #: ``hivox warmup`` on a 2-core machine, rounded up (the table in hivox/warmup.py)
 ENTRIES = {
-    "hivox.voxelize": ("the voxelizer", 15),
+    "hivox.voxelize": ("the voxelizer", 20),
     "hivox.grid": ("the grid queries", 5),
     "hivox.hierarchy": ("the pyramids", 5),
     "hivox.trace": ("the ray queries", 15),

@@ -16,20 +16,21 @@ built for the current context (not cached across processes).
 Compile times (CPU seconds of the compiling thread, uncached, one family
 after the other in one process so shared helpers count once; a 2-core
 machine, Numba 0.68; wall time was two to three times longer while other
-jobs loaded the machine)::
+jobs loaded the machine).  The first four rows were measured again after
+the prange indices became int64 (which cut them by 7-11 %) and the fast
+winding fill joined the fills; the others are the earlier measurement::
 
-    voxelizer  15.5 s   (40 functions: input checks, three methods, points, lines)
-    grid        3.5 s   (count, indices, contains, both pyramids)
-    fill        9.6 s   (parity, vote, winding, flood)
+    voxelizer  19.5 s   (input checks and the memory estimate, three methods, points, lines)
+    grid        5.1 s   (count, indices, contains, both pyramids)
+    fill       20.3 s   (parity, vote, winding with its tree, flood)
+    rays       12.5 s   (occluded, first_hit; hierarchical and flat)
     operators   1.4 s
     distance    3.5 s
     collision  10.1 s
-    rays       10.1 s   (occluded, first_hit; hierarchical and flat)
     renderers  11.9 s   (soft shadows, AO, the traced preview)
-    all        65.7 s
 
 The ``hivox voxelize`` of a fresh install compiles the input checks and the
-voxelizer, about 15 s.  Loading the same kernels from the cache takes about
+voxelizer, about 20 s of CPU time.  Loading the same kernels from the cache takes about
 a second per process.
 """
 
