@@ -686,8 +686,19 @@ def read_voxel_mesh(path: PathLike, *, shape: ShapeLike | None = None,
     shape = s0 if shape is None else shape
     origin = o0 if origin is None else origin
     pitch = p0 if pitch is None else pitch
+
+    def checked(shape, origin, pitch):
+        shape = check_grid(shape, path, f"its placement claims a {shape} grid")
+        try:
+            return shape, _vec3(origin, "origin"), _vec3(pitch, "pitch", positive=True)
+        except (TypeError, ValueError) as exc:
+            raise FormatError(f"{path}: invalid placement ({exc})") from None
+
+    known = shape is not None and origin is not None and pitch is not None
+    if known:                          # a stored placement is checked before the mesh is read
+        placed = checked(shape, origin, pitch)
     tri = _triangles(path)
-    if shape is None or origin is None or pitch is None:
+    if not known:
         if len(tri) == 0:
             raise FormatError(f"{path}: mesh holds no voxel faces (and no placement to make an "
                               f"empty grid from; pass shape=, origin=, pitch=)")
@@ -695,11 +706,8 @@ def read_voxel_mesh(path: PathLike, *, shape: ShapeLike | None = None,
         shape = s1 if shape is None else shape
         origin = o1 if origin is None else origin
         pitch = p1 if pitch is None else pitch
-    shape = check_grid(shape, path, f"its placement claims a {shape} grid")
-    try:
-        origin, pitch = _vec3(origin, "origin"), _vec3(pitch, "pitch", positive=True)
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{path}: invalid placement ({exc})") from None
+        placed = checked(shape, origin, pitch)
+    shape, origin, pitch = placed
     nx, ny, nz = shape
     key = np.empty((0, 4), np.int64)
     if len(tri):

@@ -59,6 +59,8 @@ import socket
 import threading
 import time
 import uuid
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -75,7 +77,7 @@ class StoreChangedError(RuntimeError):
     """The tiled store was overwritten since this reader opened it."""
 
 
-def new_generation():
+def new_generation() -> str:
     return "g-" + uuid.uuid4().hex
 
 
@@ -95,7 +97,7 @@ def _process_start(pid):
         return None
 
 
-def holder(generation=""):
+def holder(generation: str = "") -> dict[str, Any]:
     """Who writes: this process (pid, host, start time) and since when."""
     now = time.time()
     return dict(pid=os.getpid(), host=socket.gethostname(), pid_start=_process_start(os.getpid()),
@@ -103,7 +105,7 @@ def holder(generation=""):
                 generation=generation)
 
 
-def describe(h):
+def describe(h: dict[str, Any] | None) -> str:
     """``pid N on host H since T`` for a holder dict (whatever it holds)."""
     if not isinstance(h, dict):
         return "an unknown process"
@@ -111,7 +113,7 @@ def describe(h):
             f"{h.get('since', 'an unknown time')}")
 
 
-def alive(h):
+def alive(h: dict[str, Any] | None) -> bool | None:
     """Whether holder ``h`` still runs: True, False, or None when that
     cannot be told from here (another host)."""
     if not isinstance(h, dict):
@@ -138,7 +140,7 @@ def alive(h):
 
 # ================================================================ the lock
 
-def lock_path(store):
+def lock_path(store: Any) -> str | None:
     """The lock file of ``store`` (a path, a ``LocalStore`` or a group on
     one): ``<store folder>.lock``; None for stores that are not local
     folders."""
@@ -161,7 +163,7 @@ def lock_path(store):
     return folder + ".lock"
 
 
-def read_holder(path):
+def read_holder(path: str) -> dict[str, Any] | None:
     """The holder recorded in lock file ``path`` (None: no lock file, or not
     yet written)."""
     if path is None:
@@ -187,20 +189,23 @@ class WriterLock:
     :meth:`release` (a context manager).  ``wait``: seconds to wait for a
     live holder before :class:`StoreBusyError` (0: fail at once)."""
 
-    def __init__(self, store, where, *, wait=0.0, generation=""):
-        self.path = lock_path(store)
+    def __init__(self, store: Any, where: str, *, wait: float = 0.0, generation: str = "") -> None:
+        path = lock_path(store)
+        # the lock file; "" for stores that are not local folders (they take
+        # the in-process lock below instead)
+        self.path: str = path or ""
         self.where = where
         self.wait = float(wait)
         self.holder = holder(generation)
         self._fd = None
         self._exclusive = False
         self._local = None
-        if self.path is None:
+        if path is None:
             with _LOCAL_GUARD:
                 self._local = _LOCAL.setdefault(_local_key(store), threading.Lock())
 
     # ------------------------------------------------------------ acquire
-    def acquire(self):
+    def acquire(self) -> WriterLock:
         deadline = time.monotonic() + max(0.0, self.wait)
         if self._local is not None:
             got = (self._local.acquire(timeout=self.wait) if self.wait > 0
@@ -297,7 +302,7 @@ class WriterLock:
             os.unlink(tomb)
 
     # ------------------------------------------------------------ release
-    def release(self):
+    def release(self) -> None:
         if self._local is not None:
             self._local.release()
             return
@@ -318,7 +323,7 @@ class WriterLock:
         self.release()
 
 
-def writer_state(store):
+def writer_state(store: Any) -> tuple[dict[str, Any] | None, str]:
     """``(holder, state)`` of the writer lock of ``store`` as a reader sees
     it: state ``"writing"`` (a live process holds it), ``"gone"`` (nobody
     holds it, or its holder no longer runs) or ``"unknown"`` (held from
@@ -394,7 +399,8 @@ def _count(meta, name, where):
     return int(v)
 
 
-def check_meta(meta, where, *, format_name, version, methods):
+def check_meta(meta: Any, where: str, *, format_name: str, version: int,
+               methods: Sequence[str]) -> dict[str, Any]:
     """The typed fields of a complete store's ``attrs["hivox"]``; a
     FormatError naming the field for any that is missing, mistyped or out of
     range, or inconsistent with another."""
@@ -406,7 +412,7 @@ def check_meta(meta, where, *, format_name, version, methods):
                               f"hivox reads ({version}); upgrade hivox")
         raise FormatError(f"{where}: `version` in the store's attributes must be an integer "
                           f"from 1 to {version}, got {v!r}")
-    out = dict(version=int(v))
+    out: dict[str, Any] = dict(version=int(v))
     shape = out["shape"] = _ints(meta, "shape", where)
     out["origin"] = _reals(meta, "origin", where)
     out["pitch"] = _reals(meta, "pitch", where, positive=True)
@@ -456,7 +462,9 @@ def check_meta(meta, where, *, format_name, version, methods):
     return out
 
 
-def check_array(group, name, where, field, *, shape, dtype, chunks=None, chunks_field=None):
+def check_array(group: Any, name: str, where: str, field: str, *, shape: Sequence[int],
+                dtype: Any, chunks: Sequence[int] | None = None,
+                chunks_field: str | None = None) -> Any:
     """Array ``name`` of ``group``, checked for shape, dtype and chunks: a
     FormatError naming the metadata field it must agree with (``field`` for
     the shape, ``chunks_field`` for the chunks)."""
@@ -479,7 +487,7 @@ def check_array(group, name, where, field, *, shape, dtype, chunks=None, chunks_
     return a
 
 
-def present_chunks(array):
+def present_chunks(array: Any) -> set[tuple[int, ...]]:
     """The chunk indices of ``array`` that are stored (a set of tuples):
     one listing of its prefix."""
     from zarr.core.sync import sync

@@ -523,7 +523,7 @@ def voxelize_tiled(mesh_or_vertices: Mesh, faces: ArrayLike | None = None, *, st
                     writer=lock.holder,
                     finished=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))
         root.attrs.put({"hivox": meta})          # the one step that publishes the new grid
-        _drop_old(root, generation, previous, exclusive=lock.path is not None)
+        _drop_old(root, generation, previous, exclusive=bool(lock.path))
     return TiledGrid(root)
 
 
