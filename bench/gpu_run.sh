@@ -3,9 +3,13 @@
 # Start every device command with the DEVELOPERS.md prep line, then
 #   bash bench/gpu_run.sh smoke     # ~2 min: a new machine works (GPU, tools, parity on 2 scenes)
 #   bash bench/gpu_run.sh tests     # ~6 min: every `-m cuda` test and the PTX lint
-#   bash bench/gpu_run.sh bench     # ~9 min: the CUDA benchmark against cuda_voxelizer (.peers),
-#                                   #   the pipeline's tunables swept, shadows, the CPU on 2 cores
+#   bash bench/gpu_run.sh bench     # ~6 min: the CUDA benchmark against cuda_voxelizer (.peers)
+#   bash bench/gpu_run.sh sweep     # ~4 min: the pipeline's tunables swept; with .old_src/, the
+#                                   #   previous version beside this one (CUDA, and the CPU on 2 cores)
+#   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
+#   bash bench/gpu_run.sh quick     # ~9 min: parity on two scenes, shadows, the peer (one call)
 #   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer and the ray kernels
+# Several phases run in order: `bash bench/gpu_run.sh smoke shadows`.
 # Each step's log is appended to one $OUT/gpu.tar as soon as it ends (the device tool brings
 # back at most 8 files); the old sources, when carried in .old_src/, are timed beside the new.
 set -u
@@ -21,7 +25,8 @@ step() {  # step SECONDS NAME CMD...
 }
 peer=()
 [ -x .peers/cuda_voxelizer ] && peer=(--peer-exe .peers/cuda_voxelizer)
-case "${1:-smoke}" in
+phase() {
+case "$1" in
   smoke)
     step 60 lint python -m hivox.backends.cuda.lint
     step 120 parity python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider -m cuda \
@@ -36,6 +41,8 @@ case "${1:-smoke}" in
       --repeat 10 --json "$out/cuda.json"
     [ ${#peer[@]} -gt 0 ] && step 170 peer python bench/bench_cuda.py --sections table1,peer \
       --methods conservative --repeat 5 --peer-repeat 2 "${peer[@]}" --json "$out/peer.json"
+    ;;
+  sweep)
     for cfg in "HIVOX_CUDA_VOX_BLOCK=32" "HIVOX_CUDA_SKIP_SET=0" "HIVOX_CUDA_MAXREG=128"; do
       env "$cfg" timeout 60 python bench/bench_cuda.py --sections table1 --scenes knot,tree \
         --methods conservative,paper --sizes 128 1024 2048 --repeat 5 --label "$cfg" \
@@ -62,5 +69,19 @@ case "${1:-smoke}" in
         python bench/profile_voxelize.py $scene 4
     done
     ;;
-  *) echo "unknown phase $1 (smoke, tests, bench, profile)"; exit 2 ;;
+  quick)   # one call's worth of the three: parity on two scenes, shadows, the peer
+    step 110 parity python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider -m cuda \
+      -k "paper_scenes and (spheres or knot) or fused or huge"
+    step 240 shadows python bench/bench_shadows.py --tables fixed 2 big 3 --repeats 3 --no-cpu \
+      --no-embree --json "$out/shadows.json"
+    [ ${#peer[@]} -gt 0 ] && step 200 peer python bench/bench_cuda.py --sections table1,peer \
+      --methods conservative --repeat 5 --peer-repeat 2 "${peer[@]}" --json "$out/peer.json"
+    ;;
+  shadows)
+    step 330 shadows python bench/bench_shadows.py --tables fixed 2 3 big --repeats 5 --no-cpu \
+      --no-embree --json "$out/shadows.json"
+    ;;
+  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, profile)"; exit 2 ;;
 esac
+}
+for p in "${@:-smoke}"; do phase "$p"; done

@@ -54,9 +54,59 @@ CUDA_MODE = _cuda_mode()
 SIM = CUDA_MODE == "sim"
 
 
+def _fast_simulator():
+    """Make numba-cuda's simulator fast and its shared arrays safe.
+
+    The simulator runs a block's threads as Python threads while its block
+    manager polls them in a loop on the main thread; at the default 5 ms GIL
+    switch interval every ``syncthreads`` costs milliseconds of that polling.
+    A 10 us interval hands the GIL over at once (the simulated voxelizer runs
+    20-30x faster: the knot at 16^3 in 2.1 s instead of 44 s).  Threads then
+    interleave finely, which exposes a check-then-set race in the
+    simulator's ``cuda.shared.array``: two threads of a block can each make
+    their own copy of one shared array, so a block reduction reads another
+    thread's garbage.  That allocation is done here under a lock (same key,
+    the calling line, as the simulator's); where this numba-cuda has no such
+    method to replace, the interval stays at its default."""
+    import sys
+    import threading
+    try:
+        from numba.cuda.simulator import kernelapi
+        from numba.np import numpy_support
+        from numba.core import types
+    except ImportError:
+        return
+    shared = getattr(kernelapi, "FakeCUDAShared", None)
+    if shared is None or not callable(getattr(shared, "array", None)):
+        return
+    original = shared.array
+    lock = threading.Lock()
+
+    def array(self, shape, dtype, alignment=None):
+        allocations = getattr(self, "_allocations", None)
+        if alignment is not None or shape == 0 or not isinstance(allocations, dict):
+            return original(self, shape, dtype, alignment)
+        caller = sys._getframe(1)
+        key = (caller.f_code.co_filename, caller.f_lineno)
+        if isinstance(dtype, types.Type):
+            dtype = numpy_support.as_dtype(dtype)
+        with lock:
+            res = allocations.get(key)
+            if res is None:
+                res = allocations[key] = np.empty(shape, dtype)
+        return res
+
+    shared.array = array
+    sys.setswitchinterval(1e-5)
+
+
+if SIM:
+    _fast_simulator()
+
+
 def sim_grid(device, mesh, resolution):
     """The occluders of a renderer's scene on ``device`` under the simulator:
-    voxelized on the CPU (the simulated voxelizer costs 15-60 s a call; it
+    voxelized on the CPU (the simulated voxelizer costs seconds a call; it
     is checked against the CPU's in tests/test_cuda*.py, and the resident
     scenes' ``update_mesh`` still voxelizes on the device); None elsewhere
     (the scene voxelizes the mesh itself)."""
