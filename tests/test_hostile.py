@@ -159,6 +159,36 @@ def test_memory_limit_is_the_smallest_and_named_in_the_error(monkeypatch):
         _inputs.check_voxelization_memory((64, 64, 4096), "cpu", n_faces=1, n_vertices=3)
 
 
+def test_one_call_reads_the_limits_once_and_a_later_call_reads_them_again(monkeypatch):
+    reads = []
+    limits = [(1 << 40, "the system's available memory")]
+    monkeypatch.setattr(_inputs, "memory_limits", lambda: reads.append(1) or list(limits))
+    v, f = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 1.0]]), np.array([[0, 1, 2]])
+    hivox.voxelize(v, f, resolution=16)      # place, the peak, the grid: one reading
+    assert len(reads) == 1
+    hivox.voxelize(v, f, resolution=16)
+    assert len(reads) == 2
+    with _inputs.one_memory_reading():
+        _inputs.check_fits(10, "x needs")
+        with _inputs.one_memory_reading():           # nested: still the outer block's reading
+            limits[0] = (5, "the cgroup limit (y)")
+            _inputs.check_fits(10, "x needs")
+        _inputs.check_fits(10, "x needs")
+    assert len(reads) == 3
+    with pytest.raises(MemoryError, match=r"the cgroup limit \(y\)"):
+        _inputs.check_fits(10, "x needs")             # outside: read afresh
+    assert len(reads) == 4
+
+
+def test_proc_files_are_read_whole(tmp_path):
+    big = tmp_path / "stat"
+    text = "".join(f"field{i} {i}\n" for i in range(20_000))   # past one 64 KiB read
+    big.write_text(text)
+    assert _inputs._read(str(big)) == text
+    assert _inputs._read(str(tmp_path / "missing")) is None
+    assert _inputs._read(str(tmp_path)) is None                   # a folder: not readable
+
+
 def test_gpu_voxelization_is_checked_against_the_gpus_free_memory():
     with pytest.raises(MemoryError, match=r"on the GPU needs .* but only 1\.0 MiB is free"):
         _inputs.check_voxelization_memory((256, 256, 256), "cuda", n_faces=1, n_vertices=3,

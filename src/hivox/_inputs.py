@@ -14,7 +14,10 @@ Method codes
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -470,11 +473,26 @@ def words_nbytes(shape: Shape) -> int:
 
 
 def _read(path: str) -> str | None:
+    """A small /proc or /sys file's text (None when it cannot be read).
+    Plain ``os`` calls: a text-mode ``open`` costs several times as much, and
+    a memory check reads up to a dozen such files."""
+    import os
     try:
-        with open(path) as fh:
-            return fh.read()
+        fd = os.open(path, os.O_RDONLY)
     except OSError:
         return None
+    try:
+        chunks = []
+        while True:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return b"".join(chunks).decode("utf-8", "replace")
 
 
 def _proc_status(field: str) -> int | None:
@@ -598,13 +616,38 @@ def memory_limits() -> list[tuple[int, str]]:
     return out
 
 
+_reading = threading.local()
+
+
+@contextlib.contextmanager
+def one_memory_reading() -> Iterator[None]:
+    """Within this block (on this thread), :func:`memory_limit` reads the
+    limits once and answers every later check with that reading.  For the
+    checks of one call made before it allocates anything (the grid's shape,
+    its voxelization's peak): they see the same memory, and the files under
+    /proc and /sys are read once, not once per check (~0.25 ms each)."""
+    outer = getattr(_reading, "value", None)
+    if outer is None:
+        _reading.value = ()          # () = not read yet in this block
+    try:
+        yield
+    finally:
+        if outer is None:
+            _reading.value = None
+
+
 def memory_limit() -> tuple[int, str] | tuple[None, None]:
     """``(bytes, what)``: the smallest of :func:`memory_limits`, or
-    ``(None, None)`` when none is known."""
+    ``(None, None)`` when none is known (once per :func:`one_memory_reading`
+    block)."""
+    held = getattr(_reading, "value", None)
+    if held:
+        return held
     limits = memory_limits()
-    if not limits:
-        return None, None
-    return min(limits, key=lambda x: x[0])
+    best = min(limits, key=lambda x: x[0]) if limits else (None, None)
+    if held is not None:
+        _reading.value = best
+    return best
 
 
 def available_memory() -> int | None:

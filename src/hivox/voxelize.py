@@ -31,7 +31,7 @@ from . import _devices
 from ._typing import ArrayLike, Device, Fill, LatticeLike, Mesh, Method, Resolution
 from ._inputs import (METHODS, SAMPLING_METHODS, alpha_inputs, as_faces, as_points,  # noqa: F401
                       check_method, check_out_placement, check_voxelization_memory,
-                      is_gpu_array, place)
+                      is_gpu_array, one_memory_reading, place)
 from .io.mesh import load_mesh
 from .grid import BitGrid
 
@@ -42,11 +42,12 @@ def _target(backend, out, points, resolution, pitch, bounds, lattice, faces=None
     (with ``faces``: once the triangle voxelization's peak memory is known
     to fit, :func:`_check_memory`)."""
     if out is None:
-        shape, origin, p = place(points, resolution=resolution, pitch=pitch, bounds=bounds,
-                                 lattice=lattice)
-        if faces is not None:
-            _check_memory(backend, shape, points, faces, origin, p, uv, alpha)
-        return BitGrid.empty(shape, origin, p, device=backend.grid_device)
+        with one_memory_reading():   # the three checks below read the limits once
+            shape, origin, p = place(points, resolution=resolution, pitch=pitch, bounds=bounds,
+                                     lattice=lattice)
+            if faces is not None:
+                _check_memory(backend, shape, points, faces, origin, p, uv, alpha)
+            return BitGrid.empty(shape, origin, p, device=backend.grid_device)
     _check_out(backend, out, resolution, pitch, bounds, lattice)
     _devices.backend(out.device).clear(out.words)
     out.invalidate()
