@@ -8,6 +8,7 @@
 #                                   #   previous version beside this one (CUDA, and the CPU on 2 cores)
 #   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
 #   bash bench/gpu_run.sh quick     # ~9 min: parity on two scenes, shadows, the peer (one call)
+#   bash bench/gpu_run.sh regress   # ~7 min: the shadow pass against .old_src/'s, and its schedules
 #   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer and the ray kernels
 # Several phases run in order: `bash bench/gpu_run.sh smoke shadows`.
 # Each step's log is appended to one $OUT/gpu.tar as soon as it ends (the device tool brings
@@ -81,7 +82,18 @@ case "$1" in
     step 330 shadows python bench/bench_shadows.py --tables fixed 2 3 big --repeats 5 --no-cpu \
       --no-embree --json "$out/shadows.json"
     ;;
-  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, profile)"; exit 2 ;;
+  regress)  # the shadow pass against an older version's, same card, same call; .old_src/ holds
+            # that version's bench/ and src/ (git archive OLD bench src | tar -x -C .old_src)
+    common=(--tables 2 3 --spp 1 512 --res 32 128 --scenes knot --no-cpu --no-embree --repeats 3)
+    if [ -d .old_src ]; then
+      step 150 shadows_old env PYTHONPATH=/tmp/site:$PWD/.old_src/src python .old_src/bench/bench_shadows.py \
+        "${common[@]}" --method conservative
+    fi
+    step 100 shadows_conservative python bench/bench_shadows.py "${common[@]}" --method conservative
+    step 100 shadows_pixel python bench/bench_shadows.py "${common[@]}" --mapping pixel
+    HIVOX_TRACE_MAXREG=128 step 100 shadows_maxreg128 python bench/bench_shadows.py "${common[@]}"
+    ;;
+  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, regress, profile)"; exit 2 ;;
 esac
 }
 for p in "${@:-smoke}"; do phase "$p"; done
