@@ -104,20 +104,6 @@ if SIM:
     _fast_simulator()
 
 
-def sim_grid(device, mesh, resolution):
-    """The occluders of a renderer's scene on ``device`` under the simulator:
-    voxelized on the CPU (the simulated voxelizer costs seconds a call; it
-    is checked against the CPU's in tests/test_cuda*.py, and the resident
-    scenes' ``update_mesh`` still voxelizes on the device); None elsewhere
-    (the scene voxelizes the mesh itself)."""
-    if not (SIM and device != "cpu"):
-        return None
-    import hivox
-    from hivox.rendering.shadows import DEFAULT_METHOD
-    v, f = mesh
-    return hivox.voxelize(v, f, resolution=resolution, method=DEFAULT_METHOD)
-
-
 def pytest_configure(config):
     if SIM:   # pure-Python uint32 arithmetic of the shared bodies overflows harmlessly
         config.addinivalue_line("filterwarnings", "ignore:overflow encountered:RuntimeWarning")

@@ -4,7 +4,6 @@ configurations, and agreement with Embree on the same rays."""
 import numpy as np
 import pytest
 
-import conftest
 import hivox
 from hivox.rendering import ao
 from hivox.grid import BitGrid
@@ -34,8 +33,7 @@ def test_ao_pass_is_occluded_on_its_segments(device):
     hemisphere rays of ``max_distance``; CUDA renders the CPU's image."""
     v, f = hivox.scenes.spheres(n=3, slices=6, stacks=5, radius=0.08, spacing=0.2, amplitude=0.2)
     kw = dict(rays=5, seed=3, resolution=16, image_size=(24, 18), max_distance=0.3)
-    img, info = ao.ambient_occlusion((v, f), device=device, return_info=True,
-                                     grid=conftest.sim_grid(device, (v, f), 16), **kw)
+    img, info = ao.ambient_occlusion((v, f), device=device, return_info=True, **kw)
     sc = info["scene"]
     pixels, points, normals, starts, ends = sc.ao_rays(sc.keys, 5, seed=3)
     occ = hivox.occluded(sc.unit_grid(), starts, ends)

@@ -16,7 +16,6 @@ from hivox._kernels.vbuffer import EMPTY_KEY, FACE_MASK
 
 SMALL = dict(resolution=32, image_size=(48, 36))
 SIM = conftest.SIM
-sim_grid = conftest.sim_grid
 
 
 def small_mesh():
@@ -114,7 +113,7 @@ def test_shadow_pass_is_occluded_on_its_segments(device):
     v, f = small_mesh()
     kw = dict(resolution=32, image_size=(24, 18) if SIM and device != "cpu" else (48, 36))
     img, info = shadows.render_shadows((v, f), spp=5, seed=3, device=device, return_info=True,
-                                       grid=sim_grid(device, (v, f), 32), **kw)
+                                       **kw)
     sc = info["scene"]
     keys = sc.host_keys(sc.keys)
     pixels, points, normals, starts, ends, ends_world, lit = sc.shadow_rays(keys, 5, seed=3)
@@ -177,7 +176,6 @@ def test_frames_after_changes_equal_fresh_scenes(device, kind, monkeypatch):
     Scene = shadows.ShadowScene if kind == "shadows" else ao.AOScene
     extra = (lambda light: dict(light=light)) if kind == "shadows" else (
         lambda light: dict(max_distance=0.15))
-    g0 = sim_grid(device, (v, f), FRAME_KW["resolution"])      # for the fresh scenes
     calls = _allocations(monkeypatch, device)
     sc = Scene((v, f), device=device, **extra(None), **FRAME_KW)
     light2 = shadows.AreaLight.facing((0.2, -0.6, 0.9), (0.0, 0.0, 0.0), 0.25)
@@ -205,10 +203,10 @@ def test_frames_after_changes_equal_fresh_scenes(device, kind, monkeypatch):
     if kind == "shadows":
         (lit,) = frames((sc.set_light, light2))
         light = extra(light2)
-        check(lit, Scene((v, f), device=device, camera=sc.camera, grid=g0, **light,
+        check(lit, Scene((v, f), device=device, camera=sc.camera, **light,
                          **FRAME_KW))
     changed, moved = frames((sc.set_camera, cam2), (sc.update_mesh, v2))
-    check(changed, Scene((v, f), device=device, camera=cam2, grid=g0, **light, **FRAME_KW))
+    check(changed, Scene((v, f), device=device, camera=cam2, **light, **FRAME_KW))
     g = sc.grid
     g2 = hivox.voxelize(v2, f, method="paper", out=hivox.BitGrid.empty(g.shape, g.origin, g.pitch))
     check(moved, Scene((v2, f), device=device, camera=cam2, grid=g2, ground=sc.ground, **light,
