@@ -1,4 +1,4 @@
-"""Benchmark of issues 8 and 9 (datasets on Dask): a batch of generated meshes
+"""Benchmark of datasets on Dask: a batch of generated meshes
 voxelized by :func:`hivox.batch.voxelize_many` in this process, then on local
 Dask clusters of 1..N CPU workers and, when GPUs are visible, of 1..G GPU
 workers (one per card, ``device="cuda"``).  Reports wall time, meshes per

@@ -18,6 +18,7 @@ import statistics
 import sys
 import time
 
+import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
@@ -75,6 +76,19 @@ def bench_hivox(name, v, f, uv, tex, res, repeat, results):
                         ms=med_re * 1e3, runs=n))
     print(f"  hivox    hierarchy {name:>7s} {res:4d}^3  {med * 1e3:9.2f} ms build, "
           f"{med_re * 1e3:.2f} ms rebuild in place", flush=True)
+
+
+def bench_fixed(res, repeat, results):
+    """The call's cost that does not follow the triangles: one triangle into
+    a res^3 grid (input checks, placement, the memory checks, the grid's
+    allocation and clear, the parallel launches)."""
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    f = np.array([[0, 1, 2]])
+    med, n = median_time(lambda: hivox.voxelize(v, f, resolution=res), repeat, warmup=3)
+    results.append(dict(tool="hivox", scene="one-triangle", resolution=res,
+                        method="conservative", ms=med * 1e3, runs=n))
+    print(f"  hivox conservative  one triangle {res:4d}^3  {med * 1e3:9.3f} ms  (the fixed cost)",
+          flush=True)
 
 
 def bench_trimesh(name, v, f, res, repeat, budget, results, methods=("subdivide", "ray")):
@@ -136,7 +150,8 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="small sizes, few repeats (smoke run)")
     p.add_argument("--repeat", type=int, default=15)
     p.add_argument("--resolutions", type=int, nargs="+", default=[128, 256, 512])
-    p.add_argument("--scenes", nargs="+", default=["spheres", "knot", "tree"])
+    p.add_argument("--scenes", nargs="*", default=["spheres", "knot", "tree"],
+                   help="scenes to time (none: only --fixed)")
     p.add_argument("--no-peers", action="store_true")
     p.add_argument("--peer-budget", type=float, default=60.0, help="seconds per trimesh case")
     p.add_argument("--peer-resolutions", type=int, nargs="+", default=None,
@@ -146,6 +161,8 @@ def main(argv=None):
     p.add_argument("--peer-exe", default=None,
                    help="a cuda_voxelizer executable: time its -cpu mode in the same run")
     p.add_argument("--peer-repeat", type=int, default=3, help="cuda_voxelizer processes per case")
+    p.add_argument("--fixed", action="store_true",
+                   help="also time one triangle per resolution (the per-call fixed cost)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     if args.quick:
@@ -157,6 +174,9 @@ def main(argv=None):
     hivox.voxelize(v, f, resolution=32)
     print(f"JIT warm-up (first call in this process): {time.perf_counter() - t0:.2f} s")
     results = []
+    if args.fixed:
+        for res in args.resolutions:
+            bench_fixed(res, max(args.repeat, 30), results)
     for name in args.scenes:
         v, f, uv, tex = scene(name)
         print(f"{name}: {len(f)} triangles")

@@ -18,7 +18,7 @@ Outputs
   path for outputs still to be written) is a usage error, before anything
   runs.
 - Every file is written atomically (:mod:`hivox.io.atomic`: a temporary
-  ``.NAME.XXXXXXXX.tmp`` beside it, renamed into place).  A process killed
+  ``.NAME.<8 random characters>.tmp`` beside it, renamed into place).  A process killed
   outright (``kill -9``, a crash) leaves its temporary behind; the next
   command that writes NAME removes it
   (:func:`hivox.io.atomic.remove_stale_temporaries`: only temporaries of NAME

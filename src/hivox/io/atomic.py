@@ -2,7 +2,7 @@
 so an interrupted save never leaves a truncated file where a good one was.
 
 A process killed outright (``kill -9``, a crash) leaves its temporary
-``.NAME.XXXXXXXX.tmp`` behind; :func:`remove_stale_temporaries` removes those
+``.NAME.<8 random characters>.tmp`` behind; :func:`remove_stale_temporaries` removes those
 of given outputs, never one that a live writer holds open."""
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def _open_files(uid):
 def remove_stale_temporaries(paths: Iterable[PathLike | None], *,
                              max_age: float = STALE_SECONDS) -> list[str]:
     """Remove the temporary files that interrupted atomic writes of
-    ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``, the pattern of
+    ``paths`` left beside them (``.NAME.<8 random characters>.tmp``, the pattern of
     :func:`atomic_open`), and only those: a temporary that a
     live process holds open (a concurrent writer) is never removed; on
     Linux every other one is; where the writer cannot be told (no /proc, or
