@@ -4,10 +4,10 @@ exact triangle ray tracing.
 
 Table 2    spp = 1, 4, 8, 16, 32, 128, 512 at 128^3, 1024 x 768.
 Table 3    1 spp, voxel resolution 8^3 ... 512^3 (the paper's) and 1024^3.
-fixed      the frame's fixed cost at 1 spp, split per pass (raster, frame
-           kernel) and against the launch floor (an empty kernel).
+fixed      the frame's fixed cost at 1 spp, split per pass (raster, the
+           pass) and against the launch floor (an empty kernel).
 big        1024^3 at 16 spp, hierarchical against the flat column DDA.
-schedule   CUDA: the frame kernel's schedules (one ray per thread, a loop
+schedule   CUDA: the rays kernel's schedules (one ray per thread, a loop
            per lane with chunks of samples) at 1, 16 and 128 spp.
 accuracy   per scene at 128^3: agreement of the shadow rays (and of the AO
            rays) with Embree, for the old default (conservative voxels,
@@ -17,9 +17,9 @@ For each setting and scene, a resident ShadowScene per device and traversal
 (the occluders voxelized on the main device, the other scenes copy its
 voxels) renders frames with ``draw`` (nothing allocated, no host round
 trip); on CUDA each frame is timed with CUDA events around the raster and
-around the frame kernel (warm-up, median of --repeats), on the CPU with the
-host clock.  "frame" = raster + frame kernel, "pass" = the frame kernel
-alone (what the earlier tables called the shadow pass).  Shadow rays =
+around the pass (warm-up, median of --repeats), on the CPU with the host
+clock.  "frame" = raster + pass, "pass" = setup + rays + colours (the
+shadow pass).  Shadow rays =
 covered pixels x spp (the paper's count: rays per fragment x fragments);
 the fraction of them above their surface's horizon (the ones actually
 traced) is printed too.  Embree (embreex, CPU) runs the very same shadow
@@ -267,7 +267,7 @@ def big(args, devices, out):
 
 
 def fixed(args, devices, out):
-    """The frame's fixed cost at 1 spp: the raster and the frame kernel per
+    """The frame's fixed cost at 1 spp: the raster and the pass per
     scene, and the launch floor (an empty kernel through hivox's prepared
     launches, back to back)."""
     dev = devices[0]
@@ -288,7 +288,7 @@ def fixed(args, devices, out):
         b.synchronize()
         res["empty_launch_s"] = a.elapsed_time(b) / 1e3 / 200
         log(f"empty launch (back to back): {res['empty_launch_s'] * 1e6:.2f} us; a frame is "
-            f"3 launches (raster faces, raster tiles, frame kernel)")
+            f"5 launches (raster faces, raster tiles, setup, rays, colours)")
     rows = []
     for name in args.scenes:
         frame = Frame(name, args.t2_res, args.method, args.size, [dev], ["hierarchical"])
@@ -298,14 +298,14 @@ def fixed(args, devices, out):
         row = dict(scene=name, rays=frame.covered, frame_s=s, raster_s=r, pass_s=p,
                    rays_per_s=frame.covered / s)
         rows.append(row)
-        log(f"{name:8s} | frame {s * 1e3:.3f} ms = raster {r * 1e3:.3f} + frame kernel "
+        log(f"{name:8s} | frame {s * 1e3:.3f} ms = raster {r * 1e3:.3f} + pass "
             f"{p * 1e3:.3f} | {frame.covered / 1e6:.2f} M rays: {rate(row['rays_per_s'])}")
     res["rows"] = rows
     out["fixed"] = res
 
 
 def schedule(args, devices, out):
-    """The frame kernel's schedules on CUDA (same images, checked)."""
+    """The rays kernel's schedules on CUDA (same images, checked)."""
     dev = devices[0]
     if dev == "cpu":
         return
@@ -379,7 +379,7 @@ def main(argv=None):
     p.add_argument("--max-registers", type=int, default=None,
                    help="cuda.jit(max_registers=N) for the ray kernels")
     p.add_argument("--mapping", default="ray", choices=["ray", "pixel"],
-                   help="CUDA frame kernel: one ray per thread (default) or a loop per lane")
+                   help="CUDA rays kernel: one ray per thread (default) or a loop per lane")
     p.add_argument("--chunk", type=int, default=None,
                    help="samples per block with --mapping pixel (default: all of a pixel's)")
     p.add_argument("--method", default=shadows.DEFAULT_METHOD)
@@ -431,8 +431,8 @@ def main(argv=None):
                image_size=args.size, method=args.method, repeats=args.repeats,
                cuda_mapping=args.mapping, cuda_chunk=args.chunk,
                cuda_threads=args.threads or 128, cuda_max_registers=args.max_registers,
-               note="frame = raster + frame kernel (setup, rays, colours), pass = the frame "
-                    "kernel; median; rays = covered pixels x spp; paper = GeForce 8800 GTX")
+               note="frame = raster + pass, pass = setup, rays and colours (three kernels); "
+                    "median; rays = covered pixels x spp; paper = GeForce 8800 GTX")
     log(f"devices: {out['devices']}")
     for table, fn in (("fixed", fixed), ("2", table2), ("big", big), ("3", table3),
                       ("schedule", schedule), ("accuracy", accuracy)):

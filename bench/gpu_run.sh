@@ -2,14 +2,16 @@
 # The GPU machine's runs, in four phases that each fit a 10-minute device command.
 # Start every device command with the DEVELOPERS.md prep line, then
 #   bash bench/gpu_run.sh smoke     # ~2 min: a new machine works (GPU, tools, parity on 2 scenes)
-#   bash bench/gpu_run.sh tests     # ~6 min: every `-m cuda` test and the PTX lint
+#   bash bench/gpu_run.sh tests     # ~9 min: every `-m cuda` test and the PTX lint (send it alone)
 #   bash bench/gpu_run.sh bench     # ~6 min: the CUDA benchmark against cuda_voxelizer (.peers)
 #   bash bench/gpu_run.sh sweep     # ~4 min: the pipeline's tunables swept; with .old_src/, the
 #                                   #   previous version beside this one (CUDA, and the CPU on 2 cores)
 #   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
 #   bash bench/gpu_run.sh quick     # ~9 min: parity on two scenes, shadows, the peer (one call)
 #   bash bench/gpu_run.sh regress   # ~7 min: the shadow pass against .old_src/'s, and its schedules
-#   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer and the ray kernels
+#   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer
+#   bash bench/gpu_run.sh profile_shadows  # ~5 min: the shadow kernels' resources and Nsight Compute,
+#                                   #   beside .old_src/'s
 # Several phases run in order: `bash bench/gpu_run.sh smoke shadows`.
 # Each step's log is appended to one $OUT/gpu.tar as soon as it ends (the device tool brings
 # back at most 8 files); the old sources, when carried in .old_src/, are timed beside the new.
@@ -35,7 +37,7 @@ case "$1" in
     ;;
   tests)
     step 60 lint python -m hivox.backends.cuda.lint
-    step 330 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider --durations=15
+    step 520 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider --durations=15
     ;;
   bench)
     step 170 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,huge,hierarchy \
@@ -93,7 +95,19 @@ case "$1" in
     step 100 shadows_pixel python bench/bench_shadows.py "${common[@]}" --mapping pixel
     HIVOX_TRACE_MAXREG=128 step 100 shadows_maxreg128 python bench/bench_shadows.py "${common[@]}"
     ;;
-  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, regress, profile)"; exit 2 ;;
+  profile_shadows)  # the ray kernels' resources and one Nsight Compute frame, knot 128^3, 1 spp;
+                    # with .old_src/ (holding a copy of bench/profile_shadows.py), the older tree's too
+    secs=(--section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats
+          --section MemoryWorkloadAnalysis_Tables --section SchedulerStats --section ComputeWorkloadAnalysis)
+    for tv in ${SHADOW_TRAVERSALS:-flat}; do
+      step 120 "ncu_shadow_$tv" ncu --target-processes all -k 'regex:rays' --launch-skip 2 \
+        --launch-count 1 "${secs[@]}" python bench/profile_shadows.py knot 128 $tv 1
+      [ -d .old_src ] && step 120 "ncu_shadow_old_$tv" env PYTHONPATH=/tmp/site ncu \
+        --target-processes all -k 'regex:rays' --launch-skip 2 --launch-count 1 \
+        "${secs[@]}" python .old_src/bench/profile_shadows.py knot 128 $tv 1
+    done
+    ;;
+  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, regress, profile, profile_shadows)"; exit 2 ;;
 esac
 }
 for p in "${@:-smoke}"; do phase "$p"; done

@@ -114,9 +114,9 @@ def test_adversarial_rays_match_cpu_and_reference(small_blocks, traversal):
 
 def test_renderer_passes_match_cpu(small_blocks):
     """The visibility buffer and both renderers' frames, CUDA against the
-    CPU, bit for bit, for every schedule of the frame kernel: one ray per
-    thread (several chunks per pixel: the completion tally), a loop per
-    lane with one chunk, and with several."""
+    CPU, bit for bit, for every schedule of the rays kernel: one ray per
+    thread (several chunks per pixel, each adding to the pixel's count), a
+    loop per lane with one chunk, and with several."""
     v, f = hivox.scenes.spheres(n=2, slices=5, stacks=4, radius=0.08, spacing=0.2, amplitude=0.1)
     grid = hivox.voxelize(v, f, resolution=12)
     kw = dict(image_size=(13, 9), grid=grid, bias=1.0)

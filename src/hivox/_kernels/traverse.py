@@ -71,7 +71,7 @@ At 1024^3 (nz = 1024, 32 words per column) the same rays make 8.9 column
 tests and 16 word fetches per ray (counted by the pure-Python walk on the
 knot's rays).  On CUDA the walk is one thread's straight-line code
 (everything inlined, no local memory, about 95 registers of a renderer's
-frame kernel) and is compiled without FMA contraction, so it rounds, and
+rays kernel) and is compiled without FMA contraction, so it rounds, and
 answers, exactly as the CPU does.
 
 Negative directions need no mirroring (the paper mirrors texture

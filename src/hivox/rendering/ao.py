@@ -20,7 +20,7 @@ exact triangle ray tracing of the same segments (from the true surface
 point), as the agreement fraction of the ray answers.
 
 :class:`AOScene` keeps everything resident for a sequence of frames (the
-same pipeline as the shadows: a raster and one frame kernel per frame); the
+same pipeline as the shadows: a raster, a setup, the rays, the colours); the
 directions are generated in the kernel from the pixel's jitter
 (:func:`hemisphere_directions` gives the same ones for given normals).
 

@@ -258,11 +258,11 @@ class VoxelScene:
     level 0 is ``grid``), the triangles (object then receivers), the camera,
     the shading constants, two visibility buffers and the output images.
 
-    A frame (:meth:`draw`) is three launches on CUDA and no host round trip:
+    A frame (:meth:`draw`) is five launches on CUDA and no host round trip:
     the visibility raster (one thread per face; large faces queued as tiles
     for a second launch) into the visibility buffer the previous frame
-    cleared, then one frame kernel (per-pixel setup, rays and colours fused)
-    that also clears the other buffer for the next frame.  Between frames,
+    cleared, then the per-pixel setup (which also clears the other buffer
+    for the next frame), the rays and the colours.  Between frames,
     :meth:`set_camera` and the subclasses' setters upload the changed
     constants into the resident arrays, and :meth:`update_mesh` re-voxelizes
     moved vertices into the same words and rebuilds the pyramid in place:
@@ -360,7 +360,7 @@ class VoxelScene:
                                         self.texture, self.colours)
         self._slot = 1              # the visibility buffer of the last raster
         self._clean = [True, True]  # which buffers hold no fragment
-        self._queue_dirty = False   # a raster not followed by a frame kernel
+        self._queue_dirty = False   # a raster not followed by a pass
         self._marks = None
         self.keys: Any = None      # the last raster's visibility buffer
 

@@ -25,9 +25,6 @@ SIMULATOR = config.cuda_simulator
 _strict = threading.local()
 
 
-_strict = threading.local()
-
-
 @contextlib.contextmanager
 def strict_fp():
     """Compile every kernel first launched in this block without FMA

@@ -14,38 +14,34 @@ Performance notes (the design the H100 targets rest on):
 - one thread per shadow ray, no local arrays (the walk's state is a dozen
   scalars; the PTX lint checks there is no local memory), no integer
   division in the ray code;
-- a frame is three launches and no host round trip: the visibility raster
+- a frame is five launches and no host round trip: the visibility raster
   (one thread per face, computing its screen box on the device; faces with
   more than ``BIG_BOX`` pixels are queued, by one 64-bit atomic add per
-  block, as tiles that a second launch spreads over a fixed grid of blocks;
-  a face's pixels are only those of its rows' spans), then
-  one frame kernel per renderer (``_frame_kernel``: per-pixel setup into
-  shared memory, the rays, the colours by the block that completes a
-  pixel, and the clearing of the next frame's visibility buffer and of the
-  raster queue).  Before: an upload of the cleared keys (6 MB at 1024 x
-  768) and of the raster's work items, the raster, a setup writing 120
-  bytes per pixel of state to global memory, the rays, a finishing pass;
-  four launches and five host-to-device copies per frame;
-- the frame kernel's blocks are 8 x 4 R pixels x D sample lanes, so a warp
-  traces one sample of an 8 x 4 pixel tile: coherent rays fetching the
-  same column words; ``mapping="ray"`` (one ray per thread, about 100
-  registers from nvJitLink for sm_90) recomputes a pixel's setup once per
-  block of D samples, ``"pixel"`` (each lane loops over samples, about
-  112 registers) once per chunk of samples;
+  block, as tiles that a second launch spreads over a fixed grid of
+  blocks; a face's pixels are only those of its rows' spans), then per
+  renderer a setup (120 bytes of state per pixel into global memory; it
+  also clears the next frame's visibility buffer and the raster queue),
+  the rays and the colours;
+- the rays are their own kernel (``_rays_kernel`` says what fusing them
+  behind the setup cost: 2.4x to 5.6x); its blocks are 8 x 4 R pixels x D
+  sample lanes, so a warp traces one sample of an 8 x 4 pixel tile:
+  coherent rays fetching the same column words; ``mapping="ray"`` (one
+  ray per thread, about 95 registers for sm_90), ``"pixel"`` (each lane
+  loops over samples);
 - everything a frame reads is resident: the pyramid, the triangles, one
   array of constants (camera, light, shading) updated by one small upload
   when something changes; nothing is allocated after the first frame.
 """
 
 import numpy as np
-from numba import cuda, float64, int32, int64
+from numba import cuda, int64
 
 from ..._config import config
 from ..._jit import jit
 from ..._kernels import traverse as T
 from ..._kernels import vbuffer as V
 from .compile import blocks, kernel_jit
-from .runtime import get_device, launch, mip_xy, raw, words_index
+from .runtime import alloc, get_device, launch, mip_xy, raw, words_index
 
 TILE_W, TILE_H = 8, 4  # pixel tile of one warp
 MAPPINGS = ("ray", "pixel")
@@ -123,80 +119,78 @@ def _raster_tiles_k(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, q
         tile += cuda.gridDim.x
 
 
-FRAME_PIXELS = 128      # pixels of one frame block at most: 8 x 4 R, R <= 4
+FRAME_PIXELS = 128      # pixels of one ray block at most: 8 x 4 R, R <= 4
 
 
-def _frame_kernel(setup, sample, finish, rows, loop):
-    """The one kernel of a renderer's frame after the raster: setup, rays
-    and colours fused.  Blocks of 8 x 4 R pixels x D sample lanes (a warp
-    is one lane of an 8 x 4 tile: coherent rays); block z picks the chunk of
-    ``chunk`` samples the block traces.  Lane 0 computes its pixel's
-    constant part into shared memory (no per-pixel state in global memory),
-    every lane traces its samples of the chunk (one, or with ``loop`` every
-    D-th), the counts are summed in shared memory; with several chunks per
-    pixel each block adds its count and a completion tally to the pixel's
-    ``acc`` (one 64-bit atomic: (blocks done << 32) | count) and the block
-    that completes the pixel writes its colour and resets ``acc``.  The
-    kernel also clears the other visibility buffer (the next frame's) and
-    the raster queue, so a steady frame is three launches.
+def _setup_kernel(setup):
+    """A renderer's per-pixel setup: pixel q's constant part into column q
+    of ``state`` (global memory, structure of arrays), whether a triangle
+    covers it into ``flags``, its count cleared; also the next frame's
+    visibility buffer and the raster queue (consumed by now) cleared."""
+    def setup_k(cam, light, verts, faces, uv, texture, colours, keys, params, origin, pitch,
+                width, height, seed, state, flags, counts, queue, next_keys):
+        q = cuda.grid(1)
+        if q < width * height:
+            ok = setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin,
+                       pitch, width, height, seed, q, state, q)
+            flags[q] = 1 if ok else 0
+            counts[q] = 0
+            next_keys[q] = V.EMPTY_KEY
+            if q == 0:
+                queue[0] = 0
+    return setup_k
 
-    Registers (nvJitLink, sm_90): the walk needs about 95; a loop over
-    samples lets the compiler hoist each sample's loop-invariant loads (the
-    light, the pixel's frame: some 20 doubles) out of the loop and keep them
-    live across the walk (145); a block-scope fence per sample
-    (``threadfence_block``: no wait, only ordering) forbids that and leaves
-    about 112, against 100 for the one-sample kernel."""
-    def frame(pyr, meta, top, nz, nw, cam, light, light_g, verts, faces, uv, texture, colours,
-              keys, params, origin, pitch, width, height, samples, seed, chunk, n_chunks, acc,
-              queue, next_keys, image, visible):
-        state = cuda.shared.array((rows, FRAME_PIXELS), float64)
-        flags = cuda.shared.array(FRAME_PIXELS, int32)
-        counts = cuda.shared.array(FRAME_PIXELS, int64)
-        c = cuda.threadIdx.y * TILE_W + cuda.threadIdx.x
+
+def _rays_kernel(sample, loop):
+    """A renderer's rays: blocks of 8 x 4 R pixels x D sample lanes (a warp
+    is one lane of an 8 x 4 tile: coherent rays fetching the same column
+    words); block z picks the chunk of ``chunk`` samples the block traces,
+    each lane one sample of it, or with ``loop`` every D-th.  A lane adds
+    its pixel's count of seen samples with one atomic add.
+
+    The rays are a kernel of their own, started by nothing but reads of
+    the setup's ``state``: fused behind the setup in one kernel (its lanes
+    0 computing the state into shared memory, a barrier, the rays), the
+    walks ran with 1.8 active threads per warp instruction against 16.7
+    here (Nsight Compute, H100, knot 128^3, 1 spp) and the pass took 5.6x
+    (flat) to 2.4x (hierarchical, 512 spp) as long.
+
+    Registers (sm_90): the walk needs about 95; a loop over samples lets
+    the compiler hoist each sample's loop-invariant loads (the light, the
+    pixel's frame: some 20 doubles) out of the loop and keep them live
+    across the walk; a block-scope fence per sample (``threadfence_block``:
+    no wait, only ordering) forbids that."""
+    def rays(pyr, meta, top, nz, nw, light_g, params, width, height, samples, chunk, state,
+             flags, counts):
         px = cuda.blockIdx.x * TILE_W + cuda.threadIdx.x
         py = cuda.blockIdx.y * cuda.blockDim.y + cuda.threadIdx.y
-        lane = cuda.threadIdx.z
-        inside = px < width and py < height
-        q = py * width + px
-        if lane == 0:
-            ok = False
-            if inside:
-                ok = setup(cam, light, verts, faces, uv, texture, colours, keys, params, origin,
-                           pitch, width, height, seed, q, state, c)
-                if cuda.blockIdx.z == 0:
-                    next_keys[q] = V.EMPTY_KEY
-            flags[c] = 1 if ok else 0
-            counts[c] = 0
-            if q == 0 and cuda.blockIdx.z == 0:
-                queue[0] = 0                  # the raster queue, consumed by now
-        cuda.syncthreads()
-        if flags[c] != 0:
-            k0 = cuda.blockIdx.z * chunk
-            k1 = min(k0 + chunk, samples)
-            n = 0
-            if loop:
-                for k in range(k0 + lane, k1, cuda.blockDim.z):
-                    cuda.threadfence_block()
-                    if sample(pyr, meta, top, nz, nw, light_g, params, state, c, k):
-                        n += 1
-            elif k0 + lane < k1:
-                if sample(pyr, meta, top, nz, nw, light_g, params, state, c, k0 + lane):
-                    n = 1
-            if n > 0:
-                cuda.atomic.add(counts, c, n)
-        cuda.syncthreads()
-        if lane == 0 and inside:
-            total = counts[c]
-            last = True
-            if n_chunks > 1:
-                old = cuda.atomic.add(acc, q, (1 << 32) + total)
-                last = (old >> 32) == n_chunks - 1
-                total += old & 0xFFFFFFFF
-                if last:
-                    acc[q] = 0
-            if last:
-                finish(q, flags[c] != 0, total, samples, state, c, params, image, visible)
-    return frame
+        if px < width and py < height:
+            q = py * width + px
+            if flags[q] != 0:
+                lane = cuda.threadIdx.z
+                k0 = cuda.blockIdx.z * chunk
+                k1 = min(k0 + chunk, samples)
+                n = 0
+                if loop:
+                    for k in range(k0 + lane, k1, cuda.blockDim.z):
+                        cuda.threadfence_block()
+                        if sample(pyr, meta, top, nz, nw, light_g, params, state, q, k):
+                            n += 1
+                elif k0 + lane < k1:
+                    if sample(pyr, meta, top, nz, nw, light_g, params, state, q, k0 + lane):
+                        n = 1
+                if n > 0:
+                    cuda.atomic.add(counts, q, n)
+    return rays
+
+
+def _finish_kernel(finish):
+    """A renderer's colours: pixel q from its count of seen samples."""
+    def finish_k(samples, params, state, flags, counts, image, visible, width, height):
+        q = cuda.grid(1)
+        if q < width * height:
+            finish(q, flags[q] != 0, counts[q], samples, state, q, params, image, visible)
+    return finish_k
 
 
 @jit
@@ -211,11 +205,14 @@ def _ao_free(pyr, meta, top, nz, nw, light_g, params, state, c, k):
     return V.ao_free(pyr, meta, top, nz, nw, params, state, c, k)
 
 
-# the renderers' frame kernels: (name, one sample per lane, a loop per lane)
+# the renderers' kernels after the raster: setup, rays (one sample per lane,
+# a loop per lane), colours
 _FRAMES = {
-    "shadow": [_frame_kernel(V.pixel_setup, V.sample_visible, V.pixel_finish, V.PIXEL_STATE, lp)
-               for lp in (False, True)],
-    "ao": [_frame_kernel(_ao_setup, _ao_free, V.ao_finish, V.AO_STATE, lp) for lp in (False, True)],
+    "shadow": (_setup_kernel(V.pixel_setup),
+               [_rays_kernel(V.sample_visible, lp) for lp in (False, True)],
+               _finish_kernel(V.pixel_finish)),
+    "ao": (_setup_kernel(_ao_setup), [_rays_kernel(_ao_free, lp) for lp in (False, True)],
+           _finish_kernel(V.ao_finish)),
 }
 
 
@@ -233,9 +230,11 @@ def kernels():
             occluded=capped(_occluded_k), first_hit=capped(_first_hit_k),
             fill=kernel_jit(_fill_k), raster_faces=kernel_jit(_raster_faces_k),
             raster_tiles=kernel_jit(_raster_tiles_k))
-        for name, (one, loop) in _FRAMES.items():
+        for name, (setup, (one, loop), finish) in _FRAMES.items():
+            k[name + "_setup"] = kernel_jit(setup)
             k[name + "_ray"] = capped(one)
             k[name + "_pixel"] = capped(loop)
+            k[name + "_finish"] = kernel_jit(finish)
     return k
 
 
@@ -306,9 +305,10 @@ def first_hit(p, origins, directions, t_max):
 class FrameBuffers:
     """The device arrays a renderer keeps for a sequence of frames (see
     ``backends/cpu/trace.py``): two visibility buffers, the raster queue
-    (``entries`` and its packed counter ``queue``), the per-pixel chunk
-    tally ``acc``, the outputs and the constants.  No per-pixel state: the
-    frame kernel keeps it in shared memory."""
+    (``entries`` and its packed counter ``queue``), the per-pixel state
+    (``state_rows`` doubles a pixel: 120 bytes for the shadows, 136 for AO;
+    94 MB at 1024 x 768), coverage flags and sample counts, the outputs and
+    the constants."""
 
     def __init__(self, device, width, height, n_faces, state_rows, n_consts):
         self.dev = get_device(_index(device))
@@ -318,7 +318,10 @@ class FrameBuffers:
             self.key_views = (self.keys[0], self.keys[1])
             self.entries = cuda.device_array((max(n_faces, 1), V.ENTRY), np.int64)
             self.queue = cuda.to_device(np.zeros(1, np.int64))
-            self.acc = cuda.to_device(np.zeros(n, np.int64))
+            self.state = alloc(self.dev, (state_rows, max(n, 1)), np.float64,
+                               "the renderer's per-pixel state")
+            self.flags = cuda.device_array(max(n, 1), np.int32)
+            self.counts = cuda.device_array(max(n, 1), np.int32)
             self.image = cuda.device_array((n, 3), np.float32)
             self.visible = cuda.device_array(n, np.float32)
             self.consts = cuda.to_device(np.zeros(n_consts))
@@ -326,8 +329,8 @@ class FrameBuffers:
 
     def arrays(self):
         """Every array, to check that none is reallocated."""
-        return (self.keys, self.entries, self.queue, self.acc, self.image, self.visible,
-                self.consts)
+        return (self.keys, self.entries, self.queue, self.state, self.flags, self.counts,
+                self.image, self.visible, self.consts)
 
 
 def frame_buffers(device, width, height, n_faces, state_rows, n_consts):
@@ -422,14 +425,13 @@ def raster(buf, slot, cam, verts, faces, uv, alpha, threshold, n_alpha, width, h
 
 
 def schedule(samples, mapping=None, chunk=None):
-    """The frame kernel's block ``(8, 4 R, D)`` and ``(chunk, chunks)``:
+    """The rays kernel's block ``(8, 4 R, D)`` and ``(chunk, chunks)``:
     D = the largest power of two <= min(warps, samples) sample lanes (warps
     = ``config.trace_threads`` / 32), R = warps / D tiles of 8 x 4 pixels
     (at most 4).  ``mapping="ray"`` (default ``config.trace_mapping``): one
     shadow ray per thread, a block per D samples of its pixels (``chunk`` =
-    D; the pixel's setup is recomputed by every block); ``"pixel"``: each
-    lane loops over its pixel's samples, ``chunk`` per block (default all of
-    them: one setup per pixel)."""
+    D); ``"pixel"``: each lane loops over its pixel's samples, ``chunk`` per
+    block (default all of them)."""
     mapping = mapping or config.trace_mapping
     if mapping not in MAPPINGS:
         raise ValueError(f"`mapping` must be one of {MAPPINGS}, got {mapping!r}")
@@ -447,22 +449,30 @@ def schedule(samples, mapping=None, chunk=None):
 
 def _frame(name, buf, slot, p, cam, light, light_g, verts, faces, uv, texture, colours, params,
            width, height, samples, seed, mapping=None, chunk=None):
+    """A renderer's pass after the raster: three launches (setup, rays,
+    colours), no host round trip, nothing allocated."""
     mapping = mapping or config.trace_mapping
     block, chunk, n_chunks = schedule(samples, mapping, chunk)
     grid = (blocks(width, block[0]), blocks(height, block[1]), n_chunks)
-    with buf.dev.gpu:
-        launch(buf.dev, kernels()[f"{name}_{mapping}"], grid, block, p.pyr, p.meta, p.top, p.nz,
-               p.nw, cam, light, light_g, verts, faces, uv, texture, colours,
-               buf.key_views[slot], params, p.origin, p.pitch, width, height, samples, seed,
-               chunk, n_chunks, buf.acc, buf.queue, buf.key_views[1 - slot], buf.image,
-               buf.visible)
+    n = width * height
+    t = config.trace_threads
+    k = kernels()
+    dev = buf.dev
+    with dev.gpu:
+        launch(dev, k[f"{name}_setup"], blocks(n, t), t, cam, light, verts, faces, uv, texture,
+               colours, buf.key_views[slot], params, p.origin, p.pitch, width, height, seed,
+               buf.state, buf.flags, buf.counts, buf.queue, buf.key_views[1 - slot])
+        launch(dev, k[f"{name}_{mapping}"], grid, block, p.pyr, p.meta, p.top, p.nz, p.nw,
+               light_g, params, width, height, samples, chunk, buf.state, buf.flags, buf.counts)
+        launch(dev, k[f"{name}_finish"], blocks(n, t), t, samples, params, buf.state, buf.flags,
+               buf.counts, buf.image, buf.visible, width, height)
     return buf.image, buf.visible
 
 
 def shadow_frame(buf, slot, p, cam, light, light_g, verts, faces, uv, texture, colours, params,
                  width, height, spp, seed, chunks=None, mapping=None, chunk=None):
-    """The shadow pass over ``buf.keys[slot]``: one launch (setup, rays and
-    colours fused, see ``_frame_kernel``) into ``buf.image`` /
+    """The shadow pass over ``buf.keys[slot]`` (``_frame``: setup, rays,
+    colours) into ``buf.image`` /
     ``buf.visible`` (device arrays).  ``chunks`` (a CPU progress bar) is
     ignored; ``mapping`` and ``chunk`` pick the schedule (``schedule``)."""
     return _frame("shadow", buf, slot, p, cam, light, light_g, verts, faces, uv,
@@ -489,27 +499,31 @@ __all__ = ["pack", "occluded", "first_hit", "frame_buffers", "raster", "shadow_f
 
 def ptx_signatures(everything=False):
     """The ray and renderer kernels for the PTX lint (``lint.py``): no local
-    memory (the walk's state is a dozen scalars, a frame's pixel state is in
-    shared memory)."""
+    memory (the walk's state is a dozen scalars, a pixel's state is in
+    global memory)."""
     from numba import types as t
 
     def A(dt, nd):
         return t.Array(dt, nd, "C")
     P, M, F1, F2, I = A(t.uint32, 1), A(t.int64, 2), A(t.float64, 1), A(t.float64, 2), t.int64
-    I1, I2 = A(t.int64, 1), A(t.int64, 2)
+    I1, I2, N1 = A(t.int64, 1), A(t.int64, 2), A(t.int32, 1)
     mesh = (F1, F2, I2, A(t.float64, 3), A(t.float32, 2), t.float32, I)   # cam .. n_alpha
-    frame = (P, M, I, I, I, F1, F1, F1, F2, I2, A(t.float64, 3), A(t.uint8, 3), F2, I1, F1, F1,
-             F1, I, I, I, I, I, I, I1, I1, I1, A(t.float32, 2), A(t.float32, 1))
+    setup = (F1, F1, F2, I2, A(t.float64, 3), A(t.uint8, 3), F2, I1, F1, F1, F1, I, I, I, F2, N1,
+             N1, I1, I1)
+    rays = (P, M, I, I, I, F1, F1, I, I, I, I, F2, N1, N1)
+    finish = (I, F1, F2, N1, N1, A(t.float32, 2), A(t.float32, 1), I, I)
     k = kernels()
-    return [
+    out = [
         ("occluded", k["occluded"], (P, M, I, I, I, F1, F1, F2, F2, A(t.boolean, 1)), None),
         ("first_hit", k["first_hit"], (P, M, I, I, I, F1, F1, F2, F2, F1, F1, A(t.int64, 2)),
          None),
         ("fill", k["fill"], (I1, I), None),
         ("raster_faces", k["raster_faces"], mesh + (I1, I, I, I, I2, I1), None),
         ("raster_tiles", k["raster_tiles"], mesh + (I2, I1, I1, I, I), None),
-        ("shadow_frame_ray", k["shadow_ray"], frame, None),
-        ("shadow_frame_pixel", k["shadow_pixel"], frame, None),
-        ("ao_frame_ray", k["ao_ray"], frame, None),
-        ("ao_frame_pixel", k["ao_pixel"], frame, None),
     ]
+    for name in _FRAMES:
+        out += [(f"{name}_setup", k[f"{name}_setup"], setup, None),
+                (f"{name}_rays_ray", k[f"{name}_ray"], rays, None),
+                (f"{name}_rays_pixel", k[f"{name}_pixel"], rays, None),
+                (f"{name}_finish", k[f"{name}_finish"], finish, None)]
+    return out
