@@ -106,6 +106,11 @@ case "$1" in
         --target-processes all -k 'regex:rays' --launch-skip 2 --launch-count 1 \
         "${secs[@]}" python .old_src/bench/profile_shadows.py knot 128 $tv 1
     done
+    # the query kernel on the frame's own segments: active threads per warp instruction
+    step 120 ncu_occluded ncu --target-processes all -k regex:occluded --launch-skip 2 \
+      --launch-count 1 --metrics smsp__thread_inst_executed_per_inst_executed.ratio,\
+smsp__inst_executed.sum,gpu__time_duration.sum,launch__registers_per_thread \
+      python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
     ;;
   *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, regress, profile, profile_shadows)"; exit 2 ;;
 esac

@@ -3,6 +3,7 @@ attach to (``ncu --launch-skip`` past the warm-up frames), and print the
 ray kernels' registers, local and shared memory per thread / block.
 
     ncu -k regex:rays --launch-skip 3 --launch-count 1 python bench/profile_shadows.py knot 128 flat 1
+    ncu -k regex:occluded --launch-skip 2 --launch-count 1 python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
 
 Written against the renderer's surface (``ShadowScene(...).draw``, or an
 older tree's ``rasterize`` and ``shade``), so a copy of it also profiles an
@@ -39,11 +40,35 @@ def kernel_resources():
     return out
 
 
+def queries(sc, spp, traversal, calls):
+    """The renderer's own lit shadow segments through ``hivox.occluded``
+    (the query kernel), ``calls`` times; the host time of each is printed."""
+    import time
+
+    import numpy as np
+
+    import hivox
+    keys = sc.rasterize()
+    _, _, _, starts, ends, _, lit = sc.shadow_rays(keys, spp, 0)
+    g = sc.unit_grid()
+    s, e = np.ascontiguousarray(starts[lit]), np.ascontiguousarray(ends[lit])
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        hit = hivox.occluded(g, s, e, device="cuda:0", traversal=traversal)
+        print(f"occluded: {s.shape[0]} segments, {int(hit.sum())} blocked, "
+              f"{(time.perf_counter() - t0) * 1e3:.2f} ms (host, with the copies)")
+
+
 def main(scene="knot", n="128", traversal="flat", spp="1", frames="5",
-         method="conservative"):
+         method="conservative", mode="frames"):
+    """``mode="frames"``: draw ``frames`` frames; ``"queries"``: one frame,
+    then the frame's own segments ``frames`` times through the query kernel."""
     from numba import cuda
     sc = shadows.ShadowScene(scene, resolution=int(n), method=method, device="cuda",
                              image_size=(1024, 768), traversal=traversal)
+    if mode == "queries":
+        queries(sc, int(spp), traversal, int(frames))
+        return
     if hasattr(sc, "draw"):
         for _ in range(int(frames)):
             sc.draw(int(spp), 0)
