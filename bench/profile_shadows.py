@@ -2,8 +2,10 @@
 attach to (``ncu --launch-skip`` past the warm-up frames), and print the
 ray kernels' registers, local and shared memory per thread / block.
 
-    ncu -k regex:rays --launch-skip 3 --launch-count 1 python bench/profile_shadows.py knot 128 flat 1
-    ncu -k regex:occluded --launch-skip 2 --launch-count 1 python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
+    ncu -k regex:rays --launch-skip 3 --launch-count 1 \\
+        python bench/profile_shadows.py knot 128 flat 1
+    ncu -k regex:occluded --launch-skip 2 --launch-count 1 \\
+        python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
 
 Written against the renderer's surface (``ShadowScene(...).draw``, or an
 older tree's ``rasterize`` and ``shade``), so a copy of it also profiles an

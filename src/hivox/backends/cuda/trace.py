@@ -23,7 +23,7 @@ Performance notes (the design the H100 targets rest on):
   also clears the next frame's visibility buffer and the raster queue),
   the rays and the colours;
 - the rays are their own kernel (``_rays_kernel`` says what fusing them
-  behind the setup cost: 2.4x to 5.6x); its blocks are 8 x 4 R pixels x D
+  behind the setup cost: 1.6x to 11.5x); its blocks are 8 x 4 R pixels x D
   sample lanes, so a warp traces one sample of an 8 x 4 pixel tile:
   coherent rays fetching the same column words; ``mapping="ray"`` (one
   ray per thread, about 95 registers for sm_90), ``"pixel"`` (each lane
@@ -152,8 +152,8 @@ def _rays_kernel(sample, loop):
     the setup's ``state``: fused behind the setup in one kernel (its lanes
     0 computing the state into shared memory, a barrier, the rays), the
     walks ran with 1.8 active threads per warp instruction against 16.7
-    here (Nsight Compute, H100, knot 128^3, 1 spp) and the pass took 5.6x
-    (flat) to 2.4x (hierarchical, 512 spp) as long.
+    here (Nsight Compute, H100, knot 128^3, 1 spp) and the pass took 1.6x
+    (hierarchical, 1 spp) to 11.5x (flat, 512 spp) as long.
 
     Registers (sm_90): the walk needs about 95; a loop over samples lets
     the compiler hoist each sample's loop-invariant loads (the light, the
