@@ -31,12 +31,13 @@ peer=()
 phase() {
 case "$1" in
   smoke)
-    step 60 lint python -m hivox.backends.cuda.lint
-    step 120 parity python -m pytest tests/test_cuda.py -q -rs -p no:cacheprovider -m cuda \
-      -k "paper_scenes and (spheres or knot) or fused or huge"
+    step 200 lint python -m hivox.backends.cuda.lint
+    step 150 parity python -m pytest tests/test_cuda.py tests/test_trace_cuda.py -q -rs \
+      -p no:cacheprovider -m cuda -k "paper_scenes and (spheres or knot) or fused or huge or \
+      back_edge or renderer_passes or queries_match"
     ;;
   tests)
-    step 60 lint python -m hivox.backends.cuda.lint
+    step 200 lint python -m hivox.backends.cuda.lint
     step 520 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider --durations=15
     ;;
   bench)

@@ -42,3 +42,25 @@ def test_the_lint_rules_catch_what_they_guard_against():
     assert any("atom" in p for p in check("add.rn.f64 %fd1, %fd2, %fd3;", "atomics"))
     assert any("local" in p for p in check(".local .align 8 .b8 __local_depot0[64];", None))
     assert check(".local .align 8 .b8 __local_depot0[64];", "local") == []
+
+
+def test_the_walk_rule_counts_back_edges():
+    """The walk rule on nvdisasm-shaped snippets: a loop whose two steps
+    branch back on their own fails, one meeting at a single back edge
+    passes; branches forward are no back edges."""
+    from hivox.backends.cuda.lint import back_edges, check_walk
+    one = """
+.L_x_3:
+        /*0100*/                   ISETP.GE.AND P0, PT, R2, R3, PT ;
+        /*0110*/              @P0 BRA `(.L_x_4) ;
+        /*0120*/                   IADD3 R2, R2, 0x1, RZ ;
+.L_x_4:
+        /*0130*/                   BSYNC B0 ;
+        /*0140*/              @!P1 BRA `(.L_x_3) ;
+        /*0150*/                   EXIT ;
+"""
+    two = one.replace("@P0 BRA `(.L_x_4)", "@P0 BRA `(.L_x_3)")
+    assert back_edges(one) == {".L_x_3": 1}
+    assert check_walk(one) == []
+    assert back_edges(two) == {".L_x_3": 2}
+    assert check_walk(two) and "several back edges" in check_walk(two)[0]

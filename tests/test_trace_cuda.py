@@ -130,3 +130,33 @@ def test_renderer_passes_match_cpu(small_blocks):
             np.testing.assert_array_equal(sc_gpu.host_keys(), sc_cpu.host_keys())
             np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
             np.testing.assert_array_equal(img_g.copy_to_host(), img_c)
+
+
+@pytest.mark.gpu
+def test_ray_walk_kernels_compile_to_one_back_edge_per_loop():
+    """On a GPU, the machine code the driver made here of each ray walk's
+    kernel (the queries, both renderers' one-ray-per-thread kernels): every
+    loop has one back edge, so the lanes of a warp that took different
+    steps meet again before the next (``lint.check_walk``; with several, a
+    warp's lanes part for good and the shadow pass ran 2-8x as long)."""
+    from hivox.backends.cuda import lint
+    T = _cuda_trace()
+    v, f = hivox.scenes.spheres(n=2, slices=5, stacks=4, radius=0.08, spacing=0.2, amplitude=0.1)
+    grid = hivox.voxelize(v, f, resolution=12)
+    for Scene in (shadows.ShadowScene, ao.AOScene):
+        Scene((v, f), device="cuda", image_size=(13, 9), grid=grid).draw(3, seed=1, mapping="ray")
+    o = np.zeros((4, 3)) + grid.origin
+    hivox.occluded(grid, o, o + 1.0, device="cuda")
+    hivox.first_hit(grid, o, np.ones((4, 3)), device="cuda")
+    checked = 0
+    for name in ("occluded", "first_hit", "shadow_ray", "ao_ray"):
+        kernel = T.kernels()[name]
+        for sig in kernel.overloads:
+            try:
+                code = kernel.inspect_sass(sig)
+            except Exception as exc:  # noqa: BLE001 - no nvdisasm on this machine
+                pytest.skip(f"no machine code to read here ({str(exc)[:100]})")
+            assert lint.check_walk(code) == [], name
+            assert lint.back_edges(code), f"{name}: no loop found (the parser is broken)"
+            checked += 1
+    assert checked >= 4

@@ -11,7 +11,14 @@ answering exactly as the CPU does or stop being fast:
 - every float add/sub/mul rounded (``.rn``): ptxas may fuse unrounded ones;
 - kernels that set bits use ``atom.global.or.b32``;
 - no local memory (``.local``) but in the kernels that declare a local
-  stack (the collision descents).
+  stack (the collision descents);
+- the ray walks' kernels (``expect="walk"``): every loop of their machine
+  code (ptxas for sm_90, read back by nvdisasm) has ONE back edge.  A walk
+  loop with several lets the lanes of a warp that took different steps
+  part for good (each branches back to the loop on its own): the shadow
+  pass ran 2-8x as long (``trace._rays_kernel``).  Checked where ptxas and
+  nvdisasm are found (PATH, ``$CUDA_HOME/bin``, the ``nvidia`` wheels),
+  reported as skipped elsewhere.
 
     python -m hivox.backends.cuda.lint [--all] [--dump DIR]
 
@@ -21,6 +28,7 @@ Registers and spills of dumped PTX: link it with nvJitLink ``-verbose``.
 """
 
 import importlib
+import importlib.util
 import os
 import re
 import sys
@@ -34,12 +42,80 @@ class _FakeDevice:
 
 def entries(everything=False):
     """(name, kernel, argument types, expect) of every registered kernel;
-    ``expect`` is "atomics", "local" (a local stack allowed), or None."""
+    ``expect`` is "atomics", "local" (a local stack allowed), "walk" (a ray
+    walk: its machine code checked too, ``check_machine_code``) or None."""
     out = []
     for name in MODULES:
         mod = importlib.import_module(f"{__package__}.{name}")
         out += mod.ptx_signatures(everything)
     return out
+
+
+def _tool(name):
+    """The path of a CUDA binary (ptxas, nvdisasm), or None."""
+    import glob
+    import shutil
+    found = shutil.which(name)
+    if found:
+        return found
+    roots = [os.environ.get("CUDA_HOME", ""), "/usr/local/cuda"]
+    wheels = importlib.util.find_spec("nvidia")     # the nvidia-* wheels' namespace
+    if wheels is not None:
+        roots += [os.path.join(p, "*") for p in wheels.submodule_search_locations or ()]
+    for root in filter(None, roots):
+        for path in sorted(glob.glob(os.path.join(root, "bin", name))):
+            if os.access(path, os.X_OK):
+                return path
+    return None
+
+
+def back_edges(sass):
+    """{loop header: its back edges} of nvdisasm output: a branch to a label
+    at or above it is a back edge of the loop that label heads."""
+    labels, branches = {}, []
+    for line in sass.splitlines():
+        m = re.match(r"^\s*(\.L_x_\d+):", line)
+        if m:
+            labels[m.group(1)] = len(branches)
+            continue
+        m = re.match(r"^\s+/\*[0-9a-f]{4,}\*/\s+(.*?);", line)
+        if m:
+            b = re.search(r"\bBRA\b[^`]*`?\(?(\.L_x_\d+)\)?", m.group(1))
+            branches.append(b.group(1) if b else None)
+    edges = {}
+    for i, target in enumerate(branches):
+        if target is not None and target in labels and labels[target] <= i:
+            edges[target] = edges.get(target, 0) + 1
+    return edges
+
+
+def sass(ptx):
+    """The sm_90 machine code of a kernel's PTX (ptxas, then nvdisasm), or
+    None where the tools are missing."""
+    import subprocess
+    import tempfile
+    ptxas, nvdisasm = _tool("ptxas"), _tool("nvdisasm")
+    if not (ptxas and nvdisasm):
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src, obj = os.path.join(tmp, "k.ptx"), os.path.join(tmp, "k.cubin")
+        for text in (ptx, re.sub(r"^\.version \d+\.\d+", ".version 8.0", ptx, flags=re.M)):
+            with open(src, "w") as fh:   # then as PTX 8.0: a newer NVVM than this ptxas
+                fh.write(text)
+            done = subprocess.run([ptxas, "-arch=sm_90", "-O3", src, "-o", obj],
+                                  capture_output=True, text=True)
+            if done.returncode == 0:
+                break
+        else:
+            raise RuntimeError(done.stderr.strip().splitlines()[-1] if done.stderr else "ptxas")
+        return subprocess.run([nvdisasm, "-c", obj], check=True, capture_output=True,
+                              text=True).stdout
+
+
+def check_walk(code):
+    """The walk rule on machine code: a list of problems."""
+    many = {k: n for k, n in back_edges(code).items() if n > 1}
+    return [f"loops with several back edges {many} (the warps' lanes part)"] if many else []
 
 
 def check(ptx, expect):
@@ -56,6 +132,20 @@ def check(ptx, expect):
     if ".local" in ptx and expect != "local":
         problems.append("uses local memory")
     return problems
+
+
+def check_machine_code(ptx):
+    """The walk rule on a kernel's PTX assembled here: (problems, note),
+    the note saying why nothing was checked (no ptxas or nvdisasm, or a
+    ptxas older than the PTX: a toolchain's limit, not the kernel's)."""
+    try:
+        code = sass(ptx)
+    except Exception as exc:  # noqa: BLE001 - a ptxas that cannot read this PTX
+        return [], f"machine code not checked: {str(exc)[:100]}"
+    if code is None:
+        return [], "machine code not checked: no ptxas/nvdisasm"
+    return check_walk(code), f"{len(back_edges(code))} loops in its machine code"
+
 
 
 def main(argv=None):
@@ -82,8 +172,13 @@ def main(argv=None):
             with open(os.path.join(dump, fname), "w") as fh:
                 fh.write(ptx)
         problems = check(ptx, expect)
+        note = ""
+        if expect == "walk":
+            more, note = check_machine_code(ptx)
+            problems += more
+            note = f"  ({note})"
         print(f"{name:40s} {len(ptx):7d} chars  "
-              f"{'FAIL: ' + '; '.join(problems) if problems else 'ok'}", flush=True)
+              f"{'FAIL: ' + '; '.join(problems) if problems else 'ok'}{note}", flush=True)
         failed += bool(problems)
     print(f"{failed} kernel(s) failed" if failed else "all kernels ok")
     return 1 if failed else 0

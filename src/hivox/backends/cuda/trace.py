@@ -50,7 +50,10 @@ MAPPINGS = ("ray", "pixel")
 def _occluded_k(pyr, meta, top, nz, nw, origin, pitch, starts, ends, out):
     r = cuda.grid(1)
     if r < starts.shape[0]:
-        out[r] = T.occluded_row(pyr, meta, top, nz, nw, origin, pitch, starts, ends, r)
+        # the answer guards a store (one back edge in the walk, ``_rays_kernel``)
+        out[r] = False
+        if T.occluded_row(pyr, meta, top, nz, nw, origin, pitch, starts, ends, r):
+            out[r] = True
 
 
 def _first_hit_k(pyr, meta, top, nz, nw, origin, pitch, origins, directions, t_max, t_out, vox):
@@ -145,15 +148,20 @@ def _rays_kernel(sample, loop):
     """A renderer's rays: blocks of 8 x 4 R pixels x D sample lanes (a warp
     is one lane of an 8 x 4 tile: coherent rays fetching the same column
     words); block z picks the chunk of ``chunk`` samples the block traces,
-    each lane one sample of it, or with ``loop`` every D-th.  A lane adds
-    its pixel's count of seen samples with one atomic add.
+    each lane one sample of it, or with ``loop`` every D-th.  A lit sample
+    adds one to its pixel's count (one atomic add; the loop adds its lane's
+    count once).
 
-    The rays are a kernel of their own, started by nothing but reads of
-    the setup's ``state``: fused behind the setup in one kernel (its lanes
-    0 computing the state into shared memory, a barrier, the rays), the
-    walks ran with 1.8 active threads per warp instruction against 16.7
-    here (Nsight Compute, H100, knot 128^3, 1 spp) and the pass took 1.6x
-    (hierarchical, 1 spp) to 11.5x (flat, 512 spp) as long.
+    The walk's answer guards the atomic add and nothing else: the walk then
+    compiles (ptxas, sm_90) to a loop with ONE back edge, where the lanes
+    that took different steps meet again before the next one.  Where both
+    answers join first (a count, then one add), the loop gets four back
+    edges, the lanes of a warp part at the first divergent step and walk
+    alone from there: the pass took 2.0x (hierarchical, 128 spp) to 8.4x
+    (flat, 1 spp) as long (H100, knot 128^3, same process; bench/RESULTS.md
+    "One back edge").  The lint checks the back edges (``lint.py``); the
+    ``loop`` kernel still has four (its lanes' samples join at the loop),
+    so ``mapping="pixel"`` is the slower schedule.
 
     Registers (sm_90): the walk needs about 95; a loop over samples lets
     the compiler hoist each sample's loop-invariant loads (the light, the
@@ -176,11 +184,11 @@ def _rays_kernel(sample, loop):
                         cuda.threadfence_block()
                         if sample(pyr, meta, top, nz, nw, light_g, params, state, q, k):
                             n += 1
+                    if n > 0:
+                        cuda.atomic.add(counts, q, n)
                 elif k0 + lane < k1:
                     if sample(pyr, meta, top, nz, nw, light_g, params, state, q, k0 + lane):
-                        n = 1
-                if n > 0:
-                    cuda.atomic.add(counts, q, n)
+                        cuda.atomic.add(counts, q, 1)
     return rays
 
 
@@ -514,16 +522,16 @@ def ptx_signatures(everything=False):
     finish = (I, F1, F2, N1, N1, A(t.float32, 2), A(t.float32, 1), I, I)
     k = kernels()
     out = [
-        ("occluded", k["occluded"], (P, M, I, I, I, F1, F1, F2, F2, A(t.boolean, 1)), None),
+        ("occluded", k["occluded"], (P, M, I, I, I, F1, F1, F2, F2, A(t.boolean, 1)), "walk"),
         ("first_hit", k["first_hit"], (P, M, I, I, I, F1, F1, F2, F2, F1, F1, A(t.int64, 2)),
-         None),
+         "walk"),
         ("fill", k["fill"], (I1, I), None),
         ("raster_faces", k["raster_faces"], mesh + (I1, I, I, I, I2, I1), None),
         ("raster_tiles", k["raster_tiles"], mesh + (I2, I1, I1, I, I), None),
     ]
     for name in _FRAMES:
         out += [(f"{name}_setup", k[f"{name}_setup"], setup, None),
-                (f"{name}_rays_ray", k[f"{name}_ray"], rays, None),
+                (f"{name}_rays_ray", k[f"{name}_ray"], rays, "walk"),
                 (f"{name}_rays_pixel", k[f"{name}_pixel"], rays, None),
                 (f"{name}_finish", k[f"{name}_finish"], finish, None)]
     return out
