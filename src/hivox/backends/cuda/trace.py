@@ -22,12 +22,14 @@ Performance notes (the design the H100 targets rest on):
   renderer a setup (120 bytes of state per pixel into global memory; it
   also clears the next frame's visibility buffer and the raster queue),
   the rays and the colours;
-- the rays are their own kernel (``_rays_kernel`` says what fusing them
-  behind the setup cost: 1.6x to 11.5x); its blocks are 8 x 4 R pixels x D
-  sample lanes, so a warp traces one sample of an 8 x 4 pixel tile:
-  coherent rays fetching the same column words; ``mapping="ray"`` (one
-  ray per thread, about 95 registers for sm_90), ``"pixel"`` (each lane
-  loops over samples);
+- the rays are their own kernel, whose walk's answer guards one atomic add
+  and nothing else: the walk loop's machine code then has one back edge,
+  so a warp's lanes meet again after each step (``_rays_kernel``: with
+  four, the pass took 2-8x as long; the lint checks it); its blocks are
+  8 x 4 R pixels x D sample lanes, so a warp traces one sample of an 8 x 4
+  pixel tile: coherent rays fetching the same column words;
+  ``mapping="ray"`` (one ray per thread, about 95 registers for sm_90),
+  ``"pixel"`` (each lane loops over samples: slower, see ``_rays_kernel``);
 - everything a frame reads is resident: the pyramid, the triangles, one
   array of constants (camera, light, shading) updated by one small upload
   when something changes; nothing is allocated after the first frame.
