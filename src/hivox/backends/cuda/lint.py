@@ -147,7 +147,6 @@ def check_machine_code(ptx):
     return check_walk(code), f"{len(back_edges(code))} loops in its machine code"
 
 
-
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     import numba.cuda.dispatcher as dispatcher
