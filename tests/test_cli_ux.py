@@ -204,7 +204,10 @@ def test_outputs_never_replace_inputs(tmp_path):
 # ------------------------------------------------------------------ temporaries of killed writes
 
 STALLED_WRITER = """
-import os, sys, time
+import os, signal, sys, time
+# Ctrl-C raises KeyboardInterrupt here even where SIGINT came in ignored
+# (a test run started as a background job passes SIG_IGN on)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 def stall(fd):          # the bytes are written, the rename is not done yet
     print("writing", flush=True)
     time.sleep(600)

@@ -662,7 +662,12 @@ def test_view_command_serves_until_ctrl_c(tmp_path, knot_grid):
     import signal
     src = tmp_path / "knot.npz"
     knot_grid.save(src)
-    p = subprocess.Popen([sys.executable, "-u", "-m", "hivox.viewer.cli", str(src), "--no-browser"],
+    # `python -m hivox.viewer.cli`, with Ctrl-C raising KeyboardInterrupt even
+    # where SIGINT came in ignored (a test run started as a background job)
+    run = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+           "sys.argv[0] = 'hivox.viewer.cli'; runpy.run_module('hivox.viewer.cli', "
+           "run_name='__main__', alter_sys=True)")
+    p = subprocess.Popen([sys.executable, "-u", "-c", run, str(src), "--no-browser"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = None
