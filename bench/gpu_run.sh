@@ -9,6 +9,7 @@
 #   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
 #   bash bench/gpu_run.sh quick     # ~9 min: parity on two scenes, shadows, the peer (one call)
 #   bash bench/gpu_run.sh regress   # ~7 min: the shadow pass against .old_src/'s, and its schedules
+#   bash bench/gpu_run.sh shadow_sweep  # ~5 min: the rays kernel's register cap (0, 64, 72, 80)
 #   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer
 #   bash bench/gpu_run.sh profile_shadows  # ~5 min: the shadow kernels' resources and Nsight Compute,
 #                                   #   beside .old_src/'s
@@ -96,6 +97,15 @@ case "$1" in
     step 100 shadows_pixel python bench/bench_shadows.py "${common[@]}" --mapping pixel
     HIVOX_TRACE_MAXREG=128 step 100 shadows_maxreg128 python bench/bench_shadows.py "${common[@]}"
     ;;
+  shadow_sweep)   # the rays kernel's register cap (occupancy against spills), knot and tree at
+                  # 128^3, one process per cap; the CPU kernels compiled once (a cache for this phase)
+    for r in 0 64 72 80; do
+      HIVOX_JIT_CACHE=1 HIVOX_CACHE_DIR=/tmp/hivox-jit-sweep step 90 "shadow_maxreg_$r" python \
+        bench/bench_shadows.py --tables 2 big --spp 1 128 --scenes knot tree --no-cpu --no-embree \
+        --no-flat --repeats 3 --max-registers "$r" --json "$out/shadow_maxreg_$r.json"
+    done
+    rm -rf /tmp/hivox-jit-sweep
+    ;;
   profile_shadows)  # the ray kernels' resources and one Nsight Compute frame, knot 128^3, 1 spp;
                     # with .old_src/ (holding a copy of bench/profile_shadows.py), the older tree's too
     secs=(--section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats
@@ -113,7 +123,8 @@ case "$1" in
 smsp__inst_executed.sum,gpu__time_duration.sum,launch__registers_per_thread \
       python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
     ;;
-  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, quick, regress, profile, profile_shadows)"; exit 2 ;;
+  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, shadow_sweep, quick, regress, profile,"\
+          "profile_shadows)"; exit 2 ;;
 esac
 }
 for p in "${@:-smoke}"; do phase "$p"; done
