@@ -71,10 +71,18 @@ def test_long_thin_grid_needs_words_and_scratch():
     again for a long thin grid (one 16-byte item per 8 rows of 4 bytes)."""
     need = _inputs.voxelization_bytes(SHAPE, "cpu", n_faces=1, n_vertices=3)
     words = _inputs.words_nbytes(SHAPE)
-    assert 1.45 * words < need["host"] < 1.55 * words
+    assert words == 4 * SHAPE[0]                         # one 32-bit word per column
+    # counted from the documented model, not from the module's constants: the
+    # words, 24 B per vertex in grid units, 16 B per face (and one more) of
+    # item counts and offsets, one 16-byte item per 8 rows of x per face
+    assert need["host"] == words + 24 * 3 + 16 * 2 + 16 * (SHAPE[0] // 8)
+    assert 1.45 * words < need["host"] < 1.55 * words    # half the words again
     # many triangles over a cube: the words dominate
     cube = _inputs.voxelization_bytes((512, 512, 512), "cpu", n_faces=10, n_vertices=30)
-    assert cube["host"] < 1.01 * _inputs.words_nbytes((512, 512, 512))
+    cube_words = 512 * 512 * (512 // 32) * 4
+    assert _inputs.words_nbytes((512, 512, 512)) == cube_words
+    assert cube["host"] == cube_words + 24 * 30 + 16 * 11 + 16 * 10 * (512 // 8)
+    assert cube["host"] < 1.01 * cube_words
     gpu = _inputs.voxelization_bytes((512, 512, 512), "cuda", n_faces=10, n_vertices=30)
     assert gpu["gpu"] > _inputs.words_nbytes((512, 512, 512)) > gpu["host"]
 

@@ -180,8 +180,8 @@ def _rays_kernel(sample, loop):
                 lane = cuda.threadIdx.z
                 k0 = cuda.blockIdx.z * chunk
                 k1 = min(k0 + chunk, samples)
-                n = 0
                 if loop:
+                    n = 0
                     for k in range(k0 + lane, k1, cuda.blockDim.z):
                         cuda.threadfence_block()
                         if sample(pyr, meta, top, nz, nw, light_g, params, state, q, k):
