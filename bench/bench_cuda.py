@@ -112,7 +112,9 @@ def device_info():
     dev = RT.get_device(0)
     info = {"gpu": dev.name, "sms": dev.sms, "python": platform.python_version(),
             "numpy": np.__version__, "vox_block": V.block_size(), "big_units": V.big_units(),
-            "skip_set_boxes": config.cuda_skip_set_boxes, "queue_items": config.cuda_queue_items}
+            "skip_set_boxes": config.cuda_skip_set_boxes, "queue_items": config.cuda_queue_items,
+            "spread": config.cuda_spread, "l2_bytes": dev.l2_bytes,
+            "max_registers": config.cuda_max_registers}
     try:
         import numba
         info["numba"] = numba.__version__

@@ -418,7 +418,8 @@ def main(argv=None):
     args.launch = dict(mapping=args.mapping, chunk=args.chunk)
     if gpu:
         from hivox._config import config
-        config.trace_max_registers = args.max_registers or 0    # a benchmark process: set once
+        if args.max_registers is not None:    # a benchmark process: set once, every pass size
+            config.trace_max_registers = config.trace_max_registers_many = args.max_registers
         if args.threads:
             config.trace_threads = args.threads
     main_dev = args.device or ("cuda:0" if gpu else "cpu")

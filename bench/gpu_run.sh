@@ -10,6 +10,7 @@
 #   bash bench/gpu_run.sh quick     # ~9 min: parity on two scenes, shadows, the peer (one call)
 #   bash bench/gpu_run.sh regress   # ~7 min: the shadow pass against .old_src/'s, and its schedules
 #   bash bench/gpu_run.sh shadow_sweep  # ~5 min: the rays kernel's register cap (0, 64, 72, 80)
+#   bash bench/gpu_run.sh spread    # ~4 min: the voxelizer's triangle order (config.cuda_spread)
 #   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer
 #   bash bench/gpu_run.sh profile_shadows  # ~5 min: the shadow kernels' resources and Nsight Compute,
 #                                   #   beside .old_src/'s
@@ -48,11 +49,16 @@ case "$1" in
       --methods conservative --repeat 5 --peer-repeat 2 "${peer[@]}" --json "$out/peer.json"
     ;;
   sweep)
-    for cfg in "HIVOX_CUDA_VOX_BLOCK=32" "HIVOX_CUDA_SKIP_SET=0" "HIVOX_CUDA_MAXREG=128"; do
-      env "$cfg" timeout 60 python bench/bench_cuda.py --sections table1 --scenes knot,tree \
+    # occupancy (the pipeline is latency-bound at 8 warps per SM: 201 registers and
+    # 34 KiB of shared memory per 64-thread block) against spills
+    for cfg in "HIVOX_CUDA_MAXREG=0" "HIVOX_CUDA_MAXREG=128" "HIVOX_CUDA_VOX_BLOCK=32" \
+               "HIVOX_CUDA_VOX_BLOCK=32 HIVOX_CUDA_MAXREG=128" "HIVOX_CUDA_MAXREG=168"; do
+      name=$(echo "$cfg" | tr ' =' '_-')
+      env $cfg timeout 75 python bench/bench_cuda.py --sections table1 --scenes knot,tree \
         --methods conservative,paper --sizes 128 1024 2048 --repeat 5 --label "$cfg" \
-        --json "$out/sweep_${cfg%%=*}.json" > "$out/sweep_${cfg%%=*}.log" 2>&1
-      tail -n 16 "$out/sweep_${cfg%%=*}.log"
+        --json "$out/sweep_$name.json" > "$out/sweep_$name.log" 2>&1
+      tail -n 14 "$out/sweep_$name.log"
+      tar -C "$out" -rf "$dest/gpu.tar" .
     done
     if [ -d .old_src ]; then   # the previous version's CUDA voxelizer, same card, same run
       step 90 cuda_old python .old_src/bench/bench_cuda.py --sections table1 --scenes knot,tree \
@@ -64,6 +70,13 @@ case "$1" in
       NUMBA_NUM_THREADS=2 step 60 cpu_old taskset -c 0,1 python .old_src/bench/bench_cpu.py \
         --resolutions 256 --repeat 5 --scenes knot tree --no-peers --json "$out/cpu_old.json"
     fi
+    ;;
+  spread)   # the order of the triangles (config.cuda_spread), one process per value
+    for sp in 1 4 8 16; do
+      HIVOX_CUDA_SPREAD=$sp step 100 "spread_$sp" python bench/bench_cuda.py --sections table1 \
+        --scenes knot,tree --methods conservative,paper --sizes 128 256 1024 2048 --repeat 5 \
+        --label "HIVOX_CUDA_SPREAD=$sp" --json "$out/spread_$sp.json"
+    done
     ;;
   profile)
     for scene in "tree 1024 conservative" "tree 128 conservative" "tree 1024 paper"; do
@@ -123,8 +136,8 @@ case "$1" in
 smsp__inst_executed.sum,gpu__time_duration.sum,launch__registers_per_thread \
       python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
     ;;
-  *) echo "unknown phase $1 (smoke, tests, bench, sweep, shadows, shadow_sweep, quick, regress, profile,"\
-          "profile_shadows)"; exit 2 ;;
+  *) echo "unknown phase $1 (smoke, tests, bench, sweep, spread, shadows, shadow_sweep, quick, regress,"\
+          "profile, profile_shadows)"; exit 2 ;;
 esac
 }
 for p in "${@:-smoke}"; do phase "$p"; done

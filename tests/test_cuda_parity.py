@@ -116,6 +116,25 @@ def test_huge_triangles_are_queued_and_shared(method):
     assert queued >= 3 and taken == queued
 
 
+@pytest.mark.parametrize("spread", [1, 2, 3, 7, 40])
+def test_spread_order_takes_every_triangle_once(spread):
+    """The triangles taken phase by phase (config.cuda_spread, with phases
+    of uneven length and more phases than triangles): every triangle is
+    voxelized.  Each triangle sits apart from the others, so a triangle
+    skipped or doubled would change the voxels."""
+    n = 13
+    corner = np.stack([np.arange(n) * 3.0, (np.arange(n) * 5) % 7 * 3.0, np.zeros(n)], 1)
+    tri = np.array([[0.2, 0.2, 0.4], [1.1, 0.3, 0.9], [0.4, 1.2, 1.6]])
+    v = (corner[:, None, :] + tri[None]).reshape(-1, 3)
+    f = np.arange(3 * n).reshape(n, 3)
+    a = hivox.voxelize(v, f, pitch=1.0, bounds=[[0, 0, 0], [40, 21, 33]])
+    with override(cuda_spread=spread):
+        b = hivox.voxelize(v, f, pitch=1.0, bounds=[[0, 0, 0], [40, 21, 33]], device="cuda")
+    assert_same(a, b)
+    for t in range(n):      # each triangle's own voxels are set
+        assert a.words[int(corner[t, 0]), int(corner[t, 1]), 0] != 0
+
+
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("case", ["all queued", "none queued", "queue overflows"])
 def test_schedules_agree(method, case):

@@ -125,17 +125,32 @@ def test_renderer_passes_match_cpu(small_blocks):
         sc_gpu = Scene((v, f), device="cuda", **kw)
         img_c, vis_c = sc_cpu.draw(3, seed=1)
         assert (vis_c >= 0).sum() > 20 and 0 < vis_c[vis_c >= 0].mean() < 1
-        for launch in (dict(mapping="ray"), dict(mapping="pixel"), dict(mapping="pixel", chunk=2)):
-            img_g, vis_g = sc_gpu.draw(3, seed=1, **launch)
+        for launch in (dict(mapping="ray"), dict(mapping="pixel"), dict(mapping="pixel", chunk=2),
+                       dict(mapping="ray", many=True)):
+            # many: the pass counted as one of many rays (the capped rays kernel)
+            with override(trace_many_rays=1 if launch.pop("many", False) else 1 << 22):
+                img_g, vis_g = sc_gpu.draw(3, seed=1, **launch)
             np.testing.assert_array_equal(sc_gpu.host_keys(), sc_cpu.host_keys())
             np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
             np.testing.assert_array_equal(img_g.copy_to_host(), img_c)
 
 
+def test_the_rays_kernel_register_cap_follows_the_pass_size():
+    """``rays_cap``: the many-rays cap from ``trace_many_rays`` slots on, the
+    few-rays one below, and the few-rays one everywhere when the many-rays
+    cap is off."""
+    T = _cuda_trace()
+    with override(trace_max_registers=0, trace_max_registers_many=64, trace_many_rays=1000):
+        assert [T.rays_cap(n) for n in (1, 999, 1000, 10 ** 9)] == [0, 0, 64, 64]
+    with override(trace_max_registers=96, trace_max_registers_many=0, trace_many_rays=1000):
+        assert [T.rays_cap(n) for n in (1, 10 ** 9)] == [96, 96]
+
+
 @pytest.mark.gpu
 def test_ray_walk_kernels_compile_to_one_back_edge_per_loop():
     """On a GPU, the machine code the driver made here of each ray walk's
-    kernel (the queries, both renderers' one-ray-per-thread kernels): every
+    kernel (the queries, both renderers' one-ray-per-thread kernels, uncapped
+    and with the many-rays pass's register cap): every
     loop has one back edge, so the lanes of a warp that took different
     steps meet again before the next (``lint.check_walk``; with several, a
     warp's lanes part for good and the shadow pass ran 2-8x as long)."""
@@ -145,12 +160,17 @@ def test_ray_walk_kernels_compile_to_one_back_edge_per_loop():
     grid = hivox.voxelize(v, f, resolution=12)
     for Scene in (shadows.ShadowScene, ao.AOScene):
         Scene((v, f), device="cuda", image_size=(13, 9), grid=grid).draw(3, seed=1, mapping="ray")
+        with override(trace_many_rays=1):      # the many-rays pass's capped kernel
+            Scene((v, f), device="cuda", image_size=(13, 9), grid=grid).draw(3, seed=1,
+                                                                            mapping="ray")
     o = np.zeros((4, 3)) + grid.origin
     hivox.occluded(grid, o, o + 1.0, device="cuda")
     hivox.first_hit(grid, o, np.ones((4, 3)), device="cuda")
     checked = 0
-    for name in ("occluded", "first_hit", "shadow_ray", "ao_ray"):
-        kernel = T.kernels()[name]
+    many = T.kernels(T.rays_cap(1 << 62))
+    for name, kernel in [(n, T.kernels()[n]) for n in ("occluded", "first_hit", "shadow_ray",
+                                                       "ao_ray")] + \
+            [(n + " (many rays)", many[n]) for n in ("shadow_ray", "ao_ray")]:
         for sig in kernel.overloads:
             try:
                 code = kernel.inspect_sass(sig)
@@ -159,4 +179,4 @@ def test_ray_walk_kernels_compile_to_one_back_edge_per_loop():
             assert lint.check_walk(code) == [], name
             assert lint.back_edges(code), f"{name}: no loop found (the parser is broken)"
             checked += 1
-    assert checked >= 4
+    assert checked >= 6

@@ -81,14 +81,27 @@ class Config:
     #: set already (exact either way; fewer units on dense scenes, one more
     #: read of the words on sparse ones)
     cuda_skip_set_boxes: bool = True
+    #: HIVOX_CUDA_SPREAD: the voxelizer takes the triangles in SPREAD phases,
+    #: phase q holding the faces q, q + SPREAD, q + 2 SPREAD, ...: the first
+    #: phase sketches the whole mesh, so the later ones find more of their boxes
+    #: set already (the same voxels in any order; 1: the mesh's own order)
+    cuda_spread: int = 16
 
     # ---- ray queries and renderers on CUDA (hivox.backends.cuda.trace)
     #: HIVOX_TRACE_THREADS: threads per block of the ray kernels
     trace_threads: int = 128
     #: HIVOX_TRACE_MAPPING: "ray" (a thread per shadow ray) or "pixel"
     trace_mapping: str = "ray"
-    #: HIVOX_TRACE_MAXREG: register cap of the ray kernels (0: the compiler's)
+    #: HIVOX_TRACE_MAXREG: register cap of the ray kernels (0: the compiler's),
+    #: for the queries and for renderer passes of fewer than trace_many_rays
     trace_max_registers: int = 0
+    #: HIVOX_TRACE_MAXREG_MANY: the renderers' rays kernel's cap for a pass of
+    #: at least trace_many_rays (pixels x samples): more warps per
+    #: multiprocessor, a few spilled registers (0: as trace_max_registers)
+    trace_max_registers_many: int = 64
+    #: HIVOX_TRACE_MANY_RAYS: the pass size (pixels x samples) from which
+    #: trace_max_registers_many applies
+    trace_many_rays: int = 1 << 22
 
     # ---- collision (hivox.backends.*.apps)
     #: HIVOX_COLLIDE_FRONTIER: node pairs the breadth-first CUDA rounds expand
@@ -115,9 +128,12 @@ class Config:
             cuda_big_units=_int("HIVOX_CUDA_BIG_UNITS", 0),
             cuda_queue_items=_int("HIVOX_CUDA_QUEUE", 1 << 18),
             cuda_skip_set_boxes=_flag("HIVOX_CUDA_SKIP_SET", True),
+            cuda_spread=_int("HIVOX_CUDA_SPREAD", 16),
             trace_threads=_int("HIVOX_TRACE_THREADS", 128),
             trace_mapping=os.environ.get("HIVOX_TRACE_MAPPING", "") or "ray",
             trace_max_registers=_int("HIVOX_TRACE_MAXREG", 0),
+            trace_max_registers_many=_int("HIVOX_TRACE_MAXREG_MANY", 64),
+            trace_many_rays=_int("HIVOX_TRACE_MANY_RAYS", 1 << 22),
             collide_frontier=_int("HIVOX_COLLIDE_FRONTIER", 1 << 15),
             cpu_rigid_frontier=_int("HIVOX_CPU_RIGID_FRONTIER", 0),
         )
@@ -140,8 +156,11 @@ class Config:
                              f"got {v}")
         if self.cuda_queue_items < 1:
             raise ValueError(f"HIVOX_CUDA_QUEUE must be positive, got {self.cuda_queue_items}")
+        if self.cuda_spread < 1:
+            raise ValueError(f"HIVOX_CUDA_SPREAD must be positive, got {self.cuda_spread}")
         for name in ("cuda_grid_blocks", "cuda_max_registers", "cuda_big_units",
-                     "trace_max_registers", "cpu_rigid_frontier"):
+                     "trace_max_registers", "trace_max_registers_many", "trace_many_rays",
+                     "cpu_rigid_frontier"):
             if getattr(self, name) < 0:
                 raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)}")
         if self.collide_frontier < 1 or self.collide_frontier_yes_no < 1:

@@ -76,8 +76,11 @@ def kernel_jit(fn=None, **kw):
     contraction ON, whatever NVVM was told: on the GPU machine (H100/H200,
     numba-cuda 0.30) the PTX was strict yet the SASS fused, and the paper and
     single-axis methods flipped voxels the CPU did not.  Without LTO, the
-    strict PTX of :func:`install_strict_fp` is what runs."""
-    if not SIMULATOR:
+    strict PTX of :func:`install_strict_fp` is what runs.  (The simulator
+    runs Python: a register cap means nothing there and is dropped.)"""
+    if SIMULATOR:
+        kw.pop("max_registers", None)
+    else:
         kw.setdefault("lto", False)
     return cuda.jit(**kw) if fn is None else cuda.jit(fn, **kw)
 

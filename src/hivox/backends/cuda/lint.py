@@ -89,8 +89,9 @@ def back_edges(sass):
     return edges
 
 
-def sass(ptx):
-    """The sm_90 machine code of a kernel's PTX (ptxas, then nvdisasm), or
+def sass(ptx, max_registers=0):
+    """The sm_90 machine code of a kernel's PTX (ptxas, then nvdisasm; the
+    kernel's register cap, which numba passes at link time, as ptxas's), or
     None where the tools are missing."""
     import subprocess
     import tempfile
@@ -102,7 +103,8 @@ def sass(ptx):
         for text in (ptx, re.sub(r"^\.version \d+\.\d+", ".version 8.0", ptx, flags=re.M)):
             with open(src, "w") as fh:   # then as PTX 8.0: a newer NVVM than this ptxas
                 fh.write(text)
-            done = subprocess.run([ptxas, "-arch=sm_90", "-O3", src, "-o", obj],
+            cap = [f"-maxrregcount={max_registers}"] if max_registers else []
+            done = subprocess.run([ptxas, "-arch=sm_90", "-O3", *cap, src, "-o", obj],
                                   capture_output=True, text=True)
             if done.returncode == 0:
                 break
@@ -134,12 +136,12 @@ def check(ptx, expect):
     return problems
 
 
-def check_machine_code(ptx):
+def check_machine_code(ptx, max_registers=0):
     """The walk rule on a kernel's PTX assembled here: (problems, note),
     the note saying why nothing was checked (no ptxas or nvdisasm, or a
     ptxas older than the PTX: a toolchain's limit, not the kernel's)."""
     try:
-        code = sass(ptx)
+        code = sass(ptx, max_registers)
     except Exception as exc:  # noqa: BLE001 - a ptxas that cannot read this PTX
         return [], f"machine code not checked: {str(exc)[:100]}"
     if code is None:
@@ -173,7 +175,8 @@ def main(argv=None):
         problems = check(ptx, expect)
         note = ""
         if expect == "walk":
-            more, note = check_machine_code(ptx)
+            cap = getattr(kernel, "targetoptions", {}).get("max_registers") or 0
+            more, note = check_machine_code(ptx, cap)
             problems += more
             note = f"  ({note})"
         print(f"{name:40s} {len(ptx):7d} chars  "

@@ -64,8 +64,11 @@ class Device:
             self.flag = cuda.to_device(np.zeros(1, np.uint32))
             if SIMULATOR:
                 self.sms = 1
+                self.l2_bytes = 1 << 20
             else:
-                self.sms = int(cuda.get_current_device().MULTIPROCESSOR_COUNT)
+                d = cuda.get_current_device()
+                self.sms = int(d.MULTIPROCESSOR_COUNT)
+                self.l2_bytes = int(getattr(d, "L2_CACHE_SIZE", 0))
         self.grid_blocks = config.cuda_grid_blocks or (3 if SIMULATOR else 4 * self.sms)
         self.name = "numba-cuda simulator" if SIMULATOR else _device_name(self.gpu)
 

@@ -6,8 +6,10 @@ The same style as every CUDA module of hivox: kernels built by
 :func:`compile.kernel_jit` (no LTO, no FMA contraction: the GPU rounds, and
 answers, exactly as the CPU does), launched through ``runtime.launch`` on the
 device's stream, scratch from the device's buffer cache.  Threads per block
-and the register cap come from ``config.trace_threads`` /
-``config.trace_max_registers`` (kernels are compiled per register cap).
+and the register caps come from ``config.trace_threads`` /
+``config.trace_max_registers`` (kernels are compiled per register cap; a
+renderer pass of many rays takes ``config.trace_max_registers_many``: see
+``rays_cap``).
 
 Performance notes (the design the H100 targets rest on):
 
@@ -229,10 +231,25 @@ _FRAMES = {
 _KERNELS = {}
 
 
-def kernels():
-    """The compiled kernels for the current register cap (the ray walks'
-    kernels take ``config.trace_max_registers``; 0: the compiler's choice)."""
-    cap = int(config.trace_max_registers)
+def rays_cap(slots):
+    """The register cap of a renderer pass's rays kernel for ``slots``
+    (pixels x samples) ray slots: ``config.trace_max_registers_many`` from
+    ``config.trace_many_rays`` on, else ``config.trace_max_registers``.
+    Measured on an H100 (knot and tree, 128^3 and 1024^3, 1024 x 768): a
+    64-register cap (8 blocks of 128 threads per multiprocessor instead of 5)
+    made passes of 12.6 M and 100 M slots 15-20 % faster and the 0.8 M-slot
+    knot pass at 1 spp 1.5x slower (0.30 against 0.47 ms); the threshold
+    lies between."""
+    many = int(config.trace_max_registers_many)
+    if many and slots >= config.trace_many_rays:
+        return many
+    return int(config.trace_max_registers)
+
+
+def kernels(cap=None):
+    """The compiled kernels for a register cap of the ray walks' kernels
+    (default ``config.trace_max_registers``; 0: the compiler's choice)."""
+    cap = int(config.trace_max_registers if cap is None else cap)
     k = _KERNELS.get(cap)
     if k is None:
         capped = kernel_jit(max_registers=cap) if cap else kernel_jit
@@ -467,12 +484,13 @@ def _frame(name, buf, slot, p, cam, light, light_g, verts, faces, uv, texture, c
     n = width * height
     t = config.trace_threads
     k = kernels()
+    rays = kernels(rays_cap(n * samples))[f"{name}_{mapping}"]
     dev = buf.dev
     with dev.gpu:
         launch(dev, k[f"{name}_setup"], blocks(n, t), t, cam, light, verts, faces, uv, texture,
                colours, buf.key_views[slot], params, p.origin, p.pitch, width, height, seed,
                buf.state, buf.flags, buf.counts, buf.queue, buf.key_views[1 - slot])
-        launch(dev, k[f"{name}_{mapping}"], grid, block, p.pyr, p.meta, p.top, p.nz, p.nw,
+        launch(dev, rays, grid, block, p.pyr, p.meta, p.top, p.nz, p.nw,
                light_g, params, width, height, samples, chunk, buf.state, buf.flags, buf.counts)
         launch(dev, k[f"{name}_finish"], blocks(n, t), t, samples, params, buf.state, buf.flags,
                buf.counts, buf.image, buf.visible, width, height)
@@ -531,9 +549,11 @@ def ptx_signatures(everything=False):
         ("raster_faces", k["raster_faces"], mesh + (I1, I, I, I, I2, I1), None),
         ("raster_tiles", k["raster_tiles"], mesh + (I2, I1, I1, I, I), None),
     ]
+    many = kernels(config.trace_max_registers_many)
     for name in _FRAMES:
         out += [(f"{name}_setup", k[f"{name}_setup"], setup, None),
                 (f"{name}_rays_ray", k[f"{name}_ray"], rays, "walk"),
+                (f"{name}_rays_ray_many", many[f"{name}_ray"], rays, "walk"),
                 (f"{name}_rays_pixel", k[f"{name}_pixel"], rays, None),
                 (f"{name}_finish", k[f"{name}_finish"], finish, None)]
     return out

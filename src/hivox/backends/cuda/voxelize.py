@@ -36,6 +36,17 @@ done, takes items off the queue (compare-and-swap) and works through their
 rows with all its threads.  So one launch (after the clear) voxelizes any
 mesh, and a ground quad beside a knot is shared by the whole GPU.
 
+Order
+    Triangles are taken in ``config.cuda_spread`` phases, phase q holding the
+    faces q, q + SPREAD, ...: tens of thousands run at once, so in the
+    mesh's own order a dense mesh's triangles mostly find their neighbours'
+    voxels not yet set; after a first phase that sketches the whole mesh,
+    far more boxes are set already and skipped (the tree at 128^3, modelled
+    as waves of 42,240 triangles: 534,000 of 607,608 triangles do their
+    setup in mesh order, 199,000 with eight phases; measured, H100: 1.3x
+    faster with 16).  Only while the words fit in the L2 cache
+    (``spread_phases``): beyond, the boxes are too big to scan and the
+    phases only scatter the words the running triangles touch.
 Bit-exact results
     The steps are the CPU's own functions on the same doubles (``K`` holds
     them as they were computed), and bits are set with ``atomic_or``
@@ -115,7 +126,7 @@ def pipeline(method, use_alpha):
     P2 = passes[2] if NPASS > 2 else P0
     NC = max(CONSTANTS[p] for p in passes)
     USE_ALPHA = bool(use_alpha)
-    jit = kernel_jit(max_registers=cap) if cap and not SIMULATOR else kernel_jit
+    jit = kernel_jit(max_registers=cap) if cap else kernel_jit
 
     # ---- shared-memory helpers (constant indices: no local memory)
     @cuda.jit(device=True, inline=True)
@@ -381,7 +392,7 @@ def pipeline(method, use_alpha):
 
     @jit
     def voxelize_pipeline(verts, faces, words, nx, ny, nz, i0, j0, k0, uv, alpha, threshold, tpb,
-               counters, slot, q_face, q_rows, q_ready):
+               spread, counters, slot, q_face, q_rows, q_ready):
         Kc = cuda.shared.array((NC, B), float64)
         TI = cuda.shared.array((3, B), int32)       # per triangle: face, first row, rows
         RS = cuda.shared.array(B, int32)            # inclusive sums of the rows
@@ -407,10 +418,16 @@ def pipeline(method, use_alpha):
         if tid == 0:
             NP[0] = 0
         cuda.syncthreads()
-        rounds = (nf + tpb - 1) // tpb
+        # slot x of phase x // per is face (x % per) * spread + x // per (see
+        # spread_phases): every face once, phase by phase
+        per = (nf + spread - 1) // spread
+        rounds = (per * spread + tpb - 1) // tpb
         for rnd in range(cuda.blockIdx.x, rounds, cuda.gridDim.x):
-            f = rnd * tpb + tid
-            keep = tid < tpb and f < nf
+            x = rnd * tpb + tid
+            f = x
+            if spread > 1:
+                f = (x % per) * spread + x // per
+            keep = tid < tpb and x < per * spread and f < nf
             r0 = 0
             r1 = -1
             if keep:
@@ -529,15 +546,26 @@ def pipeline(method, use_alpha):
 # ------------------------------------------------------------------ launches
 
 def schedule(dev, nf):
-    """(blocks, triangles per round): at most 8 blocks per multiprocessor,
-    each taking rounds of up to B candidate triangles (several rounds per
-    block on a mesh of many triangles, so the compacted batches are dense);
-    smaller rounds for a mesh of few triangles, so that every block gets
-    some."""
+    """(blocks, triangles per round): at most 512 threads' worth of blocks
+    per multiprocessor (twice what fits at once at the pipeline's ~200
+    registers: a second wave evens out the blocks' uneven work), each taking
+    rounds of up to B candidate triangles (several rounds per block on a
+    mesh of many triangles, so the compacted batches are dense); smaller
+    rounds for a mesh of few triangles, so that every block gets some."""
     B = block_size()
-    want = 8 * dev.sms if not SIMULATOR else 3
+    want = max(1, 512 // B) * dev.sms if not SIMULATOR else 3
     tpb = max(1, min(B, -(-nf // want)))
     return max(1, min(-(-nf // tpb), want)), tpb
+
+
+def spread_phases(dev, words):
+    """The phases the triangles are taken in (see "Order" above):
+    ``config.cuda_spread`` while the words fit in the L2 cache, else 1.  A
+    bigger grid's boxes are too big to be checked (``SKIP_CHECK_WORDS``),
+    and there neighbouring triangles taken together share the cache lines
+    of their words (H100: the tree at 2048^3, 18.9 ms in mesh order, 25.6
+    with eight phases)."""
+    return config.cuda_spread if words.size * 4 <= dev.l2_bytes else 1
 
 
 def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, shape=None,
@@ -562,7 +590,8 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, sh
     q_face, q_rows, q_ready, counters = _queue(dev, config.cuda_queue_items)
     slot = dev.slot
     launch(dev, kernel, grid, block_size(), verts, faces, words, int(nx), int(ny), int(nz),
-           i0, j0, k0, uv, alpha, np.float32(threshold), int(tpb), counters, slot,
+           i0, j0, k0, uv, alpha, np.float32(threshold), int(tpb),
+           spread_phases(dev, words), counters, slot,
            q_face, q_rows, q_ready)
     dev.slot = 1 - slot
 
@@ -829,7 +858,8 @@ def ptx_signatures(everything=False):
     from numba import types as T
     f64_2, i64_2, u32_3 = T.float64[:, ::1], T.int64[:, ::1], T.uint32[:, :, ::1]
     args = (f64_2, i64_2, u32_3) + (T.int64,) * 6 + (T.float64[:, :, ::1], T.float32[:, ::1],
-                                                    T.float32, T.int64, T.int64[::1], T.int64,
+                                                    T.float32, T.int64, T.int64,
+                                                    T.int64[::1], T.int64,
                                                     T.int32[:, ::1], T.int32[:, ::1],
                                                     T.int32[::1])
     variants = [(0, False), (1, True), (2, False)] if not everything else \
