@@ -52,7 +52,7 @@ case "$1" in
     # occupancy (the pipeline is latency-bound at 8 warps per SM: 201 registers and
     # 34 KiB of shared memory per 64-thread block) against spills
     for cfg in "HIVOX_CUDA_MAXREG=0" "HIVOX_CUDA_MAXREG=128" "HIVOX_CUDA_VOX_BLOCK=32" \
-               "HIVOX_CUDA_VOX_BLOCK=32 HIVOX_CUDA_MAXREG=128" "HIVOX_CUDA_MAXREG=168"; do
+               "HIVOX_CUDA_VOX_BLOCK=32 HIVOX_CUDA_MAXREG=128"; do
       name=$(echo "$cfg" | tr ' =' '_-')
       env $cfg timeout 75 python bench/bench_cuda.py --sections table1 --scenes knot,tree \
         --methods conservative,paper --sizes 128 1024 2048 --repeat 5 --label "$cfg" \

@@ -116,23 +116,30 @@ def test_huge_triangles_are_queued_and_shared(method):
     assert queued >= 3 and taken == queued
 
 
-@pytest.mark.parametrize("spread", [1, 2, 3, 7, 40])
-def test_spread_order_takes_every_triangle_once(spread):
+@pytest.mark.parametrize("spread", [1, 2, 3, 7, 40, 1000])
+def test_spread_order_takes_every_triangle(spread):
     """The triangles taken phase by phase (config.cuda_spread, with phases
-    of uneven length and more phases than triangles): every triangle is
-    voxelized.  Each triangle sits apart from the others, so a triangle
-    skipped or doubled would change the voxels."""
-    n = 13
-    corner = np.stack([np.arange(n) * 3.0, (np.arange(n) * 5) % 7 * 3.0, np.zeros(n)], 1)
+    of uneven length, and more phases than triangles), on a mesh big enough
+    for the phases to apply (V.spread_phases): every triangle is voxelized.
+    Each triangle sits apart from the others, so one skipped would change
+    the voxels.  (That each comes only once: R.phase_face's own test.)"""
+    n = 61
+    corner = 3.0 * np.stack(np.unravel_index(np.arange(n), (6, 4, 3)), 1)
     tri = np.array([[0.2, 0.2, 0.4], [1.1, 0.3, 0.9], [0.4, 1.2, 1.6]])
     v = (corner[:, None, :] + tri[None]).reshape(-1, 3)
     f = np.arange(3 * n).reshape(n, 3)
-    a = hivox.voxelize(v, f, pitch=1.0, bounds=[[0, 0, 0], [40, 21, 33]])
+    box = dict(pitch=1.0, bounds=[[0, 0, 0], [18, 12, 9]])
+    a = hivox.voxelize(v, f, **box)
     with override(cuda_spread=spread):
-        b = hivox.voxelize(v, f, pitch=1.0, bounds=[[0, 0, 0], [40, 21, 33]], device="cuda")
+        dev = RT.get_device(0)
+        grid, tpb = V.schedule(dev, n)
+        words = np.zeros((18, 12, 1), np.uint32)
+        assert V.spread_phases(dev, words, n, grid * V.block_size()) == min(spread, n)
+        b = hivox.voxelize(v, f, device="cuda", **box)
     assert_same(a, b)
     for t in range(n):      # each triangle's own voxels are set
-        assert a.words[int(corner[t, 0]), int(corner[t, 1]), 0] != 0
+        i, j, k = (int(c) for c in corner[t])
+        assert (a.words[i, j, 0] >> k) & 1
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -126,9 +126,11 @@ def test_renderer_passes_match_cpu(small_blocks):
         img_c, vis_c = sc_cpu.draw(3, seed=1)
         assert (vis_c >= 0).sum() > 20 and 0 < vis_c[vis_c >= 0].mean() < 1
         for launch in (dict(mapping="ray"), dict(mapping="pixel"), dict(mapping="pixel", chunk=2),
-                       dict(mapping="ray", many=True)):
+                       dict(mapping="ray", many=True), dict(mapping="pixel", many=True)):
             # many: the pass counted as one of many rays (the capped rays kernel)
-            with override(trace_many_rays=1 if launch.pop("many", False) else 1 << 22):
+            many = dict(trace_many_rays=1, trace_max_registers_many=64) \
+                if launch.pop("many", False) else {}
+            with override(**many):
                 img_g, vis_g = sc_gpu.draw(3, seed=1, **launch)
             np.testing.assert_array_equal(sc_gpu.host_keys(), sc_cpu.host_keys())
             np.testing.assert_array_equal(vis_g.copy_to_host(), vis_c)
@@ -160,14 +162,14 @@ def test_ray_walk_kernels_compile_to_one_back_edge_per_loop():
     grid = hivox.voxelize(v, f, resolution=12)
     for Scene in (shadows.ShadowScene, ao.AOScene):
         Scene((v, f), device="cuda", image_size=(13, 9), grid=grid).draw(3, seed=1, mapping="ray")
-        with override(trace_many_rays=1):      # the many-rays pass's capped kernel
+        with override(trace_many_rays=1, trace_max_registers_many=64):   # the capped kernel
             Scene((v, f), device="cuda", image_size=(13, 9), grid=grid).draw(3, seed=1,
                                                                             mapping="ray")
     o = np.zeros((4, 3)) + grid.origin
     hivox.occluded(grid, o, o + 1.0, device="cuda")
     hivox.first_hit(grid, o, np.ones((4, 3)), device="cuda")
     checked = 0
-    many = T.kernels(T.rays_cap(1 << 62))
+    many = T.kernels(64)           # as the override above
     for name, kernel in [(n, T.kernels()[n]) for n in ("occluded", "first_hit", "shadow_ray",
                                                        "ao_ray")] + \
             [(n + " (many rays)", many[n]) for n in ("shadow_ray", "ao_ray")]:
@@ -178,5 +180,7 @@ def test_ray_walk_kernels_compile_to_one_back_edge_per_loop():
                 pytest.skip(f"no machine code to read here ({str(exc)[:100]})")
             assert lint.check_walk(code) == [], name
             assert lint.back_edges(code), f"{name}: no loop found (the parser is broken)"
+            if "many" in name:
+                assert kernel.overloads[sig].regs_per_thread <= 64, name
             checked += 1
     assert checked >= 6

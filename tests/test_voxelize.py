@@ -1017,3 +1017,19 @@ def test_all_set_helpers_against_dense():
     assert not R.all_set(full, 0, 4, 0, 7, 0, 63, 0)
     assert not R.box_already_set(0.5, 7.5, 0.5, 0.5, 0.5, 63.5, 0, 4, full, 8, 64, 0, 0, 0)
     assert R.box_already_set(0.5, 7.5, 0.5, 0.5, 0.5, 63.5, 0, 3, full, 8, 64, 0, 0, 0)
+
+
+def test_phase_face_takes_every_face_exactly_once():
+    """The GPU voxelizer's order (``raster.phase_face``): for every number of
+    faces and of phases (more phases than faces included), the slots' faces
+    below F are 0 .. F-1, each exactly once."""
+    from hivox._kernels import raster as R
+    for nf in list(range(1, 70)) + [1000, 4099]:
+        for spread in (1, 2, 3, 7, 16, 40, 5000):
+            per = -(-nf // spread)
+            got = [R.phase_face(x, per, spread) for x in range(per * spread)]
+            assert sorted(got) == list(range(per * spread)), (nf, spread)
+            kept = [g for g in got if g < nf]
+            assert np.array_equal(np.bincount(kept, minlength=nf), np.ones(nf)), (nf, spread)
+            if spread > 1 and nf >= 2 * spread:
+                assert got[1] == spread        # the phases interleave: not the mesh order

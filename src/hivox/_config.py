@@ -81,10 +81,11 @@ class Config:
     #: set already (exact either way; fewer units on dense scenes, one more
     #: read of the words on sparse ones)
     cuda_skip_set_boxes: bool = True
-    #: HIVOX_CUDA_SPREAD: the voxelizer takes the triangles in SPREAD phases,
-    #: phase q holding the faces q, q + SPREAD, q + 2 SPREAD, ...: the first
-    #: phase sketches the whole mesh, so the later ones find more of their boxes
-    #: set already (the same voxels in any order; 1: the mesh's own order)
+    #: HIVOX_CUDA_SPREAD: the voxelizer takes a big mesh's triangles in SPREAD
+    #: phases, phase q holding the faces q, q + SPREAD, q + 2 SPREAD, ...: the
+    #: first phase sketches the whole mesh, so the later ones find more of
+    #: their boxes set already (the same voxels in any order; 1: the mesh's
+    #: own order; which meshes and grids: cuda/voxelize.py spread_phases)
     cuda_spread: int = 16
 
     # ---- ray queries and renderers on CUDA (hivox.backends.cuda.trace)

@@ -741,3 +741,16 @@ def window_rows(verts, faces, f, nx, i0, i1):
     r0, r1 = triangle_row_span(verts[faces[f, 0], 0], verts[faces[f, 1], 0],
                                verts[faces[f, 2], 0], nx)
     return max(r0, i0), min(r1, i1)
+
+
+@jit
+def phase_face(x, per, spread):
+    """The face of slot x when the faces are taken in ``spread`` phases of
+    ``per`` slots (``per = ceil(F / spread)``): phase x // per holds the faces
+    q, q + spread, q + 2 spread, ...  A bijection of the slots 0 .. per *
+    spread - 1 onto themselves, so each of the F faces comes once; slots
+    whose face is F or more are empty.  (The CUDA voxelizer's order: dense
+    meshes skip more triangles whose box is set already.)"""
+    if spread <= 1:
+        return x
+    return (x % per) * spread + x // per

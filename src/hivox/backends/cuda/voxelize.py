@@ -43,8 +43,9 @@ Order
     voxels not yet set; after a first phase that sketches the whole mesh,
     far more boxes are set already and skipped (the tree at 128^3, modelled
     as waves of 42,240 triangles: 534,000 of 607,608 triangles do their
-    setup in mesh order, 199,000 with eight phases; measured, H100: 1.3x
-    faster with 16).  Only while the words fit in the L2 cache
+    setup in mesh order, 199,000 with eight phases; measured, H100: 1.36-
+    1.44x faster back to back with 16).  Only for meshes of many more
+    triangles than run at once, into grids small next to the L2 cache
     (``spread_phases``): beyond, the boxes are too big to scan and the
     phases only scatter the words the running triangles touch.
 Bit-exact results
@@ -418,15 +419,12 @@ def pipeline(method, use_alpha):
         if tid == 0:
             NP[0] = 0
         cuda.syncthreads()
-        # slot x of phase x // per is face (x % per) * spread + x // per (see
-        # spread_phases): every face once, phase by phase
+        # every face once, phase by phase (R.phase_face, spread_phases)
         per = (nf + spread - 1) // spread
         rounds = (per * spread + tpb - 1) // tpb
         for rnd in range(cuda.blockIdx.x, rounds, cuda.gridDim.x):
             x = rnd * tpb + tid
-            f = x
-            if spread > 1:
-                f = (x % per) * spread + x // per
+            f = R.phase_face(x, per, spread)
             keep = tid < tpb and x < per * spread and f < nf
             r0 = 0
             r1 = -1
@@ -547,8 +545,9 @@ def pipeline(method, use_alpha):
 
 def schedule(dev, nf):
     """(blocks, triangles per round): at most 512 threads' worth of blocks
-    per multiprocessor (twice what fits at once at the pipeline's ~200
-    registers: a second wave evens out the blocks' uneven work), each taking
+    per multiprocessor (with 64-thread blocks at the pipeline's ~200
+    registers, twice what fits at once: a second wave evens out the blocks'
+    uneven work), each taking
     rounds of up to B candidate triangles (several rounds per block on a
     mesh of many triangles, so the compacted batches are dense); smaller
     rounds for a mesh of few triangles, so that every block gets some."""
@@ -558,14 +557,20 @@ def schedule(dev, nf):
     return max(1, min(-(-nf // tpb), want)), tpb
 
 
-def spread_phases(dev, words):
+def spread_phases(dev, words, nf, threads):
     """The phases the triangles are taken in (see "Order" above):
-    ``config.cuda_spread`` while the words fit in the L2 cache, else 1.  A
-    bigger grid's boxes are too big to be checked (``SKIP_CHECK_WORDS``),
-    and there neighbouring triangles taken together share the cache lines
-    of their words (H100: the tree at 2048^3, 18.9 ms in mesh order, 25.6
-    with eight phases)."""
-    return config.cuda_spread if words.size * 4 <= dev.l2_bytes else 1
+    ``config.cuda_spread`` (at most one per triangle) for a mesh of at least
+    4 triangles per thread of the launch (``threads``) into a grid whose
+    words are small next to the L2 cache (1/16 of it), else 1.  Measured on
+    an H100 with 16 phases (``bench/RESULTS.md``): the tree (607,608
+    triangles, 9 per thread) 1.36-1.44x faster back to back at 128^3, the
+    same at 256^3, 1.08-1.39x slower from 1024^3 (the boxes are too big to
+    scan, ``SKIP_CHECK_WORDS``, and the phases only scatter the words the
+    running triangles touch; 512^3 not measured); the knot (52,992, under
+    one per thread) 1.24x slower at 128^3."""
+    if nf < 4 * threads or words.size * 4 * 16 > dev.l2_bytes:
+        return 1
+    return max(1, min(config.cuda_spread, nf))
 
 
 def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, shape=None,
@@ -591,7 +596,7 @@ def run_triangles(dev, words, nz, verts, faces, method, uv, alpha, threshold, sh
     slot = dev.slot
     launch(dev, kernel, grid, block_size(), verts, faces, words, int(nx), int(ny), int(nz),
            i0, j0, k0, uv, alpha, np.float32(threshold), int(tpb),
-           spread_phases(dev, words), counters, slot,
+           spread_phases(dev, words, nf, grid * block_size()), counters, slot,
            q_face, q_rows, q_ready)
     dev.slot = 1 - slot
 
