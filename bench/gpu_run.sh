@@ -3,7 +3,7 @@
 # Start every device command with the DEVELOPERS.md prep line, then
 #   bash bench/gpu_run.sh smoke     # ~2 min: a new machine works (GPU, tools, parity on 2 scenes)
 #   bash bench/gpu_run.sh tests     # ~9 min: every `-m cuda` test and the PTX lint (send it alone)
-#   bash bench/gpu_run.sh bench     # ~6 min: the CUDA benchmark against cuda_voxelizer (.peers)
+#   bash bench/gpu_run.sh bench     # ~7 min: the CUDA benchmark against cuda_voxelizer (.peers)
 #   bash bench/gpu_run.sh sweep     # ~4 min: the pipeline's tunables swept; with .old_src/, the
 #                                   #   previous version beside this one (CUDA, and the CPU on 2 cores)
 #   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
@@ -45,8 +45,10 @@ case "$1" in
   bench)
     step 170 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,huge,hierarchy \
       --repeat 10 --json "$out/cuda.json"
-    [ ${#peer[@]} -gt 0 ] && step 170 peer python bench/bench_cuda.py --sections table1,peer \
-      --methods conservative --repeat 5 --peer-repeat 2 "${peer[@]}" --json "$out/peer.json"
+    # the peer to 1024^3 (its 2048^3 runs print no time within minutes: its managed grid)
+    [ ${#peer[@]} -gt 0 ] && step 240 peer python bench/bench_cuda.py --sections table1,peer \
+      --methods conservative --sizes 128 256 512 1024 --repeat 5 --peer-repeat 2 "${peer[@]}" \
+      --json "$out/peer.json"
     ;;
   sweep)
     # occupancy (the pipeline is latency-bound at 8 warps per SM: 201 registers and
