@@ -74,9 +74,9 @@ def test_long_thin_grid_needs_words_and_scratch():
     assert words == 4 * SHAPE[0]                         # one 32-bit word per column
     # counted from the documented model, not from the module's constants: the
     # words, 24 B per vertex in grid units, 16 B per face (and one more) of
-    # item counts and offsets, one 16-byte item per 8 rows of x per face
+    # item counts and offsets, one 16-byte item per 8 rows of x per face (so
+    # half the words again: 16 B per 8 columns of 4 B)
     assert need["host"] == words + 24 * 3 + 16 * 2 + 16 * (SHAPE[0] // 8)
-    assert 1.45 * words < need["host"] < 1.55 * words    # half the words again
     # many triangles over a cube: the words dominate
     cube = _inputs.voxelization_bytes((512, 512, 512), "cpu", n_faces=10, n_vertices=30)
     cube_words = 512 * 512 * (512 // 32) * 4
