@@ -2,8 +2,8 @@
 # The GPU machine's runs, in four phases that each fit a 10-minute device command.
 # Start every device command with the DEVELOPERS.md prep line, then
 #   bash bench/gpu_run.sh smoke     # ~2 min: a new machine works (GPU, tools, parity on 2 scenes)
-#   bash bench/gpu_run.sh tests     # ~9 min: every `-m cuda` test and the PTX lint (send it alone)
-#   bash bench/gpu_run.sh bench     # ~7 min: the CUDA benchmark against cuda_voxelizer (.peers)
+#   bash bench/gpu_run.sh tests     # ~5 min: every `-m cuda` test and the PTX lint (send it alone)
+#   bash bench/gpu_run.sh bench     # ~9 min: the CUDA benchmark against cuda_voxelizer (.peers)
 #   bash bench/gpu_run.sh sweep     # ~4 min: the pipeline's tunables swept; with .old_src/, the
 #                                   #   previous version beside this one (CUDA, and the CPU on 2 cores)
 #   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
@@ -39,14 +39,20 @@ case "$1" in
       back_edge or renderer_passes or queries_match"
     ;;
   tests)
-    step 200 lint python -m hivox.backends.cuda.lint
-    step 520 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider --durations=15
+    # the lint beside the tests, and the tests in 8 processes where pytest-xdist is found
+    # (compiling is most of their time; the GPU machine has it)
+    timeout 200 python -m hivox.backends.cuda.lint > "$out/lint.log" 2>&1 &
+    par=(); python -c "import xdist" 2>/dev/null && par=(-n 8)
+    step 420 cuda_tests python -m pytest tests -m cuda -q -rs -p no:cacheprovider "${par[@]}" \
+      --durations=15
+    wait; tail -n 3 "$out/lint.log"
     ;;
   bench)
     step 170 cuda_bench python bench/bench_cuda.py --sections launch,copy,table1,huge,hierarchy \
       --repeat 10 --json "$out/cuda.json"
-    # the peer to 1024^3 (its 2048^3 runs print no time within minutes: its managed grid)
-    [ ${#peer[@]} -gt 0 ] && step 240 peer python bench/bench_cuda.py --sections table1,peer \
+    # the peer to 1024^3 (its 2048^3 runs print no time within minutes: its managed grid;
+    # each of its processes reads the tree's 607,608 triangles first, so 240 s ended at 1024^3)
+    [ ${#peer[@]} -gt 0 ] && step 330 peer python bench/bench_cuda.py --sections table1,peer \
       --methods conservative --sizes 128 256 512 1024 --repeat 5 --peer-repeat 2 "${peer[@]}" \
       --json "$out/peer.json"
     ;;

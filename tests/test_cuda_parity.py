@@ -119,8 +119,9 @@ def test_huge_triangles_are_queued_and_shared(method):
 @pytest.mark.parametrize("spread", [1, 2, 3, 7, 40, 1000])
 def test_spread_order_takes_every_triangle(spread):
     """The triangles taken phase by phase (config.cuda_spread, with phases
-    of uneven length, and more phases than triangles), on a mesh big enough
-    for the phases to apply (V.spread_phases): every triangle is voxelized.
+    of uneven length, and more phases than triangles), on a mesh the phases
+    apply to (V.spread_phases, any size with config.cuda_spread_load 0):
+    every triangle is voxelized.
     Each triangle sits apart from the others, so one skipped would change
     the voxels.  (That each comes only once: R.phase_face's own test.)"""
     n = 61
@@ -130,7 +131,7 @@ def test_spread_order_takes_every_triangle(spread):
     f = np.arange(3 * n).reshape(n, 3)
     box = dict(pitch=1.0, bounds=[[0, 0, 0], [18, 12, 9]])
     a = hivox.voxelize(v, f, **box)
-    with override(cuda_spread=spread):
+    with override(cuda_spread=spread, cuda_spread_load=0):
         dev = RT.get_device(0)
         grid, tpb = V.schedule(dev, n)
         words = np.zeros((18, 12, 1), np.uint32)

@@ -87,6 +87,9 @@ class Config:
     #: their boxes set already (the same voxels in any order; 1: the mesh's
     #: own order; which meshes and grids: cuda/voxelize.py spread_phases)
     cuda_spread: int = 16
+    #: HIVOX_CUDA_SPREAD_LOAD: phases only for meshes of at least this many
+    #: triangles per thread of the launch (0: every mesh into a small grid)
+    cuda_spread_load: int = 4
 
     # ---- ray queries and renderers on CUDA (hivox.backends.cuda.trace)
     #: HIVOX_TRACE_THREADS: threads per block of the ray kernels
@@ -130,6 +133,7 @@ class Config:
             cuda_queue_items=_int("HIVOX_CUDA_QUEUE", 1 << 18),
             cuda_skip_set_boxes=_flag("HIVOX_CUDA_SKIP_SET", True),
             cuda_spread=_int("HIVOX_CUDA_SPREAD", 16),
+            cuda_spread_load=_int("HIVOX_CUDA_SPREAD_LOAD", 4),
             trace_threads=_int("HIVOX_TRACE_THREADS", 128),
             trace_mapping=os.environ.get("HIVOX_TRACE_MAPPING", "") or "ray",
             trace_max_registers=_int("HIVOX_TRACE_MAXREG", 0),
@@ -160,6 +164,7 @@ class Config:
         if self.cuda_spread < 1:
             raise ValueError(f"HIVOX_CUDA_SPREAD must be positive, got {self.cuda_spread}")
         for name in ("cuda_grid_blocks", "cuda_max_registers", "cuda_big_units",
+                     "cuda_spread_load",
                      "trace_max_registers", "trace_max_registers_many", "trace_many_rays",
                      "cpu_rigid_frontier"):
             if getattr(self, name) < 0:

@@ -560,7 +560,8 @@ def schedule(dev, nf):
 def spread_phases(dev, words, nf, threads):
     """The phases the triangles are taken in (see "Order" above):
     ``config.cuda_spread`` (at most one per triangle) for a mesh of at least
-    4 triangles per thread of the launch (``threads``) into a grid whose
+    ``config.cuda_spread_load`` (4) triangles per thread of the launch
+    (``threads``) into a grid whose
     words are small next to the L2 cache (1/16 of it), else 1.  Measured on
     an H100 with 16 phases (``bench/RESULTS.md``): the tree (607,608
     triangles, 9 per thread) 1.36-1.44x faster back to back at 128^3, the
@@ -568,7 +569,7 @@ def spread_phases(dev, words, nf, threads):
     scan, ``SKIP_CHECK_WORDS``, and the phases only scatter the words the
     running triangles touch; 512^3 not measured); the knot (52,992, under
     one per thread) 1.24x slower at 128^3."""
-    if nf < 4 * threads or words.size * 4 * 16 > dev.l2_bytes:
+    if nf < config.cuda_spread_load * threads or words.size * 4 * 16 > dev.l2_bytes:
         return 1
     return max(1, min(config.cuda_spread, nf))
 
