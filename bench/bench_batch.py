@@ -11,7 +11,7 @@ median of ``--repeat`` batches into a fresh output folder.
 
     python bench/bench_batch.py --quick
     python bench/bench_batch.py --meshes 400 -r 128 --workers 1 2 --json batch.json
-    python bench/bench_batch.py --gpus 1 2 4 8 --device cuda -r 256 --json batch_gpu.json
+    python bench/bench_batch.py --gpus 1 2 4 8 -r 256 --json batch_gpu.json   # GPU workers
 """
 
 import argparse

@@ -9,7 +9,7 @@ Two ways to drive a frame, both measured:
               each frame (one small reduction and one small copy back,
               hence one host sync per frame).
 ``resident``  the deformation kernel writes grid units directly and
-              ``cuda_runtime.voxelize_grid_units`` voxelizes them (inputs
+              ``backends.cuda.voxelize.voxelize_grid_units`` voxelizes them (inputs
               trusted, nothing read back): frames are queued back to back.
 
 Frames per second = frames / wall time (host clock, the GPU synchronized at
@@ -144,7 +144,7 @@ def main(argv=None):
         res, frames = [128, 256], args.frames or 20
     else:
         res, frames = [128, 256, 512, 1024], args.frames or 100
-    from hivox.backends import cuda_runtime as RT
+    from hivox.backends.cuda import runtime as RT
     log = print
     log(f"device: {RT.get_device(0).name}")
     out = {"device": RT.get_device(0).name, "dynamic": run(res, frames, log=log, tiny=args.tiny)}

@@ -106,7 +106,7 @@ def main(argv=None):
 
     client = cluster = None
     if args.workers:
-        from hivox.batch import local_cpu_cluster
+        from hivox.scale.batch import local_cpu_cluster
         import distributed
         cluster = local_cpu_cluster(args.workers)
         client = distributed.Client(cluster)

@@ -12,6 +12,8 @@
 #   bash bench/gpu_run.sh shadow_sweep  # ~5 min: the rays kernel's register cap (0, 64, 72, 80)
 #   bash bench/gpu_run.sh spread    # ~4 min: the voxelizer's triangle order (config.cuda_spread)
 #   bash bench/gpu_run.sh profile   # ~4 min: Nsight Compute on the voxelizer
+#   bash bench/gpu_run.sh dynamic   # ~7 min: dynamic scenes (bench_dynamic) and a dataset on
+#                                   #   one GPU worker (bench_batch)
 #   bash bench/gpu_run.sh profile_shadows  # ~5 min: the shadow kernels' resources and Nsight Compute,
 #                                   #   beside .old_src/'s
 # Several phases run in order: `bash bench/gpu_run.sh smoke shadows`.
@@ -102,6 +104,11 @@ case "$1" in
       --no-embree --json "$out/shadows.json"
     [ ${#peer[@]} -gt 0 ] && step 200 peer python bench/bench_cuda.py --sections table1,peer \
       --methods conservative --repeat 5 --peer-repeat 2 "${peer[@]}" --json "$out/peer.json"
+    ;;
+  dynamic)  # frames of a deformed knot (the API and GPU-resident), and a dataset on one GPU worker
+    step 200 dynamic python bench/bench_dynamic.py --json "$out/dynamic.json"
+    step 240 batch_gpu python bench/bench_batch.py --gpus 1 --workers 1 8 16 -r 256 \
+      --json "$out/batch_gpu.json"
     ;;
   shadows)
     step 330 shadows python bench/bench_shadows.py --tables fixed 2 3 big --repeats 5 --no-cpu \
