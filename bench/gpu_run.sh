@@ -152,7 +152,7 @@ smsp__inst_executed.sum,gpu__time_duration.sum,launch__registers_per_thread \
       python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
     ;;
   *) echo "unknown phase $1 (smoke, tests, bench, sweep, spread, shadows, shadow_sweep, quick, regress,"\
-          "profile, profile_shadows)"; exit 2 ;;
+          "profile, profile_shadows, dynamic)"; exit 2 ;;
 esac
 }
 for p in "${@:-smoke}"; do phase "$p"; done
