@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU machine's runs, in four phases that each fit a 10-minute device command.
+# The GPU machine's runs, in phases that each fit a 10-minute device command.
 # Start every device command with the DEVELOPERS.md prep line, then
 #   bash bench/gpu_run.sh smoke     # ~2 min: a new machine works (GPU, tools, parity on 2 scenes)
 #   bash bench/gpu_run.sh tests     # ~5 min: every `-m cuda` test and the PTX lint (send it alone)

@@ -561,8 +561,8 @@ def spread_phases(dev, words, nf, threads):
     """The phases the triangles are taken in (see "Order" above):
     ``config.cuda_spread`` (at most one per triangle) for a mesh of at least
     ``config.cuda_spread_load`` (4) triangles per thread of the launch
-    (``threads``) into a grid whose
-    words are small next to the L2 cache (1/16 of it), else 1.  Measured on
+    (``threads``) into a grid whose words are small next to the L2 cache
+    (1/16 of it), else 1.  Measured on
     an H100 with 16 phases (``bench/RESULTS.md``): the tree (607,608
     triangles, 9 per thread) 1.36-1.44x faster back to back at 128^3, the
     same at 256^3, 1.08-1.39x slower from 1024^3 (the boxes are too big to
