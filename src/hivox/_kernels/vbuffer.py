@@ -32,7 +32,9 @@ shading recomputes the exact float64 hit from the face index.  The pixels
 tested for a face are those of its screen box whose centres lie within
 ``SPAN_PAD`` of its projected triangle (``face_screen``, ``row_span``), the
 same set on every target, so the keys are independent of the raster's
-schedule.  The raster takes two passes: one work item per face, which
+schedule.  A face's pixels whose key is at or below its ``depth_floor``
+already are skipped (no fragment of it could win them; the tree's leaves
+stack some 25 fragments on a pixel).  The raster takes two passes: one work item per face, which
 tests the pixels of a small box itself (``raster_face``) and queues a large
 one as tiles of ``TILE_W x TILE_H`` pixels (``queue_value``,
 ``write_entry``), then one work item per queued tile pixel
@@ -147,6 +149,94 @@ def camera_hit(dx, dy, dz, c):
     if v < 0.0 or u + v > 1.0:
         return False, 0.0, 0.0, 0.0
     return True, c[12] * inv, u, v
+
+
+# ---- the depth floor: most fragments cannot win their pixel
+#
+# The tree's leaves stack about 25 fragments on each pixel of a 1024x768 frame, and by the time a
+# face is rastered most of its pixels hold a nearer key already.  A face's ``depth_floor`` is a
+# key no fragment of it can go below; a pixel whose key is at or below the floor is skipped before
+# the camera ray is formed (``raster_pixel``): the same keys, since such a fragment could not
+# have lowered the key.  The floor bounds the float64 ``t`` that ``camera_hit`` computes, not the
+# exact depth: with n = e1 x e2 and d a pixel ray of the face's box, the exact determinant is
+# -n.d, which is affine in the pixel and so at least its smallest magnitude at the box's four
+# corners (no sign change); the rounding of Moller-Trumbore's four triple products is at most
+# 8u times their terms' magnitudes (products of 1-norms), which bounds how far an accepted hit's
+# exact barycentric weights may lie outside the triangle and how far the computed t may fall below
+# the exact one.  The exact hit's depth is at least the face's smallest (the triangle grown by
+# that margin), and t is that depth over d.F.  Where any error term exceeds FLOOR_COND (a face
+# seen edge-on, a box crossing the face's plane) there is no floor (-1).
+UNIT = 2.0 ** -53
+FLOOR_COND = 1e-6
+
+
+@jit(inline="always")
+def _l1(x, y, z):
+    return abs(x) + abs(y) + abs(z)
+
+
+@jit
+def floor_t(cam, c, x0, x1, y0, y1, width, height):
+    """A lower bound of the ``t`` that ``camera_hit`` computes for every hit
+    of the face of constants ``c`` (``face_ray``) on the pixels of the box
+    x0..x1, y0..y1, or -1.0 where no bound is certified (see above)."""
+    nx = c[1] * c[5] - c[2] * c[4]
+    ny = c[2] * c[3] - c[0] * c[5]
+    nz = c[0] * c[4] - c[1] * c[3]
+    dmin = INF
+    dl1 = 0.0
+    sign = 0.0
+    for k in range(4):
+        dx, dy, dz = pixel_dir(cam, x0 if (k & 1) == 0 else x1, y0 if k < 2 else y1, width,
+                               height)
+        dn = nx * dx + ny * dy + nz * dz
+        if not (dn > 0.0 or dn < 0.0) or (sign != 0.0 and (dn > 0.0) != (sign > 0.0)):
+            return -1.0
+        sign = dn
+        dmin = min(dmin, abs(dn))
+        dl1 = max(dl1, _l1(dx, dy, dz))
+    dl1 *= 1.0 + 1e-12
+    e1 = _l1(c[0], c[1], c[2])
+    e2 = _l1(c[3], c[4], c[5])
+    ms = _l1(c[6], c[7], c[8])
+    md = e1 * e2 * dl1
+    dlo = dmin - 64.0 * UNIT * md
+    if not dlo > 0.0:
+        return -1.0
+    r_d = 8.0 * UNIT * md / dlo
+    eps = ms * dl1 * max(e1, e2) / dlo * (20.0 * UNIT + 3.0 * r_d) + 2.0 * UNIT
+    za = -(c[6] * cam[9] + c[7] * cam[10] + c[8] * cam[11])
+    z1 = c[0] * cam[9] + c[1] * cam[10] + c[2] * cam[11]
+    z2 = c[3] * cam[9] + c[4] * cam[10] + c[5] * cam[11]
+    zlo = (za + min(0.0, z1, z2) - 6.0 * eps * (abs(z1) + abs(z2))
+           - 8.0 * UNIT * (ms + e1 + e2 + abs(za) + abs(z1) + abs(z2)))
+    rf = (abs(cam[3] * cam[9] + cam[4] * cam[10] + cam[5] * cam[11])
+          + abs(cam[6] * cam[9] + cam[7] * cam[10] + cam[8] * cam[11]))
+    t_lo = zlo / (1.0 + dl1 * rf + 8.0 * UNIT * dl1 * (1.0 + rf))
+    if not t_lo > 0.0:
+        return -1.0
+    rho = 8.0 * UNIT * e1 * e2 * ms / (dlo * t_lo) + r_d + 4.0 * UNIT
+    if not max(r_d, eps, rho) <= FLOOR_COND:
+        return -1.0
+    return t_lo * (1.0 - 2.0 * rho) * (1.0 - 1e-12)
+
+
+@jit
+def depth_floor(cam, c, x0, x1, y0, y1, width, height):
+    """A key at or below every key ``fragment_key`` can give the face of
+    constants ``c`` on the pixels of the box x0..x1, y0..y1: ``q << 32``
+    (face bits 0) with q the quantized ``floor_t``, or -1 where there is no
+    bound (rounding t * depth_scale and the int conversion are monotone, so
+    q never exceeds a fragment's)."""
+    t = floor_t(cam, c, x0, x1, y0, y1, width, height)
+    if t < 0.0:
+        return -1
+    q = t * cam[15]
+    if not q >= 1.0:
+        return 0
+    if q > 0x7FFFFFFE:
+        return 0x7FFFFFFE << 32
+    return int(q) << 32
 
 
 @jit
@@ -294,11 +384,16 @@ def row_span(s, py, x0, x1):
 
 
 @jit(inline="always")
-def raster_pixel(cam, uv, alpha, threshold, n_alpha, f, c, px, py, keys, width, height):
-    """Min the key of face f (constants c) at pixel (px, py) into ``keys``
-    (the nearest fragment wins, ties the lowest face, whatever the order)."""
+def raster_pixel(cam, uv, alpha, threshold, n_alpha, f, c, floor, px, py, keys, width, height):
+    """Min the key of face f (constants c, ``depth_floor`` floor) at pixel
+    (px, py) into ``keys`` (the nearest fragment wins, ties the lowest
+    face, whatever the order); a pixel whose key is at or below the floor
+    already is left as it is."""
     q = py * width + px
-    key = fragment_key(cam, uv, alpha, threshold, n_alpha, f, c, px, py, width, height, keys[q])
+    below = keys[q]
+    if floor >= below:
+        return
+    key = fragment_key(cam, uv, alpha, threshold, n_alpha, f, c, px, py, width, height, below)
     if key != EMPTY_KEY:
         atomic_min_i64(keys, q, key)
 
@@ -309,10 +404,12 @@ def raster_face(cam, verts, faces, uv, alpha, threshold, n_alpha, f, s, x0, x1, 
     """Every pixel of face f (screen positions s, box x0..x1, y0..y1), by
     one thread: row by row over the triangle's span."""
     c = face_ray(cam, verts, faces, f)
+    floor = depth_floor(cam, c, x0, x1, y0, y1, width, height)
     for py in range(y0, y1 + 1):
         xa, xb = row_span(s, py, x0, x1)
         for px in range(xa, xb + 1):
-            raster_pixel(cam, uv, alpha, threshold, n_alpha, f, c, px, py, keys, width, height)
+            raster_pixel(cam, uv, alpha, threshold, n_alpha, f, c, floor, px, py, keys, width,
+                         height)
 
 
 @jit(inline="always")
@@ -376,7 +473,7 @@ def raster_tile(cam, verts, faces, uv, alpha, threshold, n_alpha, entries, n_ent
         xa, xb = row_span(s, py, x0, x1)
         if xa <= px <= xb:
             raster_pixel(cam, uv, alpha, threshold, n_alpha, f, face_ray(cam, verts, faces, f),
-                         px, py, keys, width, height)
+                         -1, px, py, keys, width, height)
 
 
 @jit(inline="always")
