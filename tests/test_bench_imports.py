@@ -15,12 +15,11 @@ SCRIPTS = sorted(BENCH.glob("*.py"))
 
 
 def _fallback(handler):
-    names = []
+    """Whether an ``except`` clause catches ImportError (an old-tree fallback)."""
     t = handler.type
-    for n in (t.elts if isinstance(t, ast.Tuple) else [t]) if t is not None else []:
-        if isinstance(n, ast.Name):
-            names.append(n.id)
-    return bool({"ImportError", "ModuleNotFoundError"} & set(names))
+    caught = t.elts if isinstance(t, ast.Tuple) else [t]
+    names = {n.id for n in caught if isinstance(n, ast.Name)}
+    return bool({"ImportError", "ModuleNotFoundError"} & names)
 
 
 def hivox_imports(source):

@@ -24,9 +24,7 @@ W, H = 40, 30
 def camera_array(eye, target, up, fov, verts):
     """The renderer's camera array for a camera and a mesh (its depth scale)."""
     cam = shadows.Camera(tuple(eye), tuple(target), tuple(up), fov)
-    sc = shadows.ShadowScene.__new__(shadows.ShadowScene)
-    sc.camera, sc.width, sc.height, sc.verts = cam, W, H, verts
-    return sc._camera_array()
+    return shadows.camera_array(cam, W, H, verts)
 
 
 @njit(cache=False)

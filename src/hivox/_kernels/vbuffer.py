@@ -34,8 +34,9 @@ tested for a face are those of its screen box whose centres lie within
 same set on every target, so the keys are independent of the raster's
 schedule.  A face's pixels whose key is at or below its ``depth_floor``
 already are skipped (no fragment of it could win them; the tree's leaves
-stack some 25 fragments on a pixel).  The raster takes two passes: one work item per face, which
-tests the pixels of a small box itself (``raster_face``) and queues a large
+stack some 25 fragments on a pixel).  The raster takes two passes: one
+work item per face, which tests the pixels of a small box itself
+(``raster_face``; ``raster_tile`` has no floor) and queues a large
 one as tiles of ``TILE_W x TILE_H`` pixels (``queue_value``,
 ``write_entry``), then one work item per queued tile pixel
 (``raster_tile``), so a face covering the screen (the ground) is spread

@@ -96,6 +96,26 @@ DEFAULT_IMAGE_SIZE = (1024, 768)
 _Chunks: TypeAlias = Callable[[list[tuple[int, int]]], Iterable[tuple[int, int]]]
 
 
+# ------------------------------------------------------------------ camera
+
+def camera_array(camera: Camera, width: int, height: int, verts: NDArray[np.float64]
+                 ) -> NDArray[np.float64]:
+    """The kernels' camera array (``_kernels.vbuffer``'s ``cam`` layout) of
+    ``camera`` for a ``width`` x ``height`` image of the vertices ``verts``:
+    the near plane and the depth quantization follow the mesh's farthest
+    vertex."""
+    c, r, u, f = camera.basis()
+    if not 0 < float(camera.fov) < 179:
+        raise ValueError(f"`camera.fov` must be in (0, 179) degrees, got {camera.fov!r}")
+    tan_y = math.tan(math.radians(float(camera.fov)) / 2)
+    tan_x = tan_y * width / height
+    depth = (verts - c) @ f
+    far = float(depth.max()) if depth.size else 1.0
+    near = 1e-6 * max(far, 1e-300)
+    scale = 2147483646.0 / max(far * 1.0001, 1e-300)
+    return np.concatenate([c, r, u, f, [tan_x, tan_y, near, scale]])
+
+
 # ------------------------------------------------------------------ light
 
 @dataclasses.dataclass(frozen=True)
@@ -345,7 +365,7 @@ class VoxelScene:
         self.params_arr[:] = [self.bias_world, float(ambient), float(self.n_object), 1, 1,
                               *_vec(background, "background"), 1.0 if textured else 0.0, 1.0,
                               1.0, 0.0]
-        self.cam[:] = self._camera_array()
+        self.cam[:] = camera_array(self.camera, self.width, self.height, self.verts)
         self._samples = None
         # the resident device arrays
         from .._kernels import vbuffer
@@ -423,19 +443,6 @@ class VoxelScene:
         return BitGrid(g.words, g.shape)
 
     # ------------------------------------------------------------ changes between frames
-    def _camera_array(self):
-        c, r, u, f = self.camera.basis()
-        if not 0 < float(self.camera.fov) < 179:
-            raise ValueError(f"`camera.fov` must be in (0, 179) degrees, got {self.camera.fov!r}")
-        tan_y = math.tan(math.radians(float(self.camera.fov)) / 2)
-        tan_x = tan_y * self.width / self.height
-        rel = self.verts - c
-        depth = rel @ f
-        far = float(depth.max()) if depth.size else 1.0
-        near = 1e-6 * max(far, 1e-300)
-        scale = 2147483646.0 / max(far * 1.0001, 1e-300)
-        return np.concatenate([c, r, u, f, [tan_x, tan_y, near, scale]])
-
     def _upload_consts(self):
         self.backend.trace.upload(self.buffers.consts, self.consts)
 
@@ -446,7 +453,7 @@ class VoxelScene:
         old = self.camera
         self.camera = camera
         try:
-            self.cam[:] = self._camera_array()
+            self.cam[:] = camera_array(self.camera, self.width, self.height, self.verts)
         except ValueError:
             self.camera = old
             raise
@@ -468,7 +475,8 @@ class VoxelScene:
         self.verts[:n_obj] = v
         self.backend.trace.upload(self.d_verts, self.verts)
         self.bounds = self._bounds(v)
-        self.cam[:] = self._camera_array()       # the depth quantization follows the mesh
+        # the depth quantization follows the mesh
+        self.cam[:] = camera_array(self.camera, self.width, self.height, self.verts)
         self._upload_consts()
 
     def _set_samples(self, samples):

@@ -547,10 +547,10 @@ def schedule(dev, nf):
     """(blocks, triangles per round): at most 512 threads' worth of blocks
     per multiprocessor (with 64-thread blocks at the pipeline's ~200
     registers, twice what fits at once: a second wave evens out the blocks'
-    uneven work), each taking
-    rounds of up to B candidate triangles (several rounds per block on a
-    mesh of many triangles, so the compacted batches are dense); smaller
-    rounds for a mesh of few triangles, so that every block gets some."""
+    uneven work), each taking rounds of up to B candidate triangles (several
+    rounds per block on a mesh of many triangles, so the compacted batches
+    are dense); smaller rounds for a mesh of few triangles, so that every
+    block gets some."""
     B = block_size()
     want = max(1, 512 // B) * dev.sms if not SIMULATOR else 3
     tpb = max(1, min(B, -(-nf // want)))
@@ -562,13 +562,13 @@ def spread_phases(dev, words, nf, threads):
     ``config.cuda_spread`` (at most one per triangle) for a mesh of at least
     ``config.cuda_spread_load`` (4) triangles per thread of the launch
     (``threads``) into a grid whose words are small next to the L2 cache
-    (1/16 of it), else 1.  Measured on
-    an H100 with 16 phases (``bench/RESULTS.md``): the tree (607,608
-    triangles, 9 per thread) 1.36-1.44x faster back to back at 128^3, the
-    same at 256^3, 1.08-1.39x slower from 1024^3 (the boxes are too big to
-    scan, ``SKIP_CHECK_WORDS``, and the phases only scatter the words the
-    running triangles touch; 512^3 not measured); the knot (52,992, under
-    one per thread) 1.24x slower at 128^3."""
+    (1/16 of it), else 1.  Measured on an H100 with 16 phases
+    (``bench/RESULTS.md``): the tree (607,608 triangles, 9 per thread)
+    1.36-1.44x faster back to back at 128^3, the same at 256^3, 1.08-1.39x
+    slower from 1024^3 (the boxes are too big to scan, ``SKIP_CHECK_WORDS``,
+    and the phases only scatter the words the running triangles touch; 512^3
+    not measured); the knot (52,992, under one per thread) 1.24x slower at
+    128^3."""
     if nf < config.cuda_spread_load * threads or words.size * 4 * 16 > dev.l2_bytes:
         return 1
     return max(1, min(config.cuda_spread, nf))
