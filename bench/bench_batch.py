@@ -78,6 +78,23 @@ def shares(task_stream, prefix="hivox-voxelize"):
     return {w: dict(tasks=t, seconds=s, share=s / total) for w, (t, s) in sorted(per.items())}
 
 
+def run_local(inputs, warm, out_root, opts, repeat):
+    """The batch in this process (``voxelize_many`` without a client), warmed
+    first: the median of ``repeat`` batches."""
+    dev = opts.get("device", "cpu")
+    batch.voxelize_many(warm, os.path.join(out_root, f"warm-local-{dev}"), progress=False,
+                        manifest=None, **opts)
+    times = []
+    for r in range(repeat):
+        out = os.path.join(out_root, f"local-{dev}-{r}")
+        t0 = time.perf_counter()
+        batch.voxelize_many(inputs, out, progress=False, manifest=None, **opts)
+        times.append(time.perf_counter() - t0)
+        shutil.rmtree(out, ignore_errors=True)
+    return dict(kind="in-process", device=dev, workers=0, seconds=statistics.median(times),
+                meshes_per_s=len(inputs) / statistics.median(times))
+
+
 def run_cluster(cluster_factory, n, inputs, warm, out_root, opts, repeat, label):
     import distributed
     with cluster_factory(n) as cluster, distributed.Client(cluster) as client:
@@ -140,18 +157,15 @@ def main(argv=None):
               f"{args.resolution}^3, {cores} cores, GPUs: {gpus_visible or 'none'}")
         opts = dict(resolution=args.resolution, method=args.method)
 
-        batch.voxelize_many(warm, os.path.join(tmp, "warm-local"), progress=False, manifest=None, **opts)
-        times = []
-        for r in range(args.repeat):
-            out = os.path.join(tmp, f"local-{r}")
-            t0 = time.perf_counter()
-            batch.voxelize_many(inputs, out, progress=False, manifest=None, **opts)
-            times.append(time.perf_counter() - t0)
-            shutil.rmtree(out, ignore_errors=True)
-        row = dict(kind="in-process", workers=0, seconds=statistics.median(times),
-                   meshes_per_s=len(inputs) / statistics.median(times))
-        info["results"].append(row)
-        print(f"in process      : {row['seconds']:.2f} s, {row['meshes_per_s']:.1f} meshes/s")
+        for dev in ["cpu"] + (["cuda"] if gpus else []):
+            row = run_local(inputs, warm, tmp, dict(opts, device=dev), args.repeat)
+            info["results"].append(row)
+            print(f"in process, {dev:4s}: {row['seconds']:.2f} s, {row['meshes_per_s']:.1f} meshes/s")
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            print("no dask.distributed here (pip install 'hivox[dask]'): the cluster rows are skipped")
+            workers, gpus = [], []
 
         def report(row, base):
             row["speedup"] = base / row["seconds"]

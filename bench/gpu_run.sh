@@ -6,6 +6,7 @@
 #   bash bench/gpu_run.sh bench     # ~9 min: the CUDA benchmark against cuda_voxelizer (.peers)
 #   bash bench/gpu_run.sh sweep     # ~4 min: the pipeline's tunables swept; with .old_src/, the
 #                                   #   previous version beside this one (CUDA, and the CPU on 2 cores)
+#   bash bench/gpu_run.sh raster    # ~1 min: the visibility raster alone, per register cap
 #   bash bench/gpu_run.sh shadows   # ~5 min: soft shadows, Tables 2 and 3, the fixed cost, 1024^3
 #   bash bench/gpu_run.sh quick     # ~9 min: parity on two scenes, shadows, the peer (one call)
 #   bash bench/gpu_run.sh regress   # ~7 min: the shadow pass against .old_src/'s, and its schedules
@@ -110,6 +111,12 @@ case "$1" in
     step 240 batch_gpu python bench/bench_batch.py --gpus 1 --workers 1 8 16 -r 256 \
       --json "$out/batch_gpu.json"
     ;;
+  raster)   # the visibility raster alone, per register cap of its face kernel; with
+            # .old_src/raster_faces.py (another _raster_faces_k), that kernel beside
+    base=(); [ -f .old_src/raster_faces.py ] && base=(--baseline .old_src/raster_faces.py)
+    step 200 raster python bench/bench_raster.py --max-registers 0 64 72 80 96 "${base[@]}" \
+      --json "$out/raster.json"
+    ;;
   shadows)
     step 330 shadows python bench/bench_shadows.py --tables fixed 2 3 big --repeats 5 --no-cpu \
       --no-embree --json "$out/shadows.json"
@@ -151,8 +158,8 @@ case "$1" in
 smsp__inst_executed.sum,gpu__time_duration.sum,launch__registers_per_thread \
       python bench/profile_shadows.py knot 128 flat 1 5 conservative queries
     ;;
-  *) echo "unknown phase $1 (smoke, tests, bench, sweep, spread, shadows, shadow_sweep, quick, regress,"\
-          "profile, profile_shadows, dynamic)"; exit 2 ;;
+  *) echo "unknown phase $1 (smoke, tests, bench, sweep, spread, raster, shadows, shadow_sweep, quick,"\
+          "regress, profile, profile_shadows, dynamic)"; exit 2 ;;
 esac
 }
 for p in "${@:-smoke}"; do phase "$p"; done

@@ -20,7 +20,9 @@ Performance notes (the design the H100 targets rest on):
   (one thread per face, computing its screen box on the device; faces with
   more than ``BIG_BOX`` pixels are queued, by one 64-bit atomic add per
   block, as tiles that a second launch spreads over a fixed grid of
-  blocks; a face's pixels are only those of its rows' spans), then per
+  blocks; a face's pixels are only those of its rows' spans; a thread
+  looping over its own face's rows and pixels leaves 5 of a warp's 32 lanes
+  active on the tree's 607,608 small faces: bench/RESULTS.md), then per
   renderer a setup (120 bytes of state per pixel into global memory; it
   also clears the next frame's visibility buffer and the raster queue),
   the rays and the colours;
