@@ -1,7 +1,9 @@
 """Benchmark of datasets on Dask: a batch of generated meshes
-voxelized by :func:`hivox.batch.voxelize_many` in this process, then on local
-Dask clusters of 1..N CPU workers and, when GPUs are visible, of 1..G GPU
-workers (one per card, ``device="cuda"``).  Reports wall time, meshes per
+voxelized by :func:`hivox.batch.voxelize_many` in this process (on the CPU,
+and on the GPU when GPU rows are asked for), then on local Dask clusters of
+1..N CPU workers and, when GPUs are visible, of 1..G GPU workers (one per
+card, ``device="cuda"``; the cluster rows are skipped, with an install hint,
+where dask.distributed is missing).  Reports wall time, meshes per
 second, the speed-up over one worker and each worker's share of the tasks and
 of the task time (from the task stream).
 
