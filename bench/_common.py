@@ -1,5 +1,6 @@
-"""What every benchmark script shares: the machine it ran on, and the JSON
-writer (atomic: a run cut short never leaves a half-written file)."""
+"""What every benchmark script shares: the machine it ran on, the timing of
+a renderer's passes, and the JSON writer (atomic: a run cut short never
+leaves a half-written file)."""
 
 import json
 import os
@@ -37,6 +38,23 @@ def machine(gpu=False):
         except Exception:  # noqa: BLE001 - no GPU information is fine
             pass
     return info
+
+
+def pass_times(trace, device, passes, repeats):
+    """Seconds of each of ``passes`` (callables run in turn, ``repeats``
+    times): ``[[pass 0's times], [pass 1's], ...]``, between a renderer
+    backend's marks (``trace.events``: CUDA events on the stream, the host
+    clock on the CPU); the device is waited on only at the end."""
+    n = len(passes) + 1
+    marks = trace.events(device, n * repeats)
+    for r in range(repeats):
+        trace.record(marks[n * r])
+        for k, run in enumerate(passes):
+            run()
+            trace.record(marks[n * r + k + 1])
+    trace.synchronize(device)
+    return [[trace.elapsed(marks[n * r + k], marks[n * r + k + 1]) for r in range(repeats)]
+            for k in range(len(passes))]
 
 
 def write_json(path, obj, **kw):

@@ -12,13 +12,14 @@ scene, with blocks of ``config.trace_threads``, and its keys are checked
 equal to the first variant's (the keys do not depend on the schedule).
 """
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
+
+from _common import machine, pass_times, write_json  # noqa: E402
 
 
 def variants(args):
@@ -39,17 +40,12 @@ def variants(args):
 
 
 def time_raster(sc, repeat, warmup=3):
+    """Median seconds of ``sc.rasterize()`` after ``warmup`` calls."""
     tr = sc.backend.trace
     for _ in range(warmup):
         sc.rasterize()
     tr.synchronize(sc.device)
-    marks = tr.events(sc.device, 2 * repeat)
-    for r in range(repeat):
-        tr.record(marks[2 * r])
-        sc.rasterize()
-        tr.record(marks[2 * r + 1])
-    tr.synchronize(sc.device)
-    return float(np.median([tr.elapsed(marks[2 * r], marks[2 * r + 1]) for r in range(repeat)]))
+    return float(np.median(pass_times(tr, sc.device, [sc.rasterize], repeat)[0]))
 
 
 def main(argv=None):
@@ -61,12 +57,10 @@ def main(argv=None):
     p.add_argument("--baseline", default=None)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    from numba import cuda
-
     from hivox.backends.cuda import trace
     from hivox.rendering import shadows
-    name = getattr(cuda.get_current_device(), "name", b"the numba-cuda simulator")
-    print(f"device: {name.decode() if isinstance(name, bytes) else name}, image {args.size[0]} x "
+    info = machine(gpu=True)
+    print(f"device: {info.get('gpu', 'the numba-cuda simulator')}, image {args.size[0]} x "
           f"{args.size[1]}, median of {args.repeat}")
     ks = variants(args)
     table = trace.kernels()
@@ -89,8 +83,8 @@ def main(argv=None):
                   f"{'equal' if same else 'DIFFER'}", flush=True)
             rows.append(dict(scene=name, variant=label, raster_s=s, keys_equal=same))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1)
+        write_json(args.json, dict(machine=info, size=list(args.size), repeat=args.repeat,
+                                   results=rows))
 
 
 if __name__ == "__main__":

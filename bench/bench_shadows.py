@@ -41,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "src"))
 
-from _common import write_json  # noqa: E402
+from _common import pass_times, write_json  # noqa: E402
 from hivox.rendering import ao, shadows  # noqa: E402
 
 SCENES = ("knot", "tree", "spheres")
@@ -110,16 +110,8 @@ def time_frames(scene, spp, repeats, warmup=2, **launch):
     for _ in range(warmup):                       # compile + warm-up
         scene.draw(spp, 0, **launch)
     tr.synchronize(scene.device)
-    marks = tr.events(scene.device, 3 * repeats)
-    for r in range(repeats):
-        tr.record(marks[3 * r])
-        scene.rasterize()
-        tr.record(marks[3 * r + 1])
-        scene.shade(spp, 0, **launch)
-        tr.record(marks[3 * r + 2])
-    tr.synchronize(scene.device)
-    raster = [tr.elapsed(marks[3 * r], marks[3 * r + 1]) for r in range(repeats)]
-    pas = [tr.elapsed(marks[3 * r + 1], marks[3 * r + 2]) for r in range(repeats)]
+    raster, pas = pass_times(tr, scene.device,
+                             [scene.rasterize, lambda: scene.shade(spp, 0, **launch)], repeats)
     frame = [a + b for a, b in zip(raster, pas)]
     return (float(np.median(frame)), float(np.median(raster)), float(np.median(pas)),
             tr.host(scene.buffers.visible).copy())
